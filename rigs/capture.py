@@ -1,0 +1,138 @@
+"""Capture folders: reading displayed frames and writing simulated captures with ground truth.
+
+Layout written by :func:`simulate_stage_captures` (one camera)::
+
+    OUT/pose_00/0000.png ... NNNN.png   16-bit PNG, sensor values left-aligned (value << (16 - bits))
+    OUT/pose_01/...
+    OUT/truth.h5    format "raxel.sim-truth" v1: per pose group screen_xy (H, W, 2) float32 and
+                    camera_from_screen (4, 4) mm; attrs: screen, pitch_mm, bit_depth
+    OUT/camera.json the true camera model
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .camera import CameraModel
+from .fileio import atomic_path
+from .screens import Plane
+from .simulate import Sensor, render, stage_poses, view_plane
+
+__all__ = ["read_frame_images", "write_image", "simulate_stage_captures", "read_truth"]
+
+_FRAME_NAME = re.compile(r"^(\d+)\.(png|tif|tiff)$", re.IGNORECASE)
+
+
+def read_frame_images(folder, plane: Plane | None = None) -> list[tuple[int, np.ndarray]]:
+    """Frames ``NNNN.png`` (or .tif) of a folder as ``[(index, image (h, w) uint8/uint16)]`` sorted by index.
+
+    Colour images are converted to grey. With ``plane`` given, every frame must match its resolution.
+    """
+    import cv2
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder}: no such frame folder")
+    files = sorted((int(m.group(1)), p) for p in folder.iterdir() if (m := _FRAME_NAME.match(p.name)))
+    if not files:
+        raise ValueError(f"{folder}: no frames named NNNN.png or NNNN.tif")
+    frames = []
+    for index, path in files:
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise ValueError(f"{path}: cannot read image")
+        if img.ndim == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+        if plane is not None and img.shape != plane.resolution[::-1]:
+            raise ValueError(
+                f"{path}: frame is {img.shape[1]}x{img.shape[0]}, screen {plane.name!r} is "
+                f"{plane.resolution[0]}x{plane.resolution[1]}"
+            )
+        frames.append((index, img))
+    return frames
+
+
+def write_image(path, image: np.ndarray) -> None:
+    """Write an image atomically (format from the suffix; PNG keeps 8 or 16 bits)."""
+    import cv2
+
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        ok, buf = cv2.imencode(path.suffix, image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        if not ok:
+            raise ValueError(f"{path}: could not encode image")
+        tmp.write_bytes(buf.tobytes())
+
+
+def simulate_stage_captures(
+    camera: CameraModel,
+    screen: Plane,
+    frames: Sequence[tuple[int, np.ndarray]],
+    distances_mm,
+    sensor: Sensor,
+    out_dir,
+    rng: np.random.Generator,
+    *,
+    poses: Sequence[np.ndarray] | None = None,
+    progress: Callable[[int], object] | None = None,
+) -> list[np.ndarray]:
+    """Render ``camera`` looking at ``screen`` on a linear stage, every frame at every pose.
+
+    ``poses`` (camera_from_screen, 4x4 mm each) default to :func:`rigs.simulate.stage_poses` at
+    ``distances_mm``. The folder appears complete or not at all. Returns the poses used.
+    """
+    import h5py
+
+    out_dir = Path(out_dir)
+    poses = list(poses) if poses is not None else stage_poses(screen, distances_mm)
+    tmp = out_dir.with_name(f".{out_dir.name}.part")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    shift = 16 - sensor.bit_depth
+    try:
+        with h5py.File(tmp / "truth.h5", "w") as h5:
+            h5.attrs.update(format="raxel.sim-truth", version=1, screen=screen.name,
+                            pitch_mm=screen.pitch_mm, bit_depth=sensor.bit_depth,
+                            screen_size=list(screen.resolution))
+            for i, pose in enumerate(poses):
+                view = view_plane(camera, pose, screen)
+                g = h5.create_group(f"pose_{i:02d}")
+                g.create_dataset("screen_xy", data=view.screen_xy.astype(np.float32), compression="gzip", compression_opts=1)
+                g.attrs["camera_from_screen"] = pose
+                pose_dir = tmp / f"pose_{i:02d}"
+                pose_dir.mkdir()
+                for index, values in frames:
+                    img = render(view, values, sensor, rng)
+                    write_image(pose_dir / f"{index:04d}.png", (img << shift).astype(np.uint16))
+                    if progress:
+                        progress(1)
+        camera.save(tmp / "camera.json")
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        tmp.rename(out_dir)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return poses
+
+
+def read_truth(path) -> dict[str, dict[str, np.ndarray]]:
+    """Read a ``truth.h5``: ``{pose_name: {"screen_xy": (H, W, 2), "camera_from_screen": (4, 4)}}``."""
+    import h5py
+
+    path = Path(path)
+    try:
+        h5 = h5py.File(path, "r")
+    except OSError as err:
+        raise ValueError(f"{path}: not a readable HDF5 file ({err})") from None
+    with h5:
+        if h5.attrs.get("format") != "raxel.sim-truth" or h5.attrs.get("version") != 1:
+            raise ValueError(f"{path}: not a raxel.sim-truth version 1 file")
+        return {
+            name: {"screen_xy": g["screen_xy"][()], "camera_from_screen": np.asarray(g.attrs["camera_from_screen"])}
+            for name, g in h5.items()
+        }

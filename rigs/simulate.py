@@ -1,0 +1,192 @@
+"""Render what a camera sees of a flat screen or printed target, with ground truth.
+
+Each pixel's ray (from any :class:`~rigs.camera.CameraModel`, central or not) is intersected
+with the plane; the hit gives the true plane coordinates of the pixel, and the plane's texture
+(converted to luminance through the display gamma) is sampled there bilinearly. A
+:class:`Sensor` then applies vignetting, optional blur, Poisson shot noise, Gaussian read noise,
+black level, saturation and quantisation to the sensor's bit depth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import CameraModel
+from .screens import Plane
+from .transforms import invert, make_transform, rotate_vectors, rotvec_to_matrix, transform_points
+
+__all__ = ["PlaneView", "Sensor", "view_plane", "texture_luminance", "stage_poses", "render"]
+
+
+@dataclass(frozen=True)
+class PlaneView:
+    """Geometry of one camera looking at one plane at one pose (computed once, reused per frame).
+
+    screen_xy : (H, W, 2) float64, true plane coordinates of each pixel's ray, texture pixels
+        (x = i is the centre of texture column i); NaN where the ray misses the active area.
+    """
+
+    plane: Plane
+    camera_from_plane: np.ndarray
+    screen_xy: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray:
+        """(H, W) bool: pixels whose ray meets the plane's active area."""
+        return np.isfinite(self.screen_xy[..., 0])
+
+    def sample(self, texture: np.ndarray, background: float = 0.0) -> np.ndarray:
+        """Bilinearly sample ``texture`` (h, w) (plane resolution) at every pixel; (H, W) float32.
+
+        Pixels that miss the plane get ``background``.
+        """
+        w, h = self.plane.resolution
+        texture = np.asarray(texture, dtype=np.float32)
+        if texture.shape != (h, w):
+            raise ValueError(f"texture must be {(h, w)} for plane {self.plane.name!r}, got {texture.shape}")
+        if not hasattr(self, "_taps"):
+            object.__setattr__(self, "_taps", self._bilinear_taps())
+        i00, fx, fy, hit = self._taps
+        flat = texture.ravel()
+        top = flat[i00] * (1 - fx) + flat[i00 + 1] * fx
+        bottom = flat[i00 + w] * (1 - fx) + flat[i00 + w + 1] * fx
+        out = np.full(self.screen_xy.shape[:2], background, dtype=np.float32)
+        out[hit] = top * (1 - fy) + bottom * fy
+        return out
+
+    def _bilinear_taps(self):
+        w, h = self.plane.resolution
+        hit = self.hit
+        x = self.screen_xy[..., 0][hit]
+        y = self.screen_xy[..., 1][hit]
+        x0 = np.clip(np.floor(x), 0, w - 2)
+        y0 = np.clip(np.floor(y), 0, h - 2)
+        fx = np.clip(x - x0, 0, 1).astype(np.float32)
+        fy = np.clip(y - y0, 0, 1).astype(np.float32)
+        i00 = (y0 * w + x0).astype(np.int64)
+        return i00, fx, fy, hit
+
+
+def view_plane(camera: CameraModel, camera_from_plane, plane: Plane, rows_per_chunk: int = 256) -> PlaneView:
+    """Intersect every pixel's ray with ``plane`` posed at ``camera_from_plane`` (4, 4) mm."""
+    T = np.asarray(camera_from_plane, dtype=float)
+    plane_from_camera = invert(T)
+    w, h = camera.image_size
+    xy = np.full((h, w, 2), np.nan)
+    u = np.arange(w, dtype=float)
+    x_max = plane.resolution[0] - 0.5
+    y_max = plane.resolution[1] - 0.5
+    for r0 in range(0, h, rows_per_chunk):
+        rows = np.arange(r0, min(h, r0 + rows_per_chunk), dtype=float)
+        uu, vv = np.meshgrid(u, rows)
+        o, d = camera.pixel_to_ray(np.column_stack([uu.ravel(), vv.ravel()]))
+        o = transform_points(plane_from_camera, o)
+        d = rotate_vectors(plane_from_camera, d)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = -o[:, 2] / d[:, 2]
+            p = (o[:, :2] + t[:, None] * d[:, :2]) / plane.pitch_mm
+            ok = (t > 0) & (p[:, 0] >= -0.5) & (p[:, 0] <= x_max) & (p[:, 1] >= -0.5) & (p[:, 1] <= y_max)
+        p[~ok] = np.nan
+        xy[r0 : r0 + len(rows)] = p.reshape(len(rows), w, 2)
+    return PlaneView(plane, T, xy)
+
+
+def texture_luminance(values, plane: Plane, max_value: float | None = None) -> np.ndarray:
+    """Relative luminance (h, w) float32 of displayed/printed ``values`` through the plane's gamma.
+
+    ``max_value`` defaults to the dtype's maximum for integer images and 1.0 for floats.
+    """
+    values = np.asarray(values)
+    if max_value is None:
+        max_value = float(np.iinfo(values.dtype).max) if np.issubdtype(values.dtype, np.integer) else 1.0
+    v = np.clip(values.astype(np.float32) / np.float32(max_value), 0, 1)
+    return (plane.black + (1 - plane.black) * v**plane.gamma).astype(np.float32)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Sensor:
+    """Image formation on the sensor.
+
+    exposure : electrons at luminance 1 in the image centre, as a fraction of ``full_well_e``
+    full_well_e : electrons at the top of the ADC range
+    read_noise_e : Gaussian read noise, electrons RMS
+    bit_depth : ADC bits; values are returned as uint16 in [0, 2**bit_depth - 1]
+    black_level_dn : offset added before quantisation, DN
+    vignetting : relative loss of light at the image corner (quadratic in radius)
+    blur_sigma_px : Gaussian optical blur, pixels (0 = none)
+    noise : False renders the noise-free expected image (still quantised)
+    """
+
+    exposure: float = 0.8
+    full_well_e: float = 10000.0
+    read_noise_e: float = 3.0
+    bit_depth: int = 12
+    black_level_dn: float = 0.0
+    vignetting: float = 0.3
+    blur_sigma_px: float = 0.0
+    noise: bool = True
+
+    @property
+    def max_dn(self) -> int:
+        return 2**self.bit_depth - 1
+
+    def electrons(self, luminance: np.ndarray) -> np.ndarray:
+        """Expected electrons (H, W) float32 for relative luminance (H, W) (before noise)."""
+        h, w = luminance.shape
+        yy, xx = np.ogrid[:h, :w]
+        r2 = ((xx - (w - 1) / 2) ** 2 + (yy - (h - 1) / 2) ** 2) / (((w - 1) / 2) ** 2 + ((h - 1) / 2) ** 2)
+        gain = (self.exposure * self.full_well_e * (1 - self.vignetting * r2)).astype(np.float32)
+        img = luminance.astype(np.float32) * gain
+        if self.blur_sigma_px > 0:
+            import cv2
+
+            img = cv2.GaussianBlur(img, (0, 0), self.blur_sigma_px, borderType=cv2.BORDER_REFLECT)
+        return img
+
+    def capture(self, luminance: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+        """Digital image (H, W) uint16 of a relative-luminance image (H, W)."""
+        e = self.electrons(luminance)
+        if self.noise:
+            rng = np.random.default_rng() if rng is None else rng
+            e = rng.poisson(np.maximum(e, 0)).astype(np.float32)
+            e += rng.standard_normal(e.shape, dtype=np.float32) * np.float32(self.read_noise_e)
+        dn = e * np.float32(self.max_dn / self.full_well_e) + np.float32(self.black_level_dn)
+        return np.clip(np.rint(dn), 0, self.max_dn).astype(np.uint16)
+
+    def sigma_dn(self, dn: np.ndarray) -> np.ndarray:
+        """Noise standard deviation (DN) expected at mean level ``dn`` (DN above black)."""
+        k = self.max_dn / self.full_well_e
+        return np.sqrt(np.maximum(dn, 0) * k + (self.read_noise_e * k) ** 2 + 1 / 12)
+
+
+def render(view: PlaneView, values, sensor: Sensor, rng=None, background: float = 0.02) -> np.ndarray:
+    """What the camera records (H, W) uint16 when the plane shows ``values`` (h, w)."""
+    return sensor.capture(view.sample(texture_luminance(values, view.plane), background), rng)
+
+
+def stage_poses(
+    plane: Plane,
+    distances_mm,
+    *,
+    tilt_deg=(2.0, -3.0, 1.0),
+    rail_direction=(0.01, -0.02, 1.0),
+    offset_mm=(0.0, 0.0),
+) -> list[np.ndarray]:
+    """``camera_from_plane`` (4, 4) for a camera moved along a linear rail in front of a plane.
+
+    The plane's centre lies near the optical axis at each distance (mm along the rail), tilted by
+    the rotation vector ``tilt_deg`` (degrees); the rail direction is slightly off the optical
+    axis, as on a real stage. ``offset_mm`` shifts the plane centre sideways (x, y) in the camera frame.
+    """
+    R = rotvec_to_matrix(np.deg2rad(np.asarray(tilt_deg, dtype=float)))
+    c = np.array([*plane.centre_mm, 0.0])
+    rail = np.asarray(rail_direction, dtype=float)
+    rail /= rail[2]
+    poses = []
+    for dist in np.asarray(distances_mm, dtype=float):
+        centre_in_camera = np.array([offset_mm[0], offset_mm[1], 0.0]) + rail * dist
+        poses.append(make_transform(R, centre_in_camera - R @ c))
+    return poses
+

@@ -151,7 +151,13 @@ def _cmd_demo(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     ctx = DemoContext(out, args.scale, args.seed)
     t_all = time.perf_counter()
+    known = [name for name, _ in DEMO_STAGES]
+    unknown = set(args.only or []) - set(known)
+    if unknown:
+        raise ValueError(f"--only: unknown stage {sorted(unknown)[0]!r} (stages: {', '.join(known)})")
     for name, stage in DEMO_STAGES:
+        if args.only and name not in args.only:
+            continue
         ctx.log(f"\n== {name} ==")
         t0 = time.perf_counter()
         stage(ctx)
@@ -196,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", default="raxel-demo", help="report folder")
     s.add_argument("--scale", type=float, default=0.125, help="camera resolution factor")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--only", action="append", metavar="STAGE", help="run only this stage (repeatable; later stages may need earlier ones)")
     s.set_defaults(func=_cmd_demo)
     return p
 

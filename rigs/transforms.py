@@ -110,7 +110,7 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     if norm == 0:
         raise ValueError("look_at: eye and target coincide")
     z /= norm
-    x = np.cross(z, -np.asarray(up, dtype=float))
+    x = np.cross(z, np.asarray(up, dtype=float))
     if np.linalg.norm(x) < 1e-9:
         raise ValueError("look_at: 'up' is parallel to the viewing direction")
     x /= np.linalg.norm(x)

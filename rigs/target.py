@@ -1,0 +1,296 @@
+"""Printed calibration/validation targets: the ``raxel.target`` spec file, object points, rendering.
+
+A target file (TOML) describes an ArUco grid board or a ChArUco board::
+
+    format = "raxel.target"
+    version = 1
+    type = "aruco-grid"            # or "charuco"
+    dictionary = "DICT_4X4_50"     # any cv2.aruco.DICT_* name
+    markers = [4, 3]               # aruco-grid: marker columns, rows
+    marker_mm = 40.0               # side of the black marker square, mm
+    separation_mm = 10.0           # aruco-grid: gap between markers, mm
+    first_id = 0                   # id of the first marker (row-major from the top left)
+    # charuco only:
+    # squares = [5, 4]             # chessboard squares: columns, rows
+    # square_mm = 50.0             # chessboard square side, mm
+
+Target frame: exactly OpenCV's board frame (``cv2.aruco.GridBoard`` / ``cv2.aruco.CharucoBoard``
+object points): origin at the top-left corner of the board, x right, y down, z into the board
+(away from a viewer), mm. Marker corners are ordered as OpenCV detects them: top-left, top-right,
+bottom-right, bottom-left.
+
+:func:`render_target` draws the board at a print resolution with exact area coverage (the edge of
+every cell is anti-aliased by the fraction of the texture pixel it covers) and returns the texture
+with a :class:`~rigs.screens.Plane` (gamma 1, ink black 0.05) so the simulator can show it to cameras.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .fileio import atomic_path, check_format
+from .screens import Plane
+from .transforms import make_transform
+
+__all__ = ["Target", "RenderedTarget", "load_target", "save_target", "render_target", "write_print_png"]
+
+TARGET_TYPES = ("aruco-grid", "charuco")
+INK_BLACK = 0.05
+
+
+@dataclass(frozen=True, kw_only=True)
+class Target:
+    """A printed ArUco grid or ChArUco board (see the module docstring for the file format).
+
+    type : "aruco-grid" or "charuco"
+    dictionary : cv2.aruco dictionary name, e.g. "DICT_4X4_50"
+    markers : (columns, rows) of markers (aruco-grid); for charuco the (columns, rows) of squares
+    marker_mm : marker side, mm
+    separation_mm : gap between markers, mm (aruco-grid only)
+    square_mm : chessboard square side, mm (charuco only)
+    first_id : id of the first marker
+    name : label for messages and the simulator plane
+    """
+
+    type: str
+    dictionary: str
+    markers: tuple[int, int]
+    marker_mm: float
+    separation_mm: float = 0.0
+    square_mm: float = 0.0
+    first_id: int = 0
+    name: str = "target"
+
+    def __post_init__(self):
+        import cv2
+
+        if self.type not in TARGET_TYPES:
+            raise ValueError(f"target type must be one of {TARGET_TYPES}, got {self.type!r}")
+        if not (self.dictionary.startswith("DICT_") and hasattr(cv2.aruco, self.dictionary)):
+            raise ValueError(f"unknown ArUco dictionary {self.dictionary!r} (use a cv2.aruco.DICT_* name, e.g. 'DICT_4X4_50')")
+        cols, rows = (int(v) for v in self.markers)
+        object.__setattr__(self, "markers", (cols, rows))
+        if cols < 1 or rows < 1 or (self.type == "charuco" and (cols < 2 or rows < 2)):
+            raise ValueError(f"markers/squares must be [columns, rows] >= 1 (charuco >= 2), got {list(self.markers)}")
+        if not self.marker_mm > 0:
+            raise ValueError(f"marker_mm must be > 0, got {self.marker_mm}")
+        if self.type == "aruco-grid" and not self.separation_mm >= 0:
+            raise ValueError(f"separation_mm must be >= 0, got {self.separation_mm}")
+        if self.type == "charuco" and not self.square_mm > self.marker_mm:
+            raise ValueError(f"charuco square_mm must be > marker_mm ({self.marker_mm}), got {self.square_mm}")
+        if self.first_id < 0 or self.first_id + self.n_markers > self.cv_dictionary().bytesList.shape[0]:
+            raise ValueError(
+                f"ids {self.first_id}..{self.first_id + self.n_markers - 1} do not fit in {self.dictionary} "
+                f"({self.cv_dictionary().bytesList.shape[0]} markers)"
+            )
+
+    @property
+    def n_markers(self) -> int:
+        cols, rows = self.markers
+        return cols * rows if self.type == "aruco-grid" else (cols * rows) // 2
+
+    @property
+    def size_mm(self) -> tuple[float, float]:
+        """(width, height) of the board's printed area, mm."""
+        cols, rows = self.markers
+        if self.type == "charuco":
+            return cols * self.square_mm, rows * self.square_mm
+        return cols * self.marker_mm + (cols - 1) * self.separation_mm, rows * self.marker_mm + (rows - 1) * self.separation_mm
+
+    def cv_dictionary(self):
+        import cv2
+
+        return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+
+    def cv_board(self):
+        """The OpenCV board (``cv2.aruco.GridBoard`` or ``cv2.aruco.CharucoBoard``), ids from ``first_id``."""
+        import cv2
+
+        ids = np.arange(self.first_id, self.first_id + self.n_markers, dtype=np.int32)
+        if self.type == "charuco":
+            return cv2.aruco.CharucoBoard(self.markers, self.square_mm, self.marker_mm, self.cv_dictionary(), ids)
+        return cv2.aruco.GridBoard(self.markers, self.marker_mm, self.separation_mm, self.cv_dictionary(), ids)
+
+    @property
+    def marker_ids(self) -> np.ndarray:
+        """(M,) int ids of the markers, in the board's order."""
+        return np.asarray(self.cv_board().getIds(), dtype=int).ravel()
+
+    @property
+    def marker_corners(self) -> np.ndarray:
+        """(M, 4, 3) float, mm, target frame: the board's object points (TL, TR, BR, BL per marker)."""
+        return np.asarray(self.cv_board().getObjPoints(), dtype=float).reshape(-1, 4, 3)
+
+    @property
+    def chessboard_corners(self) -> np.ndarray:
+        """(K, 3) float, mm: ChArUco inner chessboard corners (empty for an aruco grid)."""
+        if self.type != "charuco":
+            return np.zeros((0, 3))
+        return np.asarray(self.cv_board().getChessboardCorners(), dtype=float).reshape(-1, 3)
+
+    def to_toml(self) -> str:
+        lines = ['format = "raxel.target"', "version = 1", f'type = "{self.type}"', f'dictionary = "{self.dictionary}"']
+        key = "squares" if self.type == "charuco" else "markers"
+        lines.append(f"{key} = [{self.markers[0]}, {self.markers[1]}]")
+        lines.append(f"marker_mm = {self.marker_mm!r}")
+        if self.type == "charuco":
+            lines.append(f"square_mm = {self.square_mm!r}")
+        else:
+            lines.append(f"separation_mm = {self.separation_mm!r}")
+        lines.append(f"first_id = {self.first_id}")
+        return "\n".join(lines) + "\n"
+
+
+def load_target(path) -> Target:
+    """Read a target spec TOML (format ``raxel.target`` version 1); errors name the file and the field."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such target file") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ValueError(f"{path}: not a valid TOML file ({err})") from None
+    check_format(data, path, "raxel.target", (1,))
+    kind = data.get("type")
+    if kind not in TARGET_TYPES:
+        raise ValueError(f"{path}: type must be one of {list(TARGET_TYPES)}, got {kind!r}")
+    grid_key = "squares" if kind == "charuco" else "markers"
+    required = ["dictionary", grid_key, "marker_mm"] + (["square_mm"] if kind == "charuco" else ["separation_mm"])
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise ValueError(f"{path}: {kind} target needs {', '.join(missing)}")
+    known = {"format", "version", "type", "first_id", "description", *required}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"{path}: unknown field(s) {', '.join(unknown)} for a {kind} target")
+    grid = data[grid_key]
+    if not (isinstance(grid, list) and len(grid) == 2 and all(isinstance(v, int) for v in grid)):
+        raise ValueError(f"{path}: {grid_key} must be [columns, rows] integers, got {grid!r}")
+    try:
+        return Target(
+            type=kind,
+            dictionary=str(data["dictionary"]),
+            markers=(grid[0], grid[1]),
+            marker_mm=float(data["marker_mm"]),
+            separation_mm=float(data.get("separation_mm", 0.0)),
+            square_mm=float(data.get("square_mm", 0.0)),
+            first_id=int(data.get("first_id", 0)),
+            name=path.stem,
+        )
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{path}: {err}") from None
+
+
+def save_target(target: Target, path) -> None:
+    """Write ``target`` as a ``raxel.target`` TOML file (atomically)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(target.to_toml())
+
+
+@dataclass(frozen=True)
+class RenderedTarget:
+    """A target drawn at a print resolution.
+
+    texture : (h, w) float32 in [0, 1] (1 = paper, 0 = ink), texture pixel (x, y) at
+        (x * pitch, y * pitch) mm in the plane frame
+    plane : the printed sheet for the simulator (gamma 1, black = ink reflectance)
+    plane_from_target : (4, 4) mm, the board frame inside the plane frame (a translation)
+    dpi : dots per inch of the texture
+    """
+
+    texture: np.ndarray
+    plane: Plane
+    plane_from_target: np.ndarray
+    dpi: float
+
+    def to_uint8(self) -> np.ndarray:
+        """(h, w) uint8 print image (255 = paper)."""
+        return np.clip(np.rint(self.texture * 255), 0, 255).astype(np.uint8)
+
+
+def _coverage(n_pixels: int, edges_px: np.ndarray) -> np.ndarray:
+    """(n_pixels, n_cells) fraction of texture pixel i ([i - 0.5, i + 0.5]) inside each cell [e_k, e_k+1]."""
+    lo = np.arange(n_pixels)[:, None] - 0.5
+    return np.clip(np.minimum(lo + 1, edges_px[None, 1:]) - np.maximum(lo, edges_px[None, :-1]), 0, None)
+
+
+def _black_rectangles(target: Target) -> list[tuple[float, float, float, float, np.ndarray]]:
+    """Black areas as ``(x0, y0, x1, y1, cells)`` in target mm; ``cells`` (n, n) 1 = ink."""
+    import cv2
+
+    d = target.cv_dictionary()
+    n = d.markerSize + 2
+    rects = []
+    for mid, corners in zip(target.marker_ids, target.marker_corners):
+        bits = cv2.aruco.generateImageMarker(d, int(mid), n, borderBits=1)
+        x0, y0 = corners[0, :2]
+        x1, y1 = corners[2, :2]
+        rects.append((x0, y0, x1, y1, (bits == 0).astype(np.float64)))
+    if target.type == "charuco":
+        s = target.square_mm
+        centres = target.marker_corners[:, :, :2].mean(axis=1)
+        occupied = {(int(cx // s), int(cy // s)) for cx, cy in centres}
+        cols, rows = target.markers
+        for j in range(rows):
+            for i in range(cols):
+                if (i, j) not in occupied:
+                    rects.append((i * s, j * s, (i + 1) * s, (j + 1) * s, np.ones((1, 1))))
+    return rects
+
+
+def render_target(target: Target, dpi: float = 600.0, margin_mm: float = 10.0) -> RenderedTarget:
+    """Draw ``target`` at ``dpi`` with a white margin, by exact area coverage of every texture pixel.
+
+    The board's origin sits on a texture-pixel edge ``round(margin_mm / pitch)`` pixels from the
+    sheet's top-left edge; pitch = 25.4 / dpi mm.
+    """
+    if not dpi > 0:
+        raise ValueError(f"dpi must be > 0, got {dpi}")
+    if not margin_mm >= 0:
+        raise ValueError(f"margin_mm must be >= 0, got {margin_mm}")
+    pitch = 25.4 / dpi
+    margin_px = int(round(margin_mm / pitch))
+    bw, bh = target.size_mm
+    w = int(np.ceil(bw / pitch - 1e-9)) + 2 * margin_px
+    h = int(np.ceil(bh / pitch - 1e-9)) + 2 * margin_px
+    if w * h > 400e6:
+        raise ValueError(f"target at {dpi} dpi would be {w}x{h} pixels; use a lower dpi")
+    ink = np.zeros((h, w), dtype=np.float64)
+    origin = margin_px - 0.5  # board origin in texture-pixel coordinates
+    for x0, y0, x1, y1, cells in _black_rectangles(target):
+        ny, nx = cells.shape
+        ex = origin + np.linspace(x0, x1, nx + 1) / pitch
+        ey = origin + np.linspace(y0, y1, ny + 1) / pitch
+        i0, i1 = max(0, int(np.floor(ex[0] + 0.5))), min(w, int(np.ceil(ex[-1] + 0.5)) + 1)
+        j0, j1 = max(0, int(np.floor(ey[0] + 0.5))), min(h, int(np.ceil(ey[-1] + 0.5)) + 1)
+        cx = _coverage(i1, ex)[i0:]
+        cy = _coverage(j1, ey)[j0:]
+        ink[j0:j1, i0:i1] += cy @ cells @ cx.T
+    texture = (1.0 - np.clip(ink, 0, 1)).astype(np.float32)
+    plane = Plane(f"target:{target.name}", (w, h), pitch, gamma=1.0, black=INK_BLACK,
+                  description=f"{target.type} {target.markers} {target.dictionary} printed at {dpi:g} dpi")
+    plane_from_target = make_transform(np.eye(3), [origin * pitch, origin * pitch, 0.0])
+    return RenderedTarget(texture, plane, plane_from_target, float(dpi))
+
+
+def write_print_png(path, rendered: RenderedTarget) -> None:
+    """Write the 8-bit print image with its resolution (PNG ``pHYs``) so it prints at true scale."""
+    import struct
+    import zlib
+
+    import cv2
+
+    ok, buf = cv2.imencode(".png", rendered.to_uint8())
+    if not ok:
+        raise ValueError(f"{path}: could not encode the target image")
+    data = buf.tobytes()
+    ppm = int(round(rendered.dpi / 0.0254))
+    body = b"pHYs" + struct.pack(">IIB", ppm, ppm, 1)
+    chunk = struct.pack(">I", 9) + body + struct.pack(">I", zlib.crc32(body) & 0xFFFFFFFF)
+    ihdr_end = 8 + 8 + 13 + 4  # signature, IHDR length+type, IHDR data, CRC
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data[:ihdr_end] + chunk + data[ihdr_end:])

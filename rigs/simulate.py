@@ -24,62 +24,64 @@ __all__ = ["PlaneView", "Sensor", "view_plane", "texture_luminance", "stage_pose
 class PlaneView:
     """Geometry of one camera looking at one plane at one pose (computed once, reused per frame).
 
-    screen_xy : (H, W, 2) float64, true plane coordinates of each pixel's ray, texture pixels
-        (x = i is the centre of texture column i); NaN where the ray misses the active area.
+    screen_xy : (H, W, 2) float64, true plane coordinates of each pixel's central ray, texture
+        pixels (x = i is the centre of texture column i); NaN where the ray misses the active area.
+    sample_xy : (S, H, W, 2) float64, the S sub-pixel sampling positions that are averaged to
+        integrate over the pixel's area (S = 1: the centre ray only).
     """
 
     plane: Plane
     camera_from_plane: np.ndarray
     screen_xy: np.ndarray
+    sample_xy: np.ndarray
 
     @property
     def hit(self) -> np.ndarray:
-        """(H, W) bool: pixels whose ray meets the plane's active area."""
+        """(H, W) bool: pixels whose central ray meets the plane's active area."""
         return np.isfinite(self.screen_xy[..., 0])
 
     def sample(self, texture: np.ndarray, background: float = 0.0) -> np.ndarray:
-        """Bilinearly sample ``texture`` (h, w) (plane resolution) at every pixel; (H, W) float32.
-
-        Pixels that miss the plane get ``background``.
+        """Bilinearly sample ``texture`` (h, w) (plane resolution), averaged over each pixel's
+        sub-samples; (H, W) float32. Sub-samples that miss the plane see ``background``.
         """
         w, h = self.plane.resolution
         texture = np.asarray(texture, dtype=np.float32)
         if texture.shape != (h, w):
             raise ValueError(f"texture must be {(h, w)} for plane {self.plane.name!r}, got {texture.shape}")
         if not hasattr(self, "_taps"):
-            object.__setattr__(self, "_taps", self._bilinear_taps())
-        i00, fx, fy, hit = self._taps
+            object.__setattr__(self, "_taps", [_bilinear_taps(xy, w, h) for xy in self.sample_xy])
         flat = texture.ravel()
-        top = flat[i00] * (1 - fx) + flat[i00 + 1] * fx
-        bottom = flat[i00 + w] * (1 - fx) + flat[i00 + w + 1] * fx
-        out = np.full(self.screen_xy.shape[:2], background, dtype=np.float32)
-        out[hit] = top * (1 - fy) + bottom * fy
-        return out
-
-    def _bilinear_taps(self):
-        w, h = self.plane.resolution
-        hit = self.hit
-        x = self.screen_xy[..., 0][hit]
-        y = self.screen_xy[..., 1][hit]
-        x0 = np.clip(np.floor(x), 0, w - 2)
-        y0 = np.clip(np.floor(y), 0, h - 2)
-        fx = np.clip(x - x0, 0, 1).astype(np.float32)
-        fy = np.clip(y - y0, 0, 1).astype(np.float32)
-        i00 = (y0 * w + x0).astype(np.int64)
-        return i00, fx, fy, hit
+        out = np.zeros(self.screen_xy.shape[:2], dtype=np.float32)
+        for i00, fx, fy, hit in self._taps:
+            top = flat[i00] * (1 - fx) + flat[i00 + 1] * fx
+            bottom = flat[i00 + w] * (1 - fx) + flat[i00 + w + 1] * fx
+            part = np.full(out.shape, background, dtype=np.float32)
+            part[hit] = top * (1 - fy) + bottom * fy
+            out += part
+        return out / np.float32(len(self._taps))
 
 
-def view_plane(camera: CameraModel, camera_from_plane, plane: Plane, rows_per_chunk: int = 256) -> PlaneView:
-    """Intersect every pixel's ray with ``plane`` posed at ``camera_from_plane`` (4, 4) mm."""
-    T = np.asarray(camera_from_plane, dtype=float)
-    plane_from_camera = invert(T)
+def _bilinear_taps(xy: np.ndarray, w: int, h: int):
+    hit = np.isfinite(xy[..., 0])
+    x = xy[..., 0][hit]
+    y = xy[..., 1][hit]
+    x0 = np.clip(np.floor(x), 0, w - 2)
+    y0 = np.clip(np.floor(y), 0, h - 2)
+    fx = np.clip(x - x0, 0, 1).astype(np.float32)
+    fy = np.clip(y - y0, 0, 1).astype(np.float32)
+    i00 = (y0 * w + x0).astype(np.int64)
+    return i00, fx, fy, hit
+
+
+def _intersect(camera: CameraModel, plane_from_camera: np.ndarray, plane: Plane, offset, rows_per_chunk: int) -> np.ndarray:
+    """(H, W, 2) plane coordinates hit by the rays of pixels shifted by ``offset`` (du, dv)."""
     w, h = camera.image_size
     xy = np.full((h, w, 2), np.nan)
-    u = np.arange(w, dtype=float)
+    u = np.arange(w, dtype=float) + offset[0]
     x_max = plane.resolution[0] - 0.5
     y_max = plane.resolution[1] - 0.5
     for r0 in range(0, h, rows_per_chunk):
-        rows = np.arange(r0, min(h, r0 + rows_per_chunk), dtype=float)
+        rows = np.arange(r0, min(h, r0 + rows_per_chunk), dtype=float) + offset[1]
         uu, vv = np.meshgrid(u, rows)
         o, d = camera.pixel_to_ray(np.column_stack([uu.ravel(), vv.ravel()]))
         o = transform_points(plane_from_camera, o)
@@ -90,7 +92,27 @@ def view_plane(camera: CameraModel, camera_from_plane, plane: Plane, rows_per_ch
             ok = (t > 0) & (p[:, 0] >= -0.5) & (p[:, 0] <= x_max) & (p[:, 1] >= -0.5) & (p[:, 1] <= y_max)
         p[~ok] = np.nan
         xy[r0 : r0 + len(rows)] = p.reshape(len(rows), w, 2)
-    return PlaneView(plane, T, xy)
+    return xy
+
+
+def view_plane(
+    camera: CameraModel, camera_from_plane, plane: Plane, *, supersample: int = 1, rows_per_chunk: int = 256
+) -> PlaneView:
+    """Intersect every pixel's ray with ``plane`` posed at ``camera_from_plane`` (4, 4) mm.
+
+    ``supersample`` k > 1 also traces k x k rays spread over each pixel's area, so that sharp
+    edges (printed targets, board corners) are integrated as a real pixel does, not aliased.
+    """
+    if supersample < 1:
+        raise ValueError(f"supersample must be >= 1, got {supersample}")
+    T = np.asarray(camera_from_plane, dtype=float)
+    plane_from_camera = invert(T)
+    centre = _intersect(camera, plane_from_camera, plane, (0.0, 0.0), rows_per_chunk)
+    if supersample == 1:
+        return PlaneView(plane, T, centre, centre[None])
+    steps = (np.arange(supersample) + 0.5) / supersample - 0.5
+    subs = [_intersect(camera, plane_from_camera, plane, (du, dv), rows_per_chunk) for dv in steps for du in steps]
+    return PlaneView(plane, T, centre, np.stack(subs))
 
 
 def texture_luminance(values, plane: Plane, max_value: float | None = None) -> np.ndarray:

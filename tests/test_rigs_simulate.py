@@ -118,3 +118,22 @@ def test_shipped_rig_sees_the_bin():
         # the ray of that pixel passes through the bin centre
         v = centre - o
         assert np.linalg.norm(v - (v @ d[0]) * d) < 1e-6
+
+
+def test_supersampling_integrates_an_edge():
+    # A vertical black/white edge on the plane; a fronto-parallel view maps plane x to pixel u linearly.
+    T = make_transform(np.eye(3), [-100.0, -75.0, 500.0])  # pitch 0.5 mm, f 500: 1 pixel = 2 texels
+    texture = np.zeros((300, 400), np.float32)
+    texture[:, 200:] = 1.0
+    view = view_plane(CAM, T, SCREEN, supersample=4)
+    img = view.sample(texture)
+    row = img[120]
+    x = view.screen_xy[120, :, 0]
+    # the pixel straddling the edge (x = 199.5 between texels 199 and 200) sees a partial value
+    i = int(np.nanargmin(np.abs(x - 199.5)))
+    # sub-samples at x = 198.25 ... 199.75 see 0, 0, 0.25, 0.75 of the bilinear ramp
+    assert row[i] == pytest.approx(0.25)
+    assert row[i - 3] == 0.0 and row[i + 3] == 1.0
+    # the central ray is the same with and without supersampling
+    np.testing.assert_allclose(view.screen_xy, view_plane(CAM, T, SCREEN).screen_xy)
+    assert view.sample_xy.shape == (16, 240, 320, 2)

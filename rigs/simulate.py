@@ -123,6 +123,11 @@ def texture_luminance(values, plane: Plane, max_value: float | None = None) -> n
     values = np.asarray(values)
     if max_value is None:
         max_value = float(np.iinfo(values.dtype).max) if np.issubdtype(values.dtype, np.integer) else 1.0
+    if values.dtype in (np.uint8, np.uint16):  # look-up table: one power per possible value
+        codes = np.arange(np.iinfo(values.dtype).max + 1, dtype=np.float64)
+        v = np.clip(codes / max_value, 0, 1)
+        lut = (plane.black + (1 - plane.black) * v**plane.gamma).astype(np.float32)
+        return lut[values]
     v = np.clip(values.astype(np.float32) / np.float32(max_value), 0, 1)
     return (plane.black + (1 - plane.black) * v**plane.gamma).astype(np.float32)
 
@@ -172,7 +177,7 @@ class Sensor:
         e = self.electrons(luminance)
         if self.noise:
             rng = np.random.default_rng() if rng is None else rng
-            e = rng.poisson(np.maximum(e, 0)).astype(np.float32)
+            e = _shot_noise(np.maximum(e, 0), rng)
             e += rng.standard_normal(e.shape, dtype=np.float32) * np.float32(self.read_noise_e)
         dn = e * np.float32(self.max_dn / self.full_well_e) + np.float32(self.black_level_dn)
         return np.clip(np.rint(dn), 0, self.max_dn).astype(np.uint16)
@@ -181,6 +186,16 @@ class Sensor:
         """Noise standard deviation (DN) expected at mean level ``dn`` (DN above black)."""
         k = self.max_dn / self.full_well_e
         return np.sqrt(np.maximum(dn, 0) * k + (self.read_noise_e * k) ** 2 + 1 / 12)
+
+
+def _shot_noise(e: np.ndarray, rng: np.random.Generator, exact_below: float = 200.0) -> np.ndarray:
+    """Poisson-distributed electrons of mean ``e``: exact below ``exact_below`` electrons, the
+    Gaussian limit N(e, e) above it (indistinguishable there, and 4x faster)."""
+    out = e + np.sqrt(e) * rng.standard_normal(e.shape, dtype=np.float32)
+    low = e < exact_below
+    if low.any():
+        out[low] = rng.poisson(e[low])
+    return out
 
 
 def render(view: PlaneView, values, sensor: Sensor, rng=None, background: float = 0.02) -> np.ndarray:

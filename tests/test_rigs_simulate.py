@@ -70,12 +70,13 @@ def test_gamma_and_black_level():
     np.testing.assert_allclose(lum, 0.01 + 0.99 * (np.array([[0, 255], [128, 64]]) / 255) ** 2.2, rtol=1e-6)
 
 
-def test_sensor_noise_is_poisson_gaussian(rng):
+@pytest.mark.parametrize("level", [0.6, 0.004])  # 3000 e- (Gaussian limit) and 20 e- (exact Poisson)
+def test_sensor_noise_is_poisson_gaussian(rng, level):
     sensor = Sensor(exposure=0.5, full_well_e=10000, read_noise_e=5.0, bit_depth=16, vignetting=0.0)
-    flat = np.full((400, 400), 0.6, dtype=np.float32)
+    flat = np.full((400, 400), level, dtype=np.float32)
     img = sensor.capture(flat, rng).astype(float)
     k = sensor.max_dn / sensor.full_well_e
-    electrons = 0.5 * 10000 * 0.6
+    electrons = 0.5 * 10000 * level
     assert img.mean() == pytest.approx(electrons * k, rel=2e-3)
     expected_sigma = sensor.sigma_dn(np.array(electrons * k))
     assert img.std() == pytest.approx(expected_sigma, rel=0.02)

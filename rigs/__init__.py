@@ -9,6 +9,7 @@ from .pinhole import DISTORTION_MODELS, PinholeCamera
 from .pupil_shift import PupilShiftCamera
 from .rig import DEFAULT_RIG, Rig, RigCamera, load_rig, save_rig
 from .screens import Plane, load_screen, screen_names
+from .target import Target, load_target, render_target, save_target
 from .transforms import (
     invert,
     look_at,
@@ -27,5 +28,5 @@ __all__ = [
     "PupilShiftCamera", "Rig", "RigCamera", "load_rig", "save_rig", "DEFAULT_RIG", "Plane",
     "load_screen", "screen_names", "invert", "look_at", "make_transform", "matrix_to_rotvec",
     "rotate_vectors", "rotvec_to_matrix", "split_transform", "transform_from_rotvec",
-    "transform_points", "transform_to_rotvec",
+    "transform_points", "transform_to_rotvec", "Target", "load_target", "render_target", "save_target",
 ]

@@ -132,6 +132,34 @@ class Target:
             return np.zeros((0, 3))
         return np.asarray(self.cv_board().getChessboardCorners(), dtype=float).reshape(-1, 3)
 
+    def features(self) -> tuple[np.ndarray, np.ndarray]:
+        """Measurable points of the target: ``(ids (K,) int, points (K, 3) mm, target frame)``.
+
+        aruco-grid: the 4 corners of every marker, id = 4 * marker_id + corner (0 TL, 1 TR, 2 BR,
+        3 BL); charuco: the inner chessboard corners, id = OpenCV's ChArUco corner id.
+        """
+        if self.type == "charuco":
+            pts = self.chessboard_corners
+            return np.arange(len(pts)), pts
+        ids = (4 * self.marker_ids[:, None] + np.arange(4)).ravel()
+        return ids, self.marker_corners.reshape(-1, 3)
+
+    def edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """Pairs of feature ids with a nominal distance: ``(pairs (E, 2) int, length_mm (E,))``.
+
+        aruco-grid: the 4 sides of every marker (TL-TR, TR-BR, BR-BL, BL-TL), ``marker_mm`` each;
+        charuco: horizontally and vertically adjacent chessboard corners, ``square_mm`` each.
+        """
+        if self.type == "charuco":
+            cols, rows = self.markers[0] - 1, self.markers[1] - 1
+            grid = np.arange(cols * rows).reshape(rows, cols)
+            pairs = np.concatenate([np.column_stack([grid[:, :-1].ravel(), grid[:, 1:].ravel()]),
+                                    np.column_stack([grid[:-1].ravel(), grid[1:].ravel()])])
+            return pairs, np.full(len(pairs), self.square_mm)
+        base = 4 * self.marker_ids[:, None]
+        pairs = np.stack([base + np.arange(4), base + (np.arange(4) + 1) % 4], axis=-1).reshape(-1, 2)
+        return pairs, np.full(len(pairs), self.marker_mm)
+
     def to_toml(self) -> str:
         lines = ['format = "raxel.target"', "version = 1", f'type = "{self.type}"', f'dictionary = "{self.dictionary}"']
         key = "squares" if self.type == "charuco" else "markers"

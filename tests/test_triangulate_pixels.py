@@ -1,0 +1,131 @@
+"""from_pixels on the simulated rig (non-central truth models) and on the real caliscope 4-camera data."""
+
+import csv
+import tomllib
+from collections import defaultdict
+
+import numpy as np
+import pytest
+
+from conftest import shared_data
+from rigs import PinholeCamera, Rig, RigCamera, invert, load_rig, make_transform
+from triangulate import covariance_from_pixels, from_pixels, pixel_ray_sigma, rays_from_pixels
+
+
+@pytest.fixture(scope="module")
+def rig():
+    full = load_rig()
+    return full.with_cameras(**{n: RigCamera(n, c.model.scaled(0.25), c.rig_from_camera) for n, c in full.cameras.items()})
+
+
+def bin_points(rng, n):
+    return np.column_stack([rng.uniform(-150, 150, n), rng.uniform(-100, 100, n), rng.uniform(0, 150, n)])
+
+
+def test_projected_points_come_back(rig, rng):
+    X = bin_points(rng, 400)
+    kp = {n: rig.project(n, X) for n in rig.names}
+    x, rmse, info = from_pixels(rig, kp, return_info=True)
+    seen = info.n_rays >= 2
+    assert seen.mean() > 0.9
+    np.testing.assert_allclose(x[seen], X[seen], atol=1e-6)
+    assert np.nanmax(rmse) < 1e-6
+
+
+def test_unseen_rows_and_one_camera(rig, rng):
+    X = bin_points(rng, 10)
+    kp = {n: rig.project(n, X) for n in rig.names}
+    kp["cam1"][:5] = np.nan
+    kp["cam2"][:5] = np.nan
+    x, rmse, info = from_pixels(rig, kp, return_info=True)
+    assert np.isnan(x[:5]).all() and (info.status[:5] == 1).all()
+    assert np.isfinite(x[5:]).all()
+    o, d = rays_from_pixels(rig, kp)
+    assert o.shape == (10, 3, 3) and np.isnan(d[:5, 1:]).all()
+
+
+def test_pixel_noise_covariance_matches_monte_carlo(rig, rng):
+    X = bin_points(rng, 1)
+    clean = {n: rig.project(n, X) for n in rig.names}
+    sigma = 0.3
+    trials = np.array([from_pixels(rig, {n: uv + rng.normal(0, sigma, uv.shape) for n, uv in clean.items()})[0][0]
+                       for _ in range(1500)])
+    cov = covariance_from_pixels(rig, clean, X, sigma)[0]
+    np.testing.assert_allclose(np.std(trials, axis=0), np.sqrt(np.diag(cov)), rtol=0.12)
+    s_rad, s_mm = pixel_ray_sigma(rig["cam0"].model, clean["cam0"], 1.0)
+    f = rig["cam0"].model.pinhole.K[0, 0]
+    assert s_rad[0] == pytest.approx(1 / f, rel=0.1) and s_mm[0] < 1e-3
+
+
+def test_bad_keypoints_raise(rig):
+    with pytest.raises(KeyError, match="rig has no camera 'camX'"):
+        from_pixels(rig, {"camX": np.zeros((2, 2))})
+    with pytest.raises(ValueError, match="same number of keypoints"):
+        from_pixels(rig, {"cam0": np.zeros((2, 2)), "cam1": np.zeros((3, 2))})
+    with pytest.raises(ValueError, match=r"keypoints\['cam0'\] must be \(N, 2\)"):
+        from_pixels(rig, {"cam0": np.zeros((2, 3))})
+    with pytest.raises(ValueError, match="no keypoints"):
+        from_pixels(rig, {})
+
+
+def caliscope_rig(folder):
+    """Caliscope's calibration as pinhole models; its rotation/translation are camera_from_world in metres."""
+    data = tomllib.loads((folder / "camera_array.toml").read_text())
+    cams = {}
+    for key, c in data["cameras"].items():
+        model = PinholeCamera(tuple(c["size"]), np.array(c["matrix"]), np.array(c["distortions"]))
+        camera_from_world = make_transform(np.array(c["rotation"]), 1000.0 * np.array(c["translation"]))
+        cams[f"cam{key}"] = RigCamera(f"cam{key}", model, invert(camera_from_world))
+    return Rig(cams)
+
+
+def test_caliscope_real_charuco_lengths_match_the_published_figure():
+    folder = shared_data("caliscope-4cam")
+    rig = caliscope_rig(folder)
+    obs = defaultdict(dict)
+    with open(folder / "xy_CHARUCO.csv") as f:
+        for r in csv.DictReader(f):
+            obs[(int(r["sync_index"]), int(r["keypoint_id"]))][f"cam{r['cam_id']}"] = (float(r["img_loc_x"]), float(r["img_loc_y"]))
+    keys = sorted(obs)
+    kp = {n: np.full((len(keys), 2), np.nan) for n in rig.names}
+    for i, k in enumerate(keys):
+        for n, uv in obs[k].items():
+            kp[n][i] = uv
+    x, rmse, info = from_pixels(rig, kp, return_info=True)
+    index = {k: i for i, k in enumerate(keys)}
+    lengths = []
+    for (sync, corner), i in index.items():  # 3 x 4 inner corners, row-major: neighbours +1 (same row) and +3
+        for nb in ([corner + 1] if corner % 3 != 2 else []) + [corner + 3]:
+            j = index.get((sync, nb))
+            if j is not None and np.isfinite(x[i]).all() and np.isfinite(x[j]).all():
+                lengths.append(np.linalg.norm(x[i] - x[j]))
+    lengths = np.array(lengths)
+    # published (PROVENANCE.md): 923 adjacent pairs, 53.85 +- 0.81 mm, RMSE against 54 mm 0.82 mm
+    assert len(lengths) == 923
+    assert lengths.mean() == pytest.approx(53.85, abs=0.01)
+    assert lengths.std() == pytest.approx(0.81, abs=0.01)
+    assert np.sqrt(np.mean((lengths - 54.0) ** 2)) == pytest.approx(0.82, abs=0.01)
+    assert (info.status == 0).all()
+
+
+class UncertainPinhole(PinholeCamera):
+    """A pinhole that reports its calibration uncertainty per ray (the ray_sigma protocol)."""
+
+    def ray_sigma(self, uv):
+        return np.full(len(uv), 1e-4), np.full(len(uv), 0.05)
+
+
+def test_model_ray_uncertainty_enters_the_covariance(rig, rng):
+    X = bin_points(rng, 3)
+    cams = {n: RigCamera(n, UncertainPinhole(c.model.image_size, c.model.pinhole.K, c.model.pinhole.dist), c.rig_from_camera)
+            for n, c in rig.cameras.items()}
+    urig = Rig(cams)
+    kp = {n: urig.project(n, X) for n in urig.names}
+    cov_model = covariance_from_pixels(urig, kp, X)
+    cov_both = covariance_from_pixels(urig, kp, X, 0.5)
+    cov_pixels = covariance_from_pixels(rig, kp, X, 0.5)
+    tr = lambda c: np.trace(c, axis1=1, axis2=2)  # noqa: E731
+    assert np.all(tr(cov_model) > 0)
+    np.testing.assert_allclose(tr(cov_both), tr(cov_model) + tr(cov_pixels), rtol=0.05)
+    with pytest.raises(ValueError, match="no ray uncertainty"):
+        covariance_from_pixels(rig, kp, X)

@@ -1,0 +1,207 @@
+"""Metrology validation end to end on the simulator, edge refinement, and the CLI commands."""
+
+import json
+
+import numpy as np
+import pytest
+
+import cli
+from rigs import RigCamera, load_rig, save_rig
+from rigs.simulate import Sensor, render, view_plane
+from rigs.target import Target, render_target, save_target
+from triangulate import covariance_from_pixels
+from triangulate.shots import read_truth_poses, simulate_validation_shots, target_poses_in_bin
+from triangulate.validation import detect_features, detect_shots, refine_quad_edges, validate_target
+
+TARGET = Target(type="aruco-grid", dictionary="DICT_4X4_50", markers=(4, 3), marker_mm=40.0, separation_mm=10.0, name="t")
+SCALE = 0.125
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    """The demo-sized truth rig (1/8 scale, 507x380) saved as TOML, and 3 simulated validation shots."""
+    root = tmp_path_factory.mktemp("validation")
+    full = load_rig()
+    rig = full.with_cameras(**{n: RigCamera(n, c.model.scaled(SCALE), c.rig_from_camera) for n, c in full.cameras.items()})
+    save_rig(rig, root / "rig.toml")
+    save_target(TARGET, root / "target.toml")
+    fx = rig["cam0"].model.pinhole.K[0, 0]
+    rendered = render_target(TARGET, 2 * 25.4 * fx / 600.0)
+    rng = np.random.default_rng(7)
+    poses = target_poses_in_bin(TARGET, 3, rng)
+    sensor = Sensor(blur_sigma_px=0.5)
+    simulate_validation_shots(rig, rendered, poses, root / "cap", rng, sensor=sensor, target_text=TARGET.to_toml())
+    return root, rig, rendered, poses
+
+
+def test_simulated_lengths_within_the_noise_bound(scene):
+    root, rig, _, poses = scene
+    detections = detect_shots(root / "cap", rig.names, TARGET)
+    truth = read_truth_poses(root / "cap")
+    assert set(truth) == {"shot_00", "shot_01", "shot_02"}
+    result = validate_target(rig, TARGET, detections, truth=truth)
+    assert len(result.xyz) == 3 * 48 and len(result.length_mm) == 3 * 48
+    # corner noise measured against the true projections, propagated to the triangulated points
+    ids, pts = TARGET.features()
+    errs = []
+    for shot, per_cam in detections.items():
+        for cam, found in per_cam.items():
+            from rigs import transform_points
+            truth_uv = rig.project(cam, transform_points(truth[shot], pts))
+            errs += [found[i] - truth_uv[k] for k, i in enumerate(ids) if i in found]
+    sigma_px = float(np.sqrt(np.mean(np.square(errs))))
+    assert sigma_px < 0.1  # edge refinement on 32 px markers
+    kp = {n: rig.project(n, result.xyz) for n in rig.names}
+    cov = covariance_from_pixels(rig, kp, result.xyz, sigma_px)
+    sigma_point = np.sqrt(np.median(np.trace(cov, axis1=1, axis2=2)))
+    e = result.length_error_mm
+    assert np.sqrt(np.mean(e**2)) < 3 * np.sqrt(2 / 3) * sigma_point + 0.01
+    assert abs(e.mean()) < 4 * e.std() / np.sqrt(len(e)) + 0.01
+    assert np.sqrt(np.nanmean(result.error_mm**2)) < 3 * sigma_point + 0.01
+    s = result.summary()
+    assert s["length_error_mm"]["max_abs"] == pytest.approx(np.abs(e).max(), abs=1e-6)
+
+
+def test_edge_refinement_is_unbiased_where_corner_detectors_are_not(scene):
+    _, rig, rendered, poses = scene
+    from rigs import invert, transform_points
+    cam = rig["cam0"]
+    camera_from_target = invert(cam.rig_from_camera) @ poses[0]
+    view = view_plane(cam.model, camera_from_target @ invert(rendered.plane_from_target), rendered.plane, supersample=2)
+    img = render(view, rendered.texture, Sensor(blur_sigma_px=0.5, noise=False))
+    ids, pts = TARGET.features()
+    truth = cam.model.project(transform_points(camera_from_target, pts))
+    from triangulate.validation import DetectionOptions
+    out = {}
+    for refine in ("edges", "subpix"):
+        found = detect_features(img, TARGET, DetectionOptions(refine=refine))
+        k = [j for j, i in enumerate(ids) if i in found]
+        centre = np.array([truth[(j // 4) * 4:(j // 4) * 4 + 4].mean(0) for j in k])
+        outward = truth[k] - centre
+        outward /= np.linalg.norm(outward, axis=1, keepdims=True)
+        err = np.array([found[ids[j]] for j in k]) - truth[k]
+        out[refine] = (np.mean((err * outward).sum(1)), np.sqrt(np.mean(err**2)))
+    assert abs(out["edges"][0]) < 0.03 and out["edges"][1] < 0.08
+    assert out["subpix"][0] < -0.1  # OpenCV's corner refinement pulls convex corners inwards
+    assert refine_quad_edges(np.zeros((50, 50), np.float32), np.array([[10, 10], [30, 10], [30, 30], [10, 30.0]])) is None
+
+
+def test_cli_validate_aruco_writes_the_report(scene, tmp_path):
+    root, *_ = scene
+    out = tmp_path / "report"
+    assert cli.main(["validate", "aruco", "--rig", str(root / "rig.toml"), "--target", str(root / "target.toml"),
+                     str(root / "cap"), "-o", str(out)]) == 0
+    for name in ("validation.json", "points.csv", "edges.csv", "rmse_scatter.png", "length_error_hist.png"):
+        assert (out / name).stat().st_size > 0
+    summary = json.loads((out / "validation.json").read_text())
+    assert summary["format"] == "raxel.validation" and summary["edges"] == 3 * 48
+    assert abs(summary["length_error_mm"]["mean"]) < 0.05
+    lines = (out / "edges.csv").read_text().splitlines()
+    assert lines[0] == "shot,feature_a,feature_b,length_mm,nominal_mm,error_mm" and len(lines) == 1 + 3 * 48
+
+
+def test_cli_validate_errors_exit_2(scene, tmp_path, capsys):
+    root, *_ = scene
+    (tmp_path / "empty").mkdir()
+    code = cli.main(["validate", "aruco", "--rig", str(root / "rig.toml"), "--target", str(root / "target.toml"),
+                     str(tmp_path / "empty"), "-o", str(tmp_path / "r")])
+    assert code == 2 and "no camera folder named like the rig's cameras" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text('format = "raxel.target"\nversion = 2\n')
+    code = cli.main(["validate", "aruco", "--rig", str(root / "rig.toml"), "--target", str(bad), str(root / "cap"), "-o", str(tmp_path / "r")])
+    assert code == 2 and "version 2 is not supported" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+def test_cli_target_render(tmp_path, capsys):
+    save_target(TARGET, tmp_path / "t.toml")
+    assert cli.main(["target", "render", str(tmp_path / "t.toml"), "-o", str(tmp_path / "t.png"), "--dpi", "100"]) == 0
+    import cv2
+    img = cv2.imread(str(tmp_path / "t.png"), cv2.IMREAD_UNCHANGED)
+    assert img.shape == (round((140 + 20) / 0.254), round((190 + 20) / 0.254))
+    out = capsys.readouterr().out
+    assert "aruco-grid 4x3" in out and "at 100 dpi" in out
+
+
+def test_cli_triangulate(scene, tmp_path, rng):
+    root, rig, *_ = scene
+    X = np.column_stack([rng.uniform(-100, 100, 5), rng.uniform(-80, 80, 5), rng.uniform(0, 100, 5)])
+    cams = {}
+    for n in rig.names:
+        uv = rig.project(n, X)
+        cams[n] = {f"p{i}": uv[i].tolist() for i in range(5) if not (n == "cam2" and i == 0)}
+    cams["cam1"].pop("p0")  # p0 only in cam0: cannot be triangulated
+    kp = tmp_path / "kp.json"
+    kp.write_text(json.dumps({"format": "raxel.keypoints", "version": 1, "cameras": cams}))
+    out = tmp_path / "points.json"
+    assert cli.main(["triangulate", "--rig", str(root / "rig.toml"), str(kp), "-o", str(out), "--pixel-sigma", "0.1"]) == 0
+    data = json.loads(out.read_text())
+    assert data["format"] == "raxel.points" and data["frame"] == "rig"
+    assert data["points"]["p0"]["xyz"] is None and data["points"]["p0"]["status"] == "fewer than 2 usable rays"
+    for i in range(1, 5):
+        p = data["points"][f"p{i}"]
+        np.testing.assert_allclose(p["xyz"], X[i], atol=1e-4)
+        assert p["cameras"] == rig.names and np.all(np.linalg.eigvalsh(p["covariance_mm2"]) > 0)
+    kp.write_text(json.dumps({"format": "raxel.keypoints", "version": 1, "cameras": {"cam0": {"a": [1]}}}))
+    assert cli.main(["triangulate", "--rig", str(root / "rig.toml"), str(kp), "-o", str(out)]) == 2
+
+
+def test_demo_validation_stage(tmp_path):
+    out = tmp_path / "demo"
+    assert cli.main(["demo", "--only", "validation", "-o", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    rigs = report["stages"]["validation"]["rigs"]
+    truth, datasheet = rigs["truth"], rigs["datasheet pinhole"]
+    assert truth["edges"] >= 300 and abs(truth["length_error_mm"]["mean"]) < 0.03
+    assert truth["length_error_mm"]["std"] < 0.1 and truth["point_error_mm"]["rms"] < 0.1
+    # a wrong model shows up in the ray RMSE and the point positions
+    assert datasheet["rmse_mm"]["median"] > 10 * truth["rmse_mm"]["median"]
+    assert datasheet["point_error_mm"]["rms"] > 10 * truth["point_error_mm"]["rms"]
+    for folder in ("truth", "central", "datasheet"):
+        assert (out / "validation" / folder / "rmse_scatter.png").exists()
+        assert (out / "validation" / folder / "length_error_hist.png").exists()
+
+
+@pytest.mark.slow
+def test_quarter_scale_validation_is_tighter(tmp_path):
+    """1/4 scale (1014x760) from the full-resolution rig: 64 px markers, smaller length errors."""
+    full = load_rig()
+    rig = full.with_cameras(**{n: RigCamera(n, c.model.scaled(0.25), c.rig_from_camera) for n, c in full.cameras.items()})
+    fx = rig["cam0"].model.pinhole.K[0, 0]
+    rendered = render_target(TARGET, 2 * 25.4 * fx / 600.0)
+    rng = np.random.default_rng(3)
+    truth = simulate_validation_shots(rig, rendered, target_poses_in_bin(TARGET, 3, rng), tmp_path / "cap", rng)
+    result = validate_target(rig, TARGET, detect_shots(tmp_path / "cap", rig.names, TARGET), truth=truth)
+    e = result.length_error_mm
+    assert len(e) == 3 * 48
+    assert abs(e.mean()) < 0.02 and e.std() < 0.03
+    assert np.sqrt(np.mean(result.error_mm**2)) < 0.04
+
+
+def test_edge_refinement_on_real_markers_matches_opencv_gold_corners():
+    """OpenCV's aruco tutorial image with the gold corners of its own test (within 1 px)."""
+    import cv2
+
+    from conftest import shared_data
+
+    folder = shared_data("opencv-aruco-tutorial")
+    gold = json.loads((folder / "gold_corners.json").read_text())["singlemarkersoriginal.jpg"]
+    any_id = Target(type="aruco-grid", dictionary=gold["dictionary"], markers=(25, 10), marker_mm=10.0, separation_mm=1.0)
+    img = cv2.imread(str(folder / "singlemarkersoriginal.jpg"), cv2.IMREAD_GRAYSCALE)
+    found = detect_features(img, any_id)
+    for mid, corners in zip(gold["ids"], gold["corners_px"]):
+        uv = np.array([found[4 * mid + k] for k in range(4)])
+        assert np.max(np.linalg.norm(uv - np.array(corners), axis=1)) < gold["tolerance_px"]
+
+
+def test_charuco_target_validates_adjacent_corner_distances(scene, tmp_path):
+    _, rig, *_ = scene
+    board = Target(type="charuco", dictionary="DICT_4X4_50", markers=(5, 4), marker_mm=30.0, square_mm=40.0)
+    fx = rig["cam0"].model.pinhole.K[0, 0]
+    rng = np.random.default_rng(1)
+    truth = simulate_validation_shots(rig, render_target(board, 2 * 25.4 * fx / 600.0),
+                                      target_poses_in_bin(board, 2, rng), tmp_path / "cap", rng)
+    result = validate_target(rig, board, detect_shots(tmp_path / "cap", rig.names, board), truth=truth)
+    assert len(result.xyz) == 2 * 12 and (result.nominal_mm == 40.0).all()
+    e = result.length_error_mm
+    assert abs(e.mean()) < 0.05 and e.std() < 0.15 and np.sqrt(np.mean(result.error_mm**2)) < 0.2

@@ -1,0 +1,85 @@
+"""Keypoint and point files for pipelines that are not in Python (``raxel triangulate``).
+
+keypoints.json (format ``raxel.keypoints`` version 1)::
+
+    {"format": "raxel.keypoints", "version": 1,
+     "cameras": {"cam0": {"connector_a": [u, v], "wire_3": [u, v]},
+                 "cam1": {"connector_a": [u, v]}}}
+
+pixels in each camera's image (pixel centres at integers); ids are any strings.
+
+points.json (format ``raxel.points`` version 1): per id ``xyz`` (mm, rig frame, null when it could not
+be triangulated), ``rmse_mm``, ``n_rays``, ``cameras`` (the rays used), ``status``, and
+``covariance_mm2`` (3x3) when a pixel sigma was given.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from rigs.fileio import check_format, read_json, write_json
+
+from .rays import STATUS, TriangulationInfo
+
+__all__ = ["load_keypoints", "save_points", "load_points"]
+
+
+def load_keypoints(path) -> tuple[list[str], dict[str, np.ndarray]]:
+    """Read keypoints.json: ``(ids, {camera: uv (N, 2)})`` with NaN rows where a camera lacks an id."""
+    path = Path(path)
+    data = read_json(path)
+    check_format(data, path, "raxel.keypoints", (1,))
+    cams = data.get("cameras")
+    if not isinstance(cams, dict) or not cams:
+        raise ValueError(f"{path}: 'cameras' must be an object {{camera: {{id: [u, v]}}}}")
+    ids: dict[str, None] = {}
+    for name, pts in cams.items():
+        if not isinstance(pts, dict):
+            raise ValueError(f"{path}: cameras.{name} must be an object {{id: [u, v]}}")
+        ids.update(dict.fromkeys(str(k) for k in pts))
+    order = list(ids)
+    index = {k: i for i, k in enumerate(order)}
+    out = {}
+    for name, pts in cams.items():
+        uv = np.full((len(order), 2), np.nan)
+        for k, value in pts.items():
+            try:
+                u, v = (float(x) for x in value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}: cameras.{name}.{k} must be [u, v] numbers, got {value!r}") from None
+            uv[index[str(k)]] = (u, v)
+        out[str(name)] = uv
+    return order, out
+
+
+def save_points(path, ids, points, rmse, info: TriangulationInfo, cameras, covariance=None, **provenance) -> None:
+    """Write points.json (atomically). ``cameras``: names in ray order; ``covariance`` (N, 3, 3) optional."""
+    table = {}
+    for i, key in enumerate(ids):
+        ok = bool(np.isfinite(points[i]).all())
+        entry = {
+            "xyz": [round(float(v), 6) for v in points[i]] if ok else None,
+            "rmse_mm": round(float(rmse[i]), 6) if ok else None,
+            "n_rays": int(info.n_rays[i]),
+            "cameras": [c for c, u in zip(cameras, info.used[i]) if u],
+            "status": STATUS[int(info.status[i])],
+        }
+        if covariance is not None and ok:
+            entry["covariance_mm2"] = [[float(f"{v:.6g}") for v in row] for row in covariance[i]]
+        table[key] = entry
+    write_json(path, {"format": "raxel.points", "version": 1, "frame": "rig", "units": "mm",
+                      **{k: v for k, v in provenance.items() if v is not None}, "points": table})
+
+
+def load_points(path) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Read points.json: ``(ids, points (N, 3) mm with NaN rows, rmse (N,) mm)``."""
+    path = Path(path)
+    data = read_json(path)
+    check_format(data, path, "raxel.points", (1,))
+    table = data.get("points", {})
+    ids = list(table)
+    pts = np.array([e["xyz"] if e.get("xyz") is not None else [np.nan] * 3 for e in table.values()], dtype=float).reshape(-1, 3)
+    rmse = np.array([e["rmse_mm"] if e.get("rmse_mm") is not None else np.nan for e in table.values()], dtype=float)
+    return ids, pts, rmse

@@ -1,0 +1,126 @@
+"""Triangulation from pixel keypoints of the cameras of a calibrated rig (rig frame, mm)."""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import numpy as np
+
+from rigs import Rig
+from rigs.camera import as_pixels
+
+from .rays import closest_point, point_covariance
+
+__all__ = ["rays_from_pixels", "from_pixels", "pixel_ray_sigma", "covariance_from_pixels"]
+
+
+def _checked(rig: Rig, keypoints: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    if not keypoints:
+        raise ValueError("no keypoints given (expected {camera_name: uv (N, 2)})")
+    out = {}
+    for name, uv in keypoints.items():
+        rig[name]  # KeyError naming the rig's cameras
+        out[name] = as_pixels(uv, f"keypoints[{name!r}]")
+    sizes = {len(uv) for uv in out.values()}
+    if len(sizes) != 1:
+        raise ValueError(f"every camera needs the same number of keypoints (NaN rows where unseen), got "
+                         + ", ".join(f"{n}: {len(uv)}" for n, uv in out.items()))
+    return out
+
+
+def rays_from_pixels(rig: Rig, keypoints: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Rig-frame rays of keypoints.
+
+    Parameters
+    ----------
+    rig : calibrated rig (every named camera needs ``rig_from_camera``)
+    keypoints : {camera_name: uv (N, 2) pixels}; the same N for every camera, row i is point i,
+        NaN rows where a camera does not see the point
+
+    Returns
+    -------
+    origins, directions : ndarray, shape (N, C, 3), mm / unit, rig frame; C cameras in the
+        order of ``keypoints``; NaN rows where a camera has no ray for the point
+    """
+    kp = _checked(rig, keypoints)
+    n = len(next(iter(kp.values())))
+    origins = np.full((n, len(kp), 3), np.nan)
+    directions = np.full((n, len(kp), 3), np.nan)
+    for c, (name, uv) in enumerate(kp.items()):
+        seen = np.isfinite(uv).all(axis=1)
+        if seen.any():
+            origins[seen, c], directions[seen, c] = rig.rays(name, uv[seen])
+    return origins, directions
+
+
+def from_pixels(rig: Rig, keypoints: Mapping[str, np.ndarray], weights=None, **options):
+    """Triangulate keypoints seen by several cameras of ``rig``.
+
+    Parameters
+    ----------
+    rig : calibrated rig
+    keypoints : {camera_name: uv (N, 2) pixels}, NaN rows where a camera does not see a point
+    weights : (N, C) optional ray weights (C cameras in the order of ``keypoints``)
+    **options : passed to :func:`~triangulate.closest_point` (``return_info``, ``max_rmse_mm``,
+        ``min_angle``, ``allow_behind``)
+
+    Returns
+    -------
+    points : ndarray, shape (N, 3), mm, rig frame (NaN where fewer than 2 cameras see a point)
+    rmse : ndarray, shape (N,), mm
+    info : only with ``return_info=True``
+    """
+    origins, directions = rays_from_pixels(rig, keypoints)
+    return closest_point(origins, directions, weights, **options)
+
+
+def pixel_ray_sigma(model, uv, sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Ray uncertainty of pixels with isotropic position noise ``sigma_px``, by finite differences.
+
+    Works for any :class:`~rigs.CameraModel`: the ray of ``uv`` is compared with those of
+    ``uv + (1, 0)`` and ``uv + (0, 1)``.
+
+    Returns
+    -------
+    sigma_rad : ndarray, shape (N,), radians, angular sigma of the ray direction
+    sigma_mm : ndarray, shape (N,), mm, sigma of the ray origin (0 for central models)
+    """
+    uv = as_pixels(uv)
+    o, d = model.pixel_to_ray(uv)
+    ang, shift = [], []
+    for step in ((1.0, 0.0), (0.0, 1.0)):
+        o2, d2 = model.pixel_to_ray(uv + np.asarray(step))
+        ang.append(np.arccos(np.clip((d * d2).sum(axis=1), -1, 1)))
+        shift.append(np.linalg.norm(o2 - o, axis=1))
+    rms = lambda pair: np.sqrt((pair[0] ** 2 + pair[1] ** 2) / 2)  # noqa: E731
+    return sigma_px * rms(ang), sigma_px * rms(shift)
+
+
+def covariance_from_pixels(rig: Rig, keypoints: Mapping[str, np.ndarray], points, sigma_px: float = 0.0) -> np.ndarray:
+    """(N, 3, 3) mm^2 covariance of unweighted triangulated ``points`` (N, 3) from ray uncertainty.
+
+    Two sources, added in quadrature per ray: keypoint noise ``sigma_px`` (pixels, isotropic),
+    turned into ray sigma by :func:`pixel_ray_sigma`; and the model's own calibration uncertainty
+    where the model provides it, as a method ``ray_sigma(uv) -> (sigma_rad (N,), sigma_mm (N,))``.
+    ``points`` are the result of :func:`from_pixels` on the same ``keypoints`` (NaN stays NaN).
+    """
+    if not sigma_px >= 0:
+        raise ValueError(f"sigma_px must be >= 0, got {sigma_px}")
+    kp = _checked(rig, keypoints)
+    if sigma_px == 0 and not any(hasattr(rig[n].model, "ray_sigma") for n in kp):
+        raise ValueError("no ray uncertainty: give sigma_px > 0 (no camera model provides ray_sigma)")
+    origins, directions = rays_from_pixels(rig, kp)
+    s_rad = np.zeros(origins.shape[:2])
+    s_mm = np.zeros(origins.shape[:2])
+    for c, (name, uv) in enumerate(kp.items()):
+        seen = np.isfinite(uv).all(axis=1)
+        if not seen.any():
+            continue
+        model = rig[name].model
+        if sigma_px > 0:
+            s_rad[seen, c], s_mm[seen, c] = pixel_ray_sigma(model, uv[seen], sigma_px)
+        if hasattr(model, "ray_sigma"):
+            m_rad, m_mm = (np.asarray(v, dtype=float).reshape(-1) for v in model.ray_sigma(uv[seen]))
+            s_rad[seen, c] = np.hypot(s_rad[seen, c], m_rad)
+            s_mm[seen, c] = np.hypot(s_mm[seen, c], m_mm)
+    return point_covariance(origins, directions, points, sigma_mm=s_mm, sigma_rad=s_rad)

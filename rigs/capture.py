@@ -21,7 +21,7 @@ import numpy as np
 from .camera import CameraModel
 from .fileio import atomic_path
 from .screens import Plane
-from .simulate import Sensor, render, stage_poses, view_plane
+from .simulate import Sensor, pixel_rays, render, stage_poses, view_plane
 
 __all__ = ["read_frame_images", "write_image", "simulate_stage_captures", "read_truth"]
 
@@ -99,8 +99,9 @@ def simulate_stage_captures(
             h5.attrs.update(format="raxel.sim-truth", version=1, screen=screen.name,
                             pitch_mm=screen.pitch_mm, bit_depth=sensor.bit_depth,
                             screen_size=list(screen.resolution))
+            rays = pixel_rays(camera)
             for i, pose in enumerate(poses):
-                view = view_plane(camera, pose, screen)
+                view = view_plane(rays, pose, screen)
                 g = h5.create_group(f"pose_{i:02d}")
                 g.create_dataset("screen_xy", data=view.screen_xy.astype(np.float32), compression="gzip", compression_opts=1)
                 g.attrs["camera_from_screen"] = pose

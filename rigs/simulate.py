@@ -17,7 +17,7 @@ from .camera import CameraModel
 from .screens import Plane
 from .transforms import invert, make_transform, rotate_vectors, rotvec_to_matrix, transform_points
 
-__all__ = ["PlaneView", "Sensor", "view_plane", "texture_luminance", "stage_poses", "render"]
+__all__ = ["PlaneView", "PixelRays", "Sensor", "pixel_rays", "view_plane", "texture_luminance", "stage_poses", "render"]
 
 
 @dataclass(frozen=True)
@@ -73,45 +73,75 @@ def _bilinear_taps(xy: np.ndarray, w: int, h: int):
     return i00, fx, fy, hit
 
 
-def _intersect(camera: CameraModel, plane_from_camera: np.ndarray, plane: Plane, offset, rows_per_chunk: int) -> np.ndarray:
-    """(H, W, 2) plane coordinates hit by the rays of pixels shifted by ``offset`` (du, dv)."""
+@dataclass(frozen=True)
+class PixelRays:
+    """Rays of every pixel of a camera, computed once and reused for every pose.
+
+    centre : (origins, directions), each (H, W, 3), camera frame (mm, unit vectors) - the ray
+        through each pixel centre
+    samples : (origins, directions), each (S, H, W, 3) - the S = k x k rays spread over each
+        pixel's area that are averaged when rendering (S = 1: the centre ray)
+    """
+
+    image_size: tuple[int, int]
+    centre: tuple[np.ndarray, np.ndarray]
+    samples: tuple[np.ndarray, np.ndarray]
+
+
+def pixel_rays(camera: CameraModel, supersample: int = 1) -> PixelRays:
+    """The rays of every pixel of ``camera``; ``supersample`` k > 1 adds k x k rays per pixel area."""
+    if supersample < 1:
+        raise ValueError(f"supersample must be >= 1, got {supersample}")
     w, h = camera.image_size
+
+    def grid(du: float, dv: float):
+        uu, vv = np.meshgrid(np.arange(w, dtype=float) + du, np.arange(h, dtype=float) + dv)
+        o, d = camera.pixel_to_ray(np.column_stack([uu.ravel(), vv.ravel()]))
+        return o.reshape(h, w, 3), d.reshape(h, w, 3)
+
+    centre = grid(0.0, 0.0)
+    if supersample == 1:
+        return PixelRays((w, h), centre, (centre[0][None], centre[1][None]))
+    steps = (np.arange(supersample) + 0.5) / supersample - 0.5
+    subs = [grid(du, dv) for dv in steps for du in steps]
+    return PixelRays((w, h), centre, (np.stack([o for o, _ in subs]), np.stack([d for _, d in subs])))
+
+
+def _intersect(origins: np.ndarray, directions: np.ndarray, plane_from_camera: np.ndarray, plane: Plane,
+               rows_per_chunk: int = 256) -> np.ndarray:
+    """(H, W, 2) plane coordinates (texture pixels) hit by rays (H, W, 3); NaN where they miss."""
+    h, w = origins.shape[:2]
     xy = np.full((h, w, 2), np.nan)
-    u = np.arange(w, dtype=float) + offset[0]
     x_max = plane.resolution[0] - 0.5
     y_max = plane.resolution[1] - 0.5
     for r0 in range(0, h, rows_per_chunk):
-        rows = np.arange(r0, min(h, r0 + rows_per_chunk), dtype=float) + offset[1]
-        uu, vv = np.meshgrid(u, rows)
-        o, d = camera.pixel_to_ray(np.column_stack([uu.ravel(), vv.ravel()]))
-        o = transform_points(plane_from_camera, o)
-        d = rotate_vectors(plane_from_camera, d)
+        o = transform_points(plane_from_camera, origins[r0 : r0 + rows_per_chunk].reshape(-1, 3))
+        d = rotate_vectors(plane_from_camera, directions[r0 : r0 + rows_per_chunk].reshape(-1, 3))
         with np.errstate(divide="ignore", invalid="ignore"):
             t = -o[:, 2] / d[:, 2]
             p = (o[:, :2] + t[:, None] * d[:, :2]) / plane.pitch_mm
             ok = (t > 0) & (p[:, 0] >= -0.5) & (p[:, 0] <= x_max) & (p[:, 1] >= -0.5) & (p[:, 1] <= y_max)
         p[~ok] = np.nan
-        xy[r0 : r0 + len(rows)] = p.reshape(len(rows), w, 2)
+        xy[r0 : r0 + rows_per_chunk] = p.reshape(-1, w, 2)
     return xy
 
 
-def view_plane(
-    camera: CameraModel, camera_from_plane, plane: Plane, *, supersample: int = 1, rows_per_chunk: int = 256
-) -> PlaneView:
+def view_plane(camera: CameraModel | PixelRays, camera_from_plane, plane: Plane, *, supersample: int = 1) -> PlaneView:
     """Intersect every pixel's ray with ``plane`` posed at ``camera_from_plane`` (4, 4) mm.
 
-    ``supersample`` k > 1 also traces k x k rays spread over each pixel's area, so that sharp
-    edges (printed targets, board corners) are integrated as a real pixel does, not aliased.
+    ``camera`` is a camera model or its :func:`pixel_rays` (pass those when rendering many poses:
+    the rays are then computed once). ``supersample`` k > 1 (camera models only; for
+    :class:`PixelRays` it was chosen when they were made) traces k x k rays over each pixel's
+    area, so that sharp edges (printed targets, board corners) are integrated as a real pixel
+    does, not aliased.
     """
-    if supersample < 1:
-        raise ValueError(f"supersample must be >= 1, got {supersample}")
+    rays = camera if isinstance(camera, PixelRays) else pixel_rays(camera, supersample)
     T = np.asarray(camera_from_plane, dtype=float)
     plane_from_camera = invert(T)
-    centre = _intersect(camera, plane_from_camera, plane, (0.0, 0.0), rows_per_chunk)
-    if supersample == 1:
+    centre = _intersect(*rays.centre, plane_from_camera, plane)
+    if rays.samples[0].shape[0] == 1:
         return PlaneView(plane, T, centre, centre[None])
-    steps = (np.arange(supersample) + 0.5) / supersample - 0.5
-    subs = [_intersect(camera, plane_from_camera, plane, (du, dv), rows_per_chunk) for dv in steps for du in steps]
+    subs = [_intersect(o, d, plane_from_camera, plane) for o, d in zip(*rays.samples)]
     return PlaneView(plane, T, centre, np.stack(subs))
 
 

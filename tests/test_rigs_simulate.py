@@ -5,7 +5,7 @@ import pytest
 
 from rigs import PinholeCamera, PupilShiftCamera, load_rig, make_transform, rotvec_to_matrix
 from rigs.screens import Plane, load_screen
-from rigs.simulate import Sensor, stage_poses, texture_luminance, view_plane
+from rigs.simulate import Sensor, pixel_rays, stage_poses, texture_luminance, view_plane
 
 K = np.array([[500.0, 0, 159.5], [0, 505.0, 119.5], [0, 0, 1]])
 CAM = PinholeCamera((320, 240), K)
@@ -138,3 +138,14 @@ def test_supersampling_integrates_an_edge():
     # the central ray is the same with and without supersampling
     np.testing.assert_allclose(view.screen_xy, view_plane(CAM, T, SCREEN).screen_xy)
     assert view.sample_xy.shape == (16, 240, 320, 2)
+
+
+def test_precomputed_rays_give_the_same_view():
+    T = make_transform(rotvec_to_matrix([0.05, 0.1, 0.0]), [-100.0, -75.0, 450.0])
+    rays = pixel_rays(CAM, supersample=2)
+    a = view_plane(rays, T, SCREEN)
+    b = view_plane(CAM, T, SCREEN, supersample=2)
+    np.testing.assert_array_equal(a.screen_xy, b.screen_xy)
+    np.testing.assert_array_equal(a.sample_xy, b.sample_xy)
+    with pytest.raises(ValueError, match="supersample must be >= 1"):
+        pixel_rays(CAM, 0)

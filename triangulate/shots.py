@@ -13,7 +13,6 @@ Camera folder names are the rig's camera names.
 
 from __future__ import annotations
 
-import hashlib
 import re
 import shutil
 from pathlib import Path
@@ -21,45 +20,14 @@ from typing import Sequence
 
 import numpy as np
 
-from rigs import CameraModel, Rig, invert, make_transform, rotvec_to_matrix
+from rigs import Rig, invert, make_transform, rotvec_to_matrix
 from rigs.fileio import check_format, read_json, write_json
-from rigs.simulate import Sensor, render, view_plane
+from rigs.simulate import Sensor, pixel_rays, render, view_plane
 from rigs.target import RenderedTarget, Target
 
-__all__ = ["CachedRays", "shot_paths", "read_image", "read_truth_poses", "target_poses_in_bin", "simulate_validation_shots"]
+__all__ = ["shot_paths", "read_image", "read_truth_poses", "target_poses_in_bin", "simulate_validation_shots"]
 
 _IMAGE = re.compile(r"^(.+)\.(png|tif|tiff)$", re.IGNORECASE)
-
-
-class CachedRays(CameraModel):
-    """A camera model that remembers the rays of the pixels it was asked for.
-
-    The simulator asks for the same pixel grid at every target pose; with this wrapper the model
-    computes those rays once. Everything else is delegated to ``model``.
-    """
-
-    def __init__(self, model: CameraModel):
-        self.model = model
-        self.image_size = model.image_size
-        self._cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
-
-    @property
-    def is_central(self) -> bool:
-        return self.model.is_central
-
-    def pixel_to_ray(self, uv):
-        uv = np.ascontiguousarray(uv, dtype=float)
-        key = hashlib.sha1(uv.tobytes()).digest() + bytes(str(uv.shape), "ascii")
-        if key not in self._cache:
-            self._cache[key] = self.model.pixel_to_ray(uv)
-        o, d = self._cache[key]
-        return o.copy(), d.copy()
-
-    def project(self, points):
-        return self.model.project(points)
-
-    def to_dict(self) -> dict:
-        return self.model.to_dict()
 
 
 def shot_paths(capdir, cameras: Sequence[str]) -> dict[str, dict[str, Path]]:
@@ -163,9 +131,9 @@ def simulate_validation_shots(
     try:
         for name, cam in rig.cameras.items():
             camera_from_rig = invert(rig.rig_from_camera(name))
-            model = CachedRays(cam.model)
+            rays = pixel_rays(cam.model, supersample)
             for shot, T in shots.items():
-                view = view_plane(model, camera_from_rig @ T @ target_from_plane, rendered.plane, supersample=supersample)
+                view = view_plane(rays, camera_from_rig @ T @ target_from_plane, rendered.plane)
                 img = render(view, rendered.texture, sensor, rng, background=0.15)
                 write_image(tmp / name / f"{shot}.png", (img << shift).astype(np.uint16))
         write_json(tmp / "truth.json", {"format": "raxel.validation-truth", "version": 1, "target": target_text,

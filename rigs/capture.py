@@ -12,18 +12,17 @@ Layout written by :func:`simulate_stage_captures` (one camera)::
 from __future__ import annotations
 
 import re
-import shutil
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 
 from .camera import CameraModel
-from .fileio import atomic_path
+from .fileio import atomic_dir, atomic_path
 from .screens import Plane
 from .simulate import Sensor, pixel_rays, render, stage_poses, view_plane
 
-__all__ = ["read_frame_images", "write_image", "simulate_stage_captures", "read_truth"]
+__all__ = ["read_frame_images", "write_image", "write_sensor_image", "simulate_stage_captures", "read_truth"]
 
 _FRAME_NAME = re.compile(r"^(\d+)\.(png|tif|tiff)$", re.IGNORECASE)
 
@@ -69,6 +68,12 @@ def write_image(path, image: np.ndarray) -> None:
         tmp.write_bytes(buf.tobytes())
 
 
+def write_sensor_image(path, dn: np.ndarray, bit_depth: int) -> None:
+    """Write sensor values ``dn`` (H, W) in [0, 2**bit_depth) as a 16-bit PNG, left-aligned
+    (``dn << (16 - bit_depth)``), as camera tools store 10-14 bit data."""
+    write_image(path, (np.asarray(dn, dtype=np.uint16) << (16 - bit_depth)).astype(np.uint16))
+
+
 def simulate_stage_captures(
     camera: CameraModel,
     screen: Plane,
@@ -88,13 +93,8 @@ def simulate_stage_captures(
     """
     import h5py
 
-    out_dir = Path(out_dir)
     poses = list(poses) if poses is not None else stage_poses(screen, distances_mm)
-    tmp = out_dir.with_name(f".{out_dir.name}.part")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    shift = 16 - sensor.bit_depth
-    try:
+    with atomic_dir(out_dir) as tmp:
         with h5py.File(tmp / "truth.h5", "w") as h5:
             h5.attrs.update(format="raxel.sim-truth", version=1, screen=screen.name,
                             pitch_mm=screen.pitch_mm, bit_depth=sensor.bit_depth,
@@ -105,19 +105,11 @@ def simulate_stage_captures(
                 g = h5.create_group(f"pose_{i:02d}")
                 g.create_dataset("screen_xy", data=view.screen_xy.astype(np.float32), compression="gzip", compression_opts=1)
                 g.attrs["camera_from_screen"] = pose
-                pose_dir = tmp / f"pose_{i:02d}"
-                pose_dir.mkdir()
                 for index, values in frames:
-                    img = render(view, values, sensor, rng)
-                    write_image(pose_dir / f"{index:04d}.png", (img << shift).astype(np.uint16))
+                    write_sensor_image(tmp / f"pose_{i:02d}" / f"{index:04d}.png", render(view, values, sensor, rng), sensor.bit_depth)
                     if progress:
                         progress(1)
         camera.save(tmp / "camera.json")
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        tmp.rename(out_dir)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return poses
 
 

@@ -10,7 +10,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
-__all__ = ["atomic_path", "write_json", "read_json", "check_format"]
+__all__ = ["atomic_path", "atomic_dir", "write_json", "read_json", "read_toml", "check_format"]
 
 
 @contextlib.contextmanager
@@ -44,18 +44,56 @@ def write_json(path, data: dict) -> None:
         tmp.write_text(_dumps(data) + "\n")
 
 
-def read_json(path) -> dict:
-    """Read a JSON object, raising ``ValueError`` that names the file on any problem."""
+def _read_text(path: Path, what: str) -> str:
+    try:
+        return path.read_text()
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such {what}") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: is a folder, expected a {what}") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text file") from None
+
+
+def read_json(path, what: str = "file") -> dict:
+    """Read a JSON object, raising ``ValueError``/``FileNotFoundError`` that name the file (a ``what``)."""
     path = Path(path)
     try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such file") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        data = json.loads(_read_text(path, what))
+    except json.JSONDecodeError as err:
         raise ValueError(f"{path}: not a valid JSON file ({err})") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a JSON object at the top level")
     return data
+
+
+def read_toml(path, what: str = "file") -> dict:
+    """Read a TOML file, raising ``ValueError``/``FileNotFoundError`` that name the file (a ``what``)."""
+    import tomllib
+
+    path = Path(path)
+    try:
+        return tomllib.loads(_read_text(path, what))
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{path}: not a valid TOML file ({err})") from None
+
+
+@contextlib.contextmanager
+def atomic_dir(path) -> Iterator[Path]:
+    """Yield an empty temporary folder beside ``path``; it replaces ``path`` only if the block succeeds."""
+    import shutil
+
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.part")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        yield tmp
+        if path.exists():
+            shutil.rmtree(path)
+        tmp.rename(path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def check_format(data: dict, path, expected: str, versions: tuple[int, ...]) -> int:

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .camera import CameraModel, load_camera
-from .fileio import atomic_path, check_format
+from .fileio import atomic_path, check_format, read_toml
 from .transforms import check_transform, invert, rotate_vectors, transform_points
 
 __all__ = ["RigCamera", "Rig", "load_rig", "save_rig", "DEFAULT_RIG"]
@@ -78,12 +77,7 @@ class Rig:
 def load_rig(path=DEFAULT_RIG) -> Rig:
     """Read a rig TOML (format ``raxel.rig`` version 1); model paths are relative to the file."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such rig file") from None
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        raise ValueError(f"{path}: not a valid TOML file ({err})") from None
+    data = read_toml(path, "rig file")
     check_format(data, path, "raxel.rig", (1,))
     tables = data.get("cameras")
     if not isinstance(tables, dict) or not tables:

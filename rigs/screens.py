@@ -6,11 +6,10 @@ y down, z away from a viewer in front), so pixel centres are at integer coordina
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from .fileio import check_format
+from .fileio import check_format, read_toml
 
 __all__ = ["Plane", "load_screen", "screen_names", "SCREENS_FILE"]
 
@@ -60,12 +59,7 @@ class Plane:
 
 
 def _read_screens(path: Path = SCREENS_FILE) -> dict[str, Plane]:
-    try:
-        data = tomllib.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such screens file") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ValueError(f"{path}: not a valid TOML file ({err})") from None
+    data = read_toml(path, "screens file")
     check_format(data, path, "raxel.screens", (1,))
     screens = {}
     for name, t in data.get("screens", {}).items():

@@ -26,13 +26,12 @@ with a :class:`~rigs.screens.Plane` (gamma 1, ink black 0.05) so the simulator c
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .fileio import atomic_path, check_format
+from .fileio import atomic_path, check_format, read_toml
 from .screens import Plane
 from .transforms import make_transform
 
@@ -176,12 +175,7 @@ class Target:
 def load_target(path) -> Target:
     """Read a target spec TOML (format ``raxel.target`` version 1); errors name the file and the field."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such target file") from None
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        raise ValueError(f"{path}: not a valid TOML file ({err})") from None
+    data = read_toml(path, "target file")
     check_format(data, path, "raxel.target", (1,))
     kind = data.get("type")
     if kind not in TARGET_TYPES:

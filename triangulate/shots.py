@@ -14,14 +14,13 @@ Camera folder names are the rig's camera names.
 from __future__ import annotations
 
 import re
-import shutil
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 from rigs import Rig, invert, make_transform, rotvec_to_matrix
-from rigs.fileio import check_format, read_json, write_json
+from rigs.fileio import atomic_dir, check_format, read_json, write_json
 from rigs.simulate import Sensor, pixel_rays, render, view_plane
 from rigs.target import RenderedTarget, Target
 
@@ -120,27 +119,18 @@ def simulate_validation_shots(
     not aliased; render the texture finer than a camera pixel). The folder appears complete or not
     at all. Returns ``{shot: rig_from_target}``.
     """
-    from rigs.capture import write_image
+    from rigs.capture import write_sensor_image
 
-    out_dir = Path(out_dir)
-    tmp = out_dir.with_name(f".{out_dir.name}.part")
-    shutil.rmtree(tmp, ignore_errors=True)
-    shift = 16 - sensor.bit_depth
     target_from_plane = invert(rendered.plane_from_target)
     shots = {f"shot_{i:02d}": np.asarray(T, dtype=float) for i, T in enumerate(rig_from_target)}
-    try:
+    with atomic_dir(out_dir) as tmp:
         for name, cam in rig.cameras.items():
             camera_from_rig = invert(rig.rig_from_camera(name))
             rays = pixel_rays(cam.model, supersample)
             for shot, T in shots.items():
                 view = view_plane(rays, camera_from_rig @ T @ target_from_plane, rendered.plane)
                 img = render(view, rendered.texture, sensor, rng, background=0.15)
-                write_image(tmp / name / f"{shot}.png", (img << shift).astype(np.uint16))
+                write_sensor_image(tmp / name / f"{shot}.png", img, sensor.bit_depth)
         write_json(tmp / "truth.json", {"format": "raxel.validation-truth", "version": 1, "target": target_text,
                                         "shots": {k: v.tolist() for k, v in shots.items()}})
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        tmp.rename(out_dir)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return shots

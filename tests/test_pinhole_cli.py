@@ -1,0 +1,162 @@
+"""raxel calib pinhole / calib rig / convert and the demo's pinhole stage, in-process."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import cli
+from calib.pinhole import load_pinhole, parse_board
+from calib.pinhole.synthetic import board_poses, render_boards
+from rigs import PinholeCamera, load_rig
+from rigs.capture import write_image
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+TRUTH = PinholeCamera((640, 480), [[600, 0, 322], [0, 601, 238], [0, 0, 1]], [-0.2, 0.08, 0.001, -0.0005, -0.01])
+SPEC = "charuco:9x7:25mm:18mm:DICT_5X5_100"
+
+
+def data(name):
+    path = DATA / name
+    if not path.is_dir():
+        pytest.skip(f"real data folder {path} is absent (see ../shared/data/PROVENANCE.md)")
+    return path
+
+
+@pytest.fixture(scope="module")
+def charuco_images(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("charuco")
+    board = parse_board(SPEC)
+    rng = np.random.default_rng(11)
+    poses = board_poses(TRUTH, board, 8, distance_mm=450, rng=rng)
+    for k, img in enumerate(render_boards(TRUTH, board, poses, rng=rng)):
+        write_image(folder / f"view{k:02d}.png", img << 4)
+    write_image(folder / "blank.png", np.full((480, 640), 20000, np.uint16))
+    return folder
+
+
+def test_calib_pinhole_on_simulated_charuco(charuco_images, tmp_path, capsys):
+    out = tmp_path / "camera.json"
+    code = cli.main(["calib", "pinhole", "--board", SPEC, str(charuco_images / "*.png"), "-o", str(out)])
+    text = capsys.readouterr().out
+    assert code == 0
+    assert "found in 8 of 9 images" in text and "skipped" in text and "blank.png" in text
+    assert "opencv5: RMS" in text and "view07" in text
+    cam = load_pinhole(out)
+    assert isinstance(cam, PinholeCamera) and cam.image_size == (640, 480)
+    report = json.loads((tmp_path / "camera-report.json").read_text())
+    assert len(report["views"]) == 8 and "blank" in report["skipped"]
+    for name, (i, j) in {"fx": (0, 0), "fy": (1, 1), "cx": (0, 2), "cy": (1, 2)}.items():
+        assert abs(cam.K[i, j] - TRUTH.K[i, j]) < 4 * report["std"][name] + 0.05, name
+    for png in ("residuals.png", "coverage.png"):
+        assert (tmp_path / "camera-plots" / png).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_calib_pinhole_reproduces_opencv_left_camera(tmp_path, capsys):
+    """OpenCV's own test (modules/python/test/test_calibration.py): RMS 0.196334638 +- 0.01,
+    K within L1 10 and distortion within L1 0.05 of its values."""
+    folder = data("opencv-stereo-left-right")
+    out = tmp_path / "left.yml"
+    assert cli.main(["calib", "pinhole", "--board", "chessboard:9x6:30mm", "--no-plots", str(folder / "left*.jpg"), "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    rms = float(text.split("RMS ")[1].split(" px")[0])
+    assert rms == pytest.approx(0.196334638, abs=0.01) and "found in 13 of 13 images" in text
+    cam = load_pinhole(out)
+    K_ref = np.array([[532.80992189, 0, 342.4952186], [0, 532.93346422, 233.8879292], [0, 0, 1]])
+    d_ref = np.array([-0.281325576, 0.0291130406, 0.0012123433, -0.000140825372, 0.154865844])
+    assert np.abs(cam.K - K_ref).sum() < 10 and np.abs(cam.dist - d_ref).sum() < 0.05
+    assert not (tmp_path / "left-plots").exists()
+
+
+def test_calib_rig_opencv_stereo(tmp_path, capsys):
+    folder = data("opencv-stereo-left-right")
+    out = tmp_path / "stereo.toml"
+    # six of the thirteen pairs keep the test quick; the library test uses all of them
+    code = cli.main(["calib", "rig", "--board", "chessboard:9x6:30mm", "--camera", f"left={folder / 'left0[1-6].jpg'}",
+                     "--camera", f"right={folder / 'right0[1-6].jpg'}", "-o", str(out)])
+    text = capsys.readouterr().out
+    assert code == 0 and "baseline left-right" in text
+    rig = load_rig(out)
+    assert rig.names == ["left", "right"]
+    assert np.linalg.norm(rig.rig_from_camera("right")[:3, 3]) == pytest.approx(100.0, abs=1.0)
+    assert json.loads((tmp_path / "stereo-report.json").read_text())["method"] == "cv2.stereoCalibrate"
+    # again with those intrinsics given: only the extrinsics are solved, to the same answer
+    again = tmp_path / "again.toml"
+    assert cli.main(["calib", "rig", "--board", "chessboard:9x6:30mm", "--camera", f"left={folder / 'left0[1-6].jpg'}",
+                     "--camera", f"right={folder / 'right0[1-6].jpg'}", "--intrinsics", f"left={tmp_path / 'stereo.left.json'}",
+                     "--intrinsics", f"right={tmp_path / 'stereo.right.json'}", "--no-plots", "-o", str(again)]) == 0
+    t = load_rig(again).rig_from_camera("right")[:3, 3]
+    np.testing.assert_allclose(t, rig.rig_from_camera("right")[:3, 3], atol=0.05)
+    assert cli.main(["calib", "rig", "--board", "chessboard:9x6:30mm", "--camera", f"left={folder / 'left0[1-6].jpg'}",
+                     "--camera", f"right={folder / 'right0[1-6].jpg'}", "--intrinsics", "middle=x.json", "-o", str(again)]) == 2
+
+
+def test_calib_datasheet(tmp_path, capsys):
+    assert cli.main(["calib", "datasheet", "--focal-mm", "6", "--binning", "2", "-o", str(tmp_path / "seed.yml")]) == 0
+    assert "f = 1935.484 px" in capsys.readouterr().out
+    cam = load_pinhole(tmp_path / "seed.yml")
+    assert cam.image_size == (2028, 1520) and cam.K[0, 2] == 1013.5
+    assert cli.main(["calib", "datasheet", "--sensor", "mine", "--resolution", "1000x800", "--pitch-um", "5",
+                     "--focal-mm", "25", "--crop", "100,100,640,480", "-o", str(tmp_path / "m.json")]) == 0
+    assert load_pinhole(tmp_path / "m.json").K[0, 0] == pytest.approx(5000.0)
+    assert cli.main(["calib", "datasheet", "--sensor", "nokia", "-o", str(tmp_path / "x.json")]) == 2
+    assert "unknown sensor 'nokia'" in capsys.readouterr().err
+    assert cli.main(["calib", "datasheet", "--crop", "1,2,3", "-o", str(tmp_path / "x.json")]) == 2
+    assert "expected X0,Y0,WIDTH,HEIGHT" in capsys.readouterr().err
+
+
+def test_convert_round_trip_and_approximation(tmp_path, capsys):
+    TRUTH.save(tmp_path / "a.json")
+    for src, dst in (("a.json", "b.yml"), ("b.yml", "c.cameramodel"), ("c.cameramodel", "d.xml"), ("d.xml", "e.json")):
+        assert cli.main(["convert", str(tmp_path / src), str(tmp_path / dst)]) == 0
+    back = load_pinhole(tmp_path / "e.json")
+    np.testing.assert_array_equal(back.K, TRUTH.K)
+    np.testing.assert_array_equal(back.dist, TRUTH.dist)
+    capsys.readouterr()
+    # a non-central model is approximated, with the error printed and mapped
+    code = cli.main(["convert", "rigs/models/rpi_hq_cam0.json", str(tmp_path / "cam0.yml"), "--model", "opencv5",
+                     "--depth-mm", "300", "--error-map", str(tmp_path / "err.png")])
+    text = capsys.readouterr().out
+    assert code == 0 and "PupilShiftCamera -> opencv5" in text and "at 300 mm" in text
+    assert load_pinhole(tmp_path / "cam0.yml").dist.size == 5 and (tmp_path / "err.png").exists()
+    assert cli.main(["convert", "rigs/models/rpi_hq_cam0.json", str(tmp_path / "c.json"), "--model", "opencv5",
+                     "--depth-mm", "300", "--depth-mm", "800", "--fit-centre"]) == 0
+    assert "pinhole centre in the model's frame" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["calib", "pinhole", "--board", "chessboard:9x6", "x.png", "-o", "c.json"], "has 3 ':'-separated fields"),
+        (["calib", "pinhole", "--board", "hexboard:9x6:3mm", "x.png", "-o", "c.json"], "unknown board spec"),
+        (["calib", "pinhole", "--board", "chessboard:9x6:30mm", "nothing-here-*.png", "-o", "c.json"], "no images match"),
+        (["calib", "rig", "--board", "chessboard:9x6:30mm", "--camera", "left", "-o", "r.toml"], "expected NAME=GLOB"),
+        (["convert", "missing.json", "out.yml"], "no such camera model file"),
+    ],
+)
+def test_user_errors_exit_2(tmp_path, monkeypatch, capsys, argv, message):
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+def test_no_board_anywhere_lists_the_images(charuco_images, tmp_path, capsys):
+    code = cli.main(["calib", "pinhole", "--board", "chessboard:12x11:20mm", str(charuco_images / "view0[0-1].png"),
+                     "-o", str(tmp_path / "c.json")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "found in 0 of 2 images, need 3 (not found in: view00.png, view01.png)" in err
+    assert not (tmp_path / "c.json").exists()
+
+
+def test_demo_pinhole_stage(tmp_path, capsys):
+    assert cli.main(["demo", "-o", str(tmp_path), "--only", "scene", "--only", "pinhole"]) == 0
+    text = capsys.readouterr().out
+    assert "datasheet seed: Raspberry Pi HQ" in text and "f = 483.87 px" in text
+    stage = json.loads((tmp_path / "report.json").read_text())["stages"]["pinhole"]
+    assert set(stage["cameras"]) == {"cam0", "cam1", "cam2"}
+    for cam in stage["cameras"].values():
+        # the truth lenses are within ~1 % of the datasheet focal length: a few pixels at 1/8 scale
+        assert abs(cam["dfx_px"]) < 5 and 0 < cam["rms_px"] < 10

@@ -1,0 +1,236 @@
+"""Decoding speed and accuracy: raxel's decoder against a memory-bound floor and two peers.
+
+One simulated scene (cam0 of the built-in rig in front of the 27-inch 4K monitor, 12-bit sensor
+with Poisson-Gaussian noise, display gamma 2.2) is rendered for each method's own patterns and
+decoded; every figure is measured in the same run:
+
+* floor: one pass over raxel's 96 captured frames that reads each frame and adds it to a float32
+  accumulator - the least any decoder that looks at every sample must do;
+* raxel: :class:`patterns.PhaseDecoder` on the same in-memory frames (file decoding excluded),
+  1 and 2 threads;
+* fringes (PyPI ``fringes``, run in its own interpreter because it needs a non-headless OpenCV):
+  its own 2 x 4 x 12 sequence (periods 1, 4, 16, 64), ``Fringes.decode`` (numba, after warm-up);
+* OpenCV ``cv2.structured_light`` SinusoidalPattern (PSP, 3 shifts, 64 periods per axis, spatial
+  unwrapping): its phase is unwrapped spatially, so its constant offset is unknown - we remove
+  it with the truth (an advantage no real capture gives it).
+
+Usage::
+
+    .venv/bin/python bench/bench_decode.py [--scale 0.5] [--fringes-python /tmp/bench-venv/bin/python]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from patterns import DecodeOptions, PhaseDecoder, make_sequence, render_frame  # noqa: E402
+from rigs import load_rig, load_screen  # noqa: E402
+from rigs.simulate import Sensor, stage_poses, texture_luminance, view_plane  # noqa: E402
+
+FRINGES_ENCODE = """
+import sys, json, numpy as np, fringes
+X, Y, out = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+f = fringes.Fringes(); f.X = X; f.Y = Y; f.K = 4; f.N = 12; f.v = (1, 4, 16, 64)
+I = f.encode()
+np.save(out, np.asarray(I)[..., 0])
+json.dump({"v": np.asarray(f.v).tolist(), "N": np.asarray(f.N).tolist(), "L": np.asarray(f.L).tolist(),
+           "axes": np.asarray(f.axes).tolist(), "version": fringes.__version__}, open(out + ".json", "w"))
+"""
+
+FRINGES_DECODE = """
+import sys, time, numpy as np, fringes
+X, Y, frames, out = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4]
+I = np.load(frames)
+f = fringes.Fringes(); f.X = X; f.Y = Y; f.K = 4; f.N = 12; f.v = (1, 4, 16, 64)
+f.decode(f.encode()[:, :32, :32])                          # warm-up: numba compilation
+g = fringes.Fringes(); g.X = X; g.Y = Y; g.K = 4; g.N = 12; g.v = (1, 4, 16, 64)
+g.decode(np.zeros((96, 8, 8, 1), I.dtype) + 1)             # warm-up for this instance
+t = time.perf_counter()
+d = g.decode(I[..., None])
+dt = time.perf_counter() - t
+np.save(out, np.asarray(d.x)[..., 0])
+print("SECONDS", dt)
+"""
+
+
+def render_captures(view, screen, frames, sensor, rng):
+    """Captures (list of (H, W) uint16) of ``frames`` ((h, w) screen images) shown on ``screen``."""
+    return [sensor.capture(view.sample(texture_luminance(f, screen), 0.02), rng) for f in frames]
+
+
+def accuracy(xy, truth, valid, fine):
+    """Median / p95 |error| (screen px), coverage of the visible screen, gross errors."""
+    hit = np.isfinite(truth[..., 0])
+    ok = valid & hit & np.isfinite(xy).all(axis=-1)
+    e = np.abs(xy[ok] - truth[ok])
+    return {"median_px": float(np.median(np.linalg.norm(e, axis=1))), "p95_px": float(np.percentile(np.linalg.norm(e, axis=1), 95)),
+            "coverage_pct": 100.0 * ok.sum() / hit.sum(), "gross": int((e > np.asarray(fine) / 2).any(axis=1).sum()),
+            "valid_offscreen": int((valid & ~hit).sum())}
+
+
+def best_of(fn, repeat):
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t)
+    return min(times), out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scale", type=float, default=0.5, help="camera resolution factor (1 = 4056x3040)")
+    ap.add_argument("--distance", type=float, default=300.0, help="monitor distance, mm")
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--fringes-python", default="/tmp/bench-venv/bin/python", help="interpreter with `fringes` installed")
+    ap.add_argument("--no-peers", action="store_true", help="floor and raxel only (e.g. at full resolution)")
+    ap.add_argument("--json", help="write the results here")
+    args = ap.parse_args(argv)
+
+    rng = np.random.default_rng(0)
+    screen = load_screen("monitor-27in-4k")
+    cam = load_rig()["cam0"].model.scaled(args.scale)
+    view = view_plane(cam, stage_poses(screen, [args.distance])[0], screen)
+    truth = view.screen_xy
+    sensor = Sensor()
+    h, w = truth.shape[:2]
+    fine = np.array(screen.resolution) / 64
+    print(f"scene: {w}x{h} camera (x{args.scale:g}), {screen.resolution[0]}x{screen.resolution[1]} monitor at "
+          f"{args.distance:g} mm, 12-bit sensor, gamma 2.2")
+
+    seq = make_sequence(screen.resolution, gamma=screen.gamma, bit_depth=16)
+    frames = render_captures(view, screen, [render_frame(seq, f) for f in seq.frames], sensor, rng)
+    rows = []
+
+    def floor():
+        acc = np.zeros((h, w), np.float32)
+        for img in frames:
+            np.add(acc, img, out=acc)
+        return acc
+
+    t_floor, _ = best_of(floor, args.repeat + 1)
+    rows.append(("floor: read + sum 96 frames", 96, t_floor, None))
+
+    for threads in (1, 2):
+        def run():
+            dec = PhaseDecoder(seq, (h, w), DecodeOptions(saturation=sensor.max_dn, threads=threads))
+            for f, img in zip(seq.frames, frames):
+                dec.add(f.index, img)
+            return dec.result()
+
+        t, dec = best_of(run, args.repeat)
+        rows.append((f"raxel probabilistic, {threads} thread{'s' if threads > 1 else ''}", 96, t,
+                     accuracy(dec.screen_xy, truth, dec.valid, fine)))
+    del frames
+
+    if not args.no_peers:
+        rows.append(_opencv(view, screen, sensor, rng, truth, fine, args.repeat))
+        rows.append(_fringes(args.fringes_python, view, screen, sensor, rng, truth, fine))
+
+    print(f"\n{'method':36s} {'frames':>6s} {'s/pose':>8s} {'x floor':>8s} {'|e| med':>8s} {'|e| p95':>8s} "
+          f"{'cover %':>8s} {'gross':>6s} {'off-scr':>7s}")
+    results = []
+    for name, n, t, acc in rows:
+        if t is None:
+            print(f"{name:36s} {'-':>6s}  skipped: {acc}")
+            results.append({"method": name, "skipped": acc})
+            continue
+        a = acc or {}
+        fmt = (lambda k, f: format(a[k], f) if k in a else "-")
+        print(f"{name:36s} {n:6d} {t:8.3f} {t / t_floor:8.1f} {fmt('median_px', '8.4f'):>8s} {fmt('p95_px', '8.4f'):>8s} "
+              f"{fmt('coverage_pct', '8.2f'):>8s} {fmt('gross', 'd'):>6s} {fmt('valid_offscreen', 'd'):>7s}")
+        results.append({"method": name, "frames": n, "seconds": t, "ratio_to_floor": t / t_floor, **a})
+    print("(errors in screen pixels of the 0.1554 mm monitor; gross = more than half the finest period off)")
+    for name, _, t, acc in rows:
+        if acc and "wrapped_median_px" in acc:
+            print(f"({name}: error modulo its fringe, i.e. before spatial unwrapping: median {acc['wrapped_median_px']:.3f} px; "
+                  f"its constant offset was taken from the truth)")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"scale": args.scale, "image": [w, h], "rows": results}, indent=1))
+    return 0
+
+
+def _opencv(view, screen, sensor, rng, truth, fine, repeat):
+    import cv2
+
+    sl = cv2.structured_light
+    W, H = screen.resolution
+    maps, masks, wrapped_err = [], [], []
+    total = 0.0
+    for a, horizontal in enumerate((False, True)):
+        p = sl.SinusoidalPattern.Params()
+        p.width, p.height, p.nbrOfPeriods, p.methodId, p.horizontal, p.setMarkers = W, H, 64, sl.PSP, horizontal, False
+        ok, pats = sl.SinusoidalPattern.create(p).generate()
+        caps = [(c >> 4).astype(np.uint8) for c in render_captures(view, screen, list(pats), sensor, rng)]
+        # it decodes at the camera's size, which must be a DFT size (else ROI assertions or a skewed
+        # phase): pad the captures by replication and crop the result
+        h, w = caps[0].shape
+        ph, pw = cv2.getOptimalDFTSize(h), cv2.getOptimalDFTSize(w)
+        caps = [cv2.copyMakeBorder(c, 0, ph - h, 0, pw - w, cv2.BORDER_REPLICATE) for c in caps]
+        p.width, p.height = pw, ph
+        pattern = sl.SinusoidalPattern.create(p)
+
+        def run():
+            wrapped, mask = pattern.computePhaseMap(caps)
+            return pattern.unwrapPhaseMap(wrapped, (pw, ph), shadowMask=mask), mask
+
+        t, (unwrapped, mask) = best_of(run, repeat)
+        unwrapped, mask = unwrapped[:h, :w], mask[:h, :w]
+        total += t
+        lam = float((W if a == 0 else H) // 64)                 # OpenCV's fringe: a whole number of pixels
+        coord = unwrapped * lam / (2 * np.pi)
+        d = coord - truth[..., a]
+        offset = np.nanmedian(d[np.isfinite(d) & (mask > 0)])   # spatial unwrapping: unknown constant, from truth
+        maps.append(coord - offset)
+        masks.append(mask > 0)
+        wrapped_err.append(np.abs((d - offset + lam / 2) % lam - lam / 2))
+    xy = np.stack(maps, axis=-1)
+    acc = accuracy(xy, truth, masks[0] & masks[1], fine)
+    both = masks[0] & masks[1] & np.isfinite(truth[..., 0])
+    acc["wrapped_median_px"] = float(np.median(np.hypot(wrapped_err[0][both], wrapped_err[1][both])))
+    return ("OpenCV structured_light PSP (3-step)", 6, total, acc)
+
+
+def _fringes(python, view, screen, sensor, rng, truth, fine):
+    name = "fringes (PyPI) decode"
+    if not Path(python).exists():
+        return (name, 0, None, f"no interpreter {python} (pip install fringes into a separate venv)")
+    probe = subprocess.run([python, "-c", "import fringes"], capture_output=True, text=True)
+    if probe.returncode:
+        return (name, 0, None, f"{python} cannot import fringes")
+    W, H = screen.resolution
+    with tempfile.TemporaryDirectory() as tmp:
+        enc = os.path.join(tmp, "patterns.npy")
+        subprocess.run([python, "-c", FRINGES_ENCODE, str(W), str(H), enc], check=True, capture_output=True)
+        meta = json.loads(Path(enc + ".json").read_text())
+        shown = np.load(enc, mmap_mode="r")
+        caps = np.stack(render_captures(view, screen, [np.asarray(f) for f in shown], sensor, rng))
+        cap_path = os.path.join(tmp, "captures.npy")
+        np.save(cap_path, caps)
+        del caps, shown
+        out = os.path.join(tmp, "x.npy")
+        run = subprocess.run([python, "-c", FRINGES_DECODE, str(W), str(H), cap_path, out], capture_output=True, text=True)
+        if run.returncode:
+            return (name, 0, None, f"fringes failed: {run.stderr.strip().splitlines()[-1]}")
+        seconds = float(run.stdout.split("SECONDS")[1].split()[0])
+        x = np.load(out)                                   # (2, H, W): x then y registration
+    xy = np.stack([x[0], x[1]], axis=-1).astype(np.float64)
+    valid = np.isfinite(xy).all(axis=-1)
+    label = f"fringes {meta['version']} (periods {','.join(f'{v:g}' for v in meta['v'])})"
+    return (label, 96, seconds, accuracy(xy, truth, valid, fine))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,92 @@
+"""Generate phase-shift sequences and their frame images."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .sequence import AXES, Frame, PhaseSequence
+
+__all__ = ["make_sequence", "render_frame", "write_sequence"]
+
+
+def make_sequence(
+    screen_size: tuple[int, int],
+    *,
+    periods: Sequence[float] = (1, 4, 16, 64),
+    shifts: int = 12,
+    axes: Sequence[str] = ("x", "y"),
+    white_black: bool = False,
+    gamma: float | None = None,
+    bit_depth: int = 8,
+    amplitude: float = 0.5,
+) -> PhaseSequence:
+    """A sequence of ``len(axes) x len(periods) x shifts`` phase frames (plus white and black).
+
+    Frames are ordered axis by axis, coarse to fine, shift ``2 pi k / shifts`` for k = 0..shifts-1;
+    ``white_black`` appends a white and a black frame. ``gamma`` pre-compensates a display gamma
+    (values ``v ** (1 / gamma)`` so the displayed luminance is sinusoidal).
+    """
+    if shifts < 3:
+        raise ValueError(f"shifts must be >= 3, got {shifts}")
+    if not periods:
+        raise ValueError("periods must not be empty")
+    if bad := [a for a in axes if a not in AXES]:
+        raise ValueError(f"axes must be 'x' and/or 'y', got {bad}")
+    frames = []
+    for axis in axes:
+        for p in periods:
+            for k in range(shifts):
+                frames.append(Frame(index=len(frames), axis=axis, periods=float(p), shift=2 * math.pi * k / shifts))
+    if white_black:
+        frames.append(Frame(index=len(frames), kind="white"))
+        frames.append(Frame(index=len(frames), kind="black"))
+    return PhaseSequence(screen_size=tuple(screen_size), frames=frames, gamma=gamma, bit_depth=bit_depth,
+                         mean=0.5, amplitude=amplitude)
+
+
+def render_frame(sequence: PhaseSequence, frame: Frame) -> np.ndarray:
+    """The image (height, width) uint8 or uint16 (``sequence.bit_depth``) of one frame."""
+    w, h = sequence.screen_size
+    top = 2**sequence.bit_depth - 1
+    dtype = np.uint8 if sequence.bit_depth == 8 else np.uint16
+    if frame.kind != "phase":
+        return np.full((h, w), top if frame.kind == "white" else 0, dtype=dtype)
+    n = sequence.extent(frame.axis)
+    c = np.arange(n, dtype=np.float64) - sequence.origin[frame.axis]
+    theta = sequence.sign * 2 * np.pi * frame.periods * c / sequence.length[frame.axis]
+    v = sequence.mean + sequence.amplitude * np.cos(theta + sequence.phase_offset + frame.shift)
+    v = np.clip(v, 0.0, 1.0)
+    if sequence.gamma is not None:
+        v = v ** (1.0 / sequence.gamma)
+    profile = np.rint(v * top).astype(dtype)
+    if frame.axis == "x":
+        return np.broadcast_to(profile[None, :], (h, w)).copy()
+    return np.broadcast_to(profile[:, None], (h, w)).copy()
+
+
+def write_sequence(sequence: PhaseSequence, folder, progress=None) -> Path:
+    """Write ``folder/sequence.json`` and one PNG per frame, ``folder/NNNN.png`` (NNNN = index).
+
+    Returns the path of ``sequence.json``, written last so that a complete folder has one.
+    """
+    import cv2
+
+    from ._files import atomic_path
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for frame in sequence.frames:
+        path = folder / f"{frame.index:04d}.png"
+        ok, buf = cv2.imencode(".png", render_frame(sequence, frame), [cv2.IMWRITE_PNG_COMPRESSION, 3])
+        if not ok:
+            raise OSError(f"{path}: could not encode frame")
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(buf.tobytes())
+        if progress:
+            progress(1)
+    sequence.save(folder / "sequence.json")
+    return folder / "sequence.json"

@@ -1,0 +1,114 @@
+"""``registration.h5``: decoded screen coordinates per pose (format "raxel.registration" v1).
+
+Layout::
+
+    attrs: format, version, screen_size [w, h], sequence (the sequence.json text), units
+    /<pose name>/screen_xy  (H, W, 2) float32, screen pixels, NaN where invalid
+                /sigma      (H, W, 2) float32, screen pixels
+                /valid      (H, W) bool
+                /modulation (H, W) float32, intensity units
+                /posterior  (H, W, 2) float32, fringe-order probability per axis
+                /noise      (H, W) float32, intensity noise sigma
+                attrs: image_size [W, H], source
+
+Datasets are chunked and gzip-compressed. The writer builds the file under a temporary name and
+renames it only when every pose is written.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .decode import PoseDecoding
+from .sequence import PhaseSequence
+
+__all__ = ["RegistrationWriter", "read_registration", "FORMAT", "VERSION"]
+
+FORMAT = "raxel.registration"
+VERSION = 1
+DATASETS = ("screen_xy", "sigma", "valid", "modulation", "posterior", "noise")
+
+
+class RegistrationWriter:
+    """Context manager writing poses into a new registration file.
+
+    >>> with RegistrationWriter("registration.h5", sequence) as out:   # doctest: +SKIP
+    ...     out.add("pose_00", decoding)
+    """
+
+    def __init__(self, path, sequence: PhaseSequence):
+        self.path = Path(path)
+        self.sequence = sequence
+        self._h5 = None
+        self._tmp = None
+
+    def __enter__(self):
+        import h5py
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
+        os.close(fd)
+        self._tmp = Path(tmp)
+        self._h5 = h5py.File(self._tmp, "w")
+        self._h5.attrs.update(format=FORMAT, version=VERSION, screen_size=list(self.sequence.screen_size),
+                              sequence=self.sequence.to_json(), units="screen pixels (x = i: centre of column i)")
+        return self
+
+    def add(self, name: str, decoding: PoseDecoding, source: str = "") -> None:
+        """Write one pose as group ``name``."""
+        if name in self._h5:
+            raise ValueError(f"{self.path}: pose {name!r} written twice")
+        g = self._h5.create_group(name)
+        h, w = decoding.valid.shape
+        g.attrs.update(image_size=[w, h], source=str(source))
+        for key in DATASETS:
+            data = getattr(decoding, key)
+            chunks = (min(h, 256), min(w, 256)) + data.shape[2:]
+            g.create_dataset(key, data=data, chunks=chunks, compression="gzip", compression_opts=1, shuffle=True)
+
+    def __exit__(self, exc_type, exc, tb):
+        try:
+            self._h5.close()
+            if exc_type is None:
+                os.replace(self._tmp, self.path)
+        finally:
+            if self._tmp.exists():
+                self._tmp.unlink()
+        return False
+
+
+def read_registration(path) -> tuple[dict, dict[str, dict[str, np.ndarray]]]:
+    """Read a registration file: ``(attrs, {pose: {dataset: array}})``.
+
+    ``attrs`` holds ``screen_size`` (w, h) and ``sequence`` (a :class:`PhaseSequence`).
+    Raises ValueError naming the file when it is not a raxel.registration v1 file.
+    """
+    import json
+
+    import h5py
+
+    path = Path(path)
+    try:
+        h5 = h5py.File(path, "r")
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such registration file") from None
+    except OSError as err:
+        raise ValueError(f"{path}: not a readable HDF5 file ({err})") from None
+    with h5:
+        if h5.attrs.get("format") != FORMAT:
+            raise ValueError(f"{path}: format is {h5.attrs.get('format')!r}, expected {FORMAT!r}")
+        if h5.attrs.get("version") != VERSION:
+            raise ValueError(f"{path}: {FORMAT} version {h5.attrs.get('version')!r} is not supported (this raxel reads [{VERSION}])")
+        attrs = {"screen_size": tuple(int(v) for v in h5.attrs["screen_size"]),
+                 "sequence": PhaseSequence.from_dict(json.loads(h5.attrs["sequence"]), f"{path}:sequence")}
+        poses = {}
+        for name, g in h5.items():
+            missing = [k for k in ("screen_xy", "sigma", "valid", "modulation") if k not in g]
+            if missing:
+                raise ValueError(f"{path}: pose {name!r} lacks {missing}")
+            poses[name] = {k: g[k][()] for k in g}
+    return attrs, poses

@@ -1,0 +1,282 @@
+"""Phase retrieval, temporal unwrapping and the streaming decoder against closed forms and the simulator.
+
+The simulator scenes use a display gamma of 2.2, a 12-bit sensor with Poisson-Gaussian noise and
+quantisation; the Cramer-Rao bound of each pixel is computed from the sensor's noise model
+(``Sensor.sigma_dn``), the expected intensities and their derivative along the screen.
+"""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from patterns import DecodeOptions, Frame, PhaseDecoder, PhaseSequence, decode_frames, fit_group, make_sequence, render_frame, shift_design, unwrap
+from rigs import load_rig, load_screen
+from rigs.simulate import Sensor, stage_poses, texture_luminance, view_plane
+
+# ----------------------------------------------------------------------------------------------
+# phase fit
+
+
+def test_fit_recovers_phase_and_noise(rng):
+    shifts = np.sort(rng.uniform(0, 2 * np.pi, 9))
+    design = shift_design(shifts)
+    n, sigma = 20000, 3.0
+    theta = rng.uniform(-np.pi, np.pi, n)
+    A, B = rng.uniform(500, 1500, n), rng.uniform(200, 400, n)
+    clean = A + B * np.cos(theta[None] + shifts[:, None])
+    t, b, q, rss = fit_group(design, clean.astype(np.float32))
+    np.testing.assert_allclose(np.angle(np.exp(1j * (t - theta))), 0, atol=2e-5)
+    np.testing.assert_allclose(b, B, rtol=1e-5)
+    noisy = (clean + rng.normal(0, sigma, clean.shape)).astype(np.float32)
+    t, b, q, rss = fit_group(design, noisy)
+    err = np.angle(np.exp(1j * (t - theta)))
+    z = err / np.sqrt(q * sigma**2)   # predicted phase sigma from the coefficient covariance
+    assert abs(np.std(z) - 1) < 0.03
+    assert abs(rss.sum() / (n * design.dof) / sigma**2 - 1) < 0.03
+
+
+def test_harmonics_do_not_bias_equal_shifts():
+    """Uncompensated gamma 2.2 adds harmonics: with 12 equal shifts the phase stays exact, and
+    the harmonics stay out of the residual used as noise."""
+    shifts = 2 * np.pi * np.arange(12) / 12
+    design = shift_design(shifts)
+    assert design.harmonics == 3 and design.dof == 5
+    theta = np.linspace(-3, 3, 101)
+    frames = (0.5 + 0.5 * np.cos(theta[None] + shifts[:, None])) ** 2.2 * 4000
+    t, b, q, rss = fit_group(design, frames.astype(np.float32))
+    np.testing.assert_allclose(t, theta, atol=1e-5)
+    assert np.all(rss < 1e-3 * b**2)  # harmonics >= 4 of x**2.2 only
+
+
+def test_design_rejects_degenerate_shifts():
+    with pytest.raises(ValueError, match="do not determine a phase"):
+        shift_design([0.0, np.pi, 2 * np.pi])
+
+
+# ----------------------------------------------------------------------------------------------
+# unwrapping against a brute-force decoder
+
+
+def _brute_force(frames_by_group, periods, length, lo, hi):
+    """Independent decoder: per-pixel lstsq phase, then every fringe order of the finest frequency."""
+    phis, weights = [], []
+    for p in periods:
+        shifts, I = frames_by_group[p]
+        M = np.column_stack([np.ones_like(shifts), np.cos(shifts), np.sin(shifts)])
+        coef, *_ = np.linalg.lstsq(M, I, rcond=None)
+        phis.append(np.mod(np.arctan2(-coef[2], coef[1]), 2 * np.pi))
+        weights.append(len(shifts) * (coef[1] ** 2 + coef[2] ** 2) * p**2)   # ~ 1 / sigma_x^2 (common noise)
+    phis, weights = np.array(phis), np.array(weights)
+    lam = length / np.asarray(periods, float)
+    f = np.argmax(periods)
+    orders = np.arange(np.floor(lo / lam[f]) - 1, np.ceil(hi / lam[f]) + 2)
+    x = (phis[f][None] / (2 * np.pi) + orders[:, None]) * lam[f]           # (orders, n)
+    cost = np.zeros_like(x)
+    for g in range(len(periods)):
+        d = np.angle(np.exp(1j * (phis[g][None] - 2 * np.pi * periods[g] * x / length)))
+        cost += weights[g] * (d * lam[g] / (2 * np.pi)) ** 2
+    cost += 1e9 * np.maximum(np.maximum(lo - x, x - hi), 0) ** 2   # periodic twins: the one on the screen
+    xb = x[np.argmin(cost, axis=0), np.arange(x.shape[1])]
+    xs = [(phis[g] / (2 * np.pi) + np.rint(xb / lam[g] - phis[g] / (2 * np.pi))) * lam[g] for g in range(len(periods))]
+    return np.sum(weights * np.array(xs), axis=0) / weights.sum(axis=0)
+
+
+@settings(max_examples=25)
+@given(seed=st.integers(0, 2**31), length=st.integers(300, 4000), snr=st.floats(30, 300), shifts=st.integers(4, 12),
+       method=st.sampled_from(["probabilistic", "hierarchical"]))
+def test_decoder_matches_brute_force(seed, length, snr, shifts, method):
+    rng = np.random.default_rng(seed)
+    periods = (1, 4, 16, 64)
+    seq = make_sequence((length, 2), periods=periods, shifts=shifts, axes=("x",))
+    n = 400
+    x = rng.uniform(-0.5, length - 0.5, n)
+    x[:40] = rng.uniform(-0.5, 3, 40)           # crowd the borders
+    x[40:80] = rng.uniform(length - 3.5, length - 0.5, 40)
+    A = rng.uniform(300, 3000, n)
+    B = A * rng.uniform(0.2, 0.9, n)
+    sigma = B / snr
+    frames, by_group = [], {}
+    for f in seq.frames:
+        img = A + B * np.cos(2 * np.pi * f.periods * x / length + f.shift) + rng.normal(0, 1, n) * sigma
+        frames.append((f.index, img.astype(np.float32)[None]))
+        shifts_g, rows = by_group.get(f.periods, ([], []))
+        by_group[f.periods] = (shifts_g + [f.shift], rows + [img])
+    dec = decode_frames(seq, frames, DecodeOptions(method=method, threads=1))
+    brute = _brute_force({p: (np.array(s), np.array(r)) for p, (s, r) in by_group.items()}, periods, length, -0.5, length - 0.5)
+    got = dec.screen_xy[0, :, 0]
+    ok = dec.valid[0]
+    assert ok.mean() > 0.97
+    np.testing.assert_allclose(got[ok], brute[ok], atol=2e-3 * length / 64 / snr * 30 + 1e-4)
+    assert np.all(np.abs(got[ok] - x[ok]) < 0.5 * length / 64)
+
+
+def test_unwrap_extent_prior_at_the_border():
+    """A pixel at x = 0.2 whose coarse phase noise wraps to 2 pi: hierarchical folds it back, the
+    probabilistic decoder puts it right through the extent prior (and says it is sure)."""
+    length = 3840
+    periods = np.array([1, 4, 16, 64.0])
+    x_true = 0.2
+    coarse_error = -8.0  # px, i.e. the coarse phase reads x = -7.8 -> wraps to 3832.2
+    phases = 2 * np.pi * periods * (x_true + np.array([coarse_error, 0.5, 0.1, 0.0])) / length
+    sig = np.array([0.02, 0.02, 0.02, 0.02])
+    for method in ("probabilistic", "hierarchical"):
+        r = unwrap(np.mod(phases, 2 * np.pi)[:, None], sig[:, None], periods, length, (-0.5, length - 0.5), method)
+        assert abs(r.coordinate[0] - x_true) < 0.05, method
+        assert r.posterior[0] > 0.99
+
+
+def test_ambiguous_order_is_flagged():
+    """Coarse phases half a fine fringe off: no order is likely -> low posterior."""
+    length, periods = 1000.0, np.array([1.0, 4, 16, 64])
+    lam = length / periods
+    x = 500.0 + np.array([0.5 * lam[1], 0, 0, 0])     # level-1 phase points between two orders
+    phases = np.mod(2 * np.pi * periods * x / length, 2 * np.pi)[:, None]
+    sig = (2 * np.pi * np.array([20.0, lam[1] / 6, 1, 0.1]) / lam)[:, None]  # noise that makes it a coin toss
+    r = unwrap(phases, sig, periods, length, (-0.5, 999.5), "probabilistic")
+    assert r.posterior[0] < 0.9
+
+
+# ----------------------------------------------------------------------------------------------
+# simulator scenes
+
+
+def _fisher_x(view, seq, sensor, screen, axis, poisson: bool):
+    """Fisher information (1/px^2) of each pixel about its screen coordinate on ``axis``.
+
+    ``poisson=False``: the noise of every frame is the sensor's sigma at the pixel's mean level,
+    i.e. the bound ``sigma_x = sqrt(2 / N) sigma_I / B * lam / (2 pi)`` fused over frequencies.
+    ``poisson=True``: each frame's own shot noise (the bound of an intensity-weighted estimator).
+    """
+    g = sensor.electrons(np.ones(view.screen_xy.shape[:2], np.float32)) * (sensor.max_dn / sensor.full_well_e)
+    c = view.screen_xy[..., "xy".index(axis)]
+    info = np.zeros_like(c)
+    mean_level = g * (screen.black + (1 - screen.black) * 0.5)
+    for f in seq.frames:
+        if f.kind != "phase" or f.axis != axis:
+            continue
+        k = 2 * np.pi * f.periods / seq.length[axis]
+        phase = k * c + f.shift
+        mu = g * (screen.black + (1 - screen.black) * (0.5 + 0.5 * np.cos(phase)))
+        dmu = g * (1 - screen.black) * 0.5 * np.sin(phase) * k
+        info += dmu**2 / sensor.sigma_dn(mu if poisson else mean_level) ** 2
+    return info
+
+
+@pytest.fixture(scope="module")
+def border_scene():
+    """cam0 at 1/4 resolution, a full-HD monitor at 600 mm: all four screen borders and the dark
+    background are in view."""
+    rng = np.random.default_rng(7)
+    screen = load_screen("monitor-27in-fhd")
+    seq = make_sequence(screen.resolution, gamma=2.2, bit_depth=16)
+    cam = load_rig()["cam0"].model.scaled(0.25)
+    view = view_plane(cam, stage_poses(screen, [600.0])[0], screen)
+    sensor = Sensor()
+    frames = [(f.index, sensor.capture(view.sample(texture_luminance(render_frame(seq, f), screen), 0.02), rng))
+              for f in seq.frames]
+    return screen, seq, view, sensor, frames
+
+
+@pytest.mark.parametrize("method", ["probabilistic", "hierarchical"])
+def test_simulated_accuracy_and_validity(border_scene, method):
+    screen, seq, view, sensor, frames = border_scene
+    dec = decode_frames(seq, frames, DecodeOptions(method=method, saturation=sensor.max_dn))
+    hit = view.hit
+    assert 0.3 < hit.mean() < 0.9  # borders and background in view
+    ok = dec.valid & hit
+    assert ok.sum() / hit.sum() > 0.98                               # coverage of the visible screen
+    assert (dec.valid & ~hit).sum() < 1e-3 * (~hit).sum()             # background marked valid
+    err = dec.screen_xy[ok] - view.screen_xy[ok]
+    fine = np.array(seq.screen_size) / 64
+    assert (np.abs(err) > fine / 2).any(axis=1).sum() <= 1e-5 * ok.sum()   # gross errors, borders included
+    border = np.zeros_like(hit)
+    xy = view.screen_xy
+    border[hit] = ((xy[hit] < 3) | (xy[hit] > np.array(seq.screen_size) - 3.5)).any(axis=1)
+    assert (border & dec.valid).sum() > 200                           # the border strips are decoded ...
+    assert np.all(np.abs(dec.screen_xy[border & dec.valid] - xy[border & dec.valid]) < 1.0)  # ... correctly
+    inner = ok & ~border
+    for a, axis in enumerate("xy"):
+        crb = 1 / np.sqrt(_fisher_x(view, seq, sensor, screen, axis, poisson=False))[inner]
+        e = np.abs(dec.screen_xy[inner, a] - xy[inner, a])
+        assert np.median(e / crb) < 1.3 * 0.6745, axis               # within 1.3x of the Cramer-Rao bound
+        # frame-by-frame shot noise: least squares gives up sqrt(2) at full modulation
+        crb_shot = 1 / np.sqrt(_fisher_x(view, seq, sensor, screen, axis, poisson=True))[inner]
+        assert np.median(e / crb_shot) < 1.45 * 0.6745, axis
+        ratio = np.median(e / dec.sigma[inner, a]) / 0.6745            # the reported sigma is honest
+        assert 0.8 < ratio < 1.25, (axis, ratio)
+
+
+def test_uncompensated_gamma_and_blur(rng):
+    """Gamma 2.2 not pre-compensated, optical blur, ambient light, a saturated patch: still no
+    gross errors; clipped pixels invalid."""
+    screen = load_screen("monitor-27in-fhd").scaled(0.5)
+    seq = make_sequence(screen.resolution, white_black=True)
+    cam = load_rig()["cam1"].model.scaled(0.125)
+    view = view_plane(cam, stage_poses(screen, [300.0])[0], screen)
+    sensor = Sensor(blur_sigma_px=1.0, exposure=0.9)
+    h, w = view.screen_xy.shape[:2]
+    yy, xx = np.mgrid[:h, :w]
+    hot = (np.hypot(xx - w / 2, yy - h / 2) < h / 8).astype(np.float32)   # a specular reflection
+    frames = []
+    for f in seq.frames:
+        lum = view.sample(texture_luminance(render_frame(seq, f), screen), 0.02)
+        frames.append((f.index, sensor.capture(lum * (0.6 + 0.4 * xx / w) + 0.08 + 1.5 * hot, rng)))
+    dec = decode_frames(seq, frames)   # clipping level detected from the data (12-bit, right-aligned)
+    assert not dec.valid[hot > 0].any()
+    ok = dec.valid & view.hit
+    assert ok.sum() > 0.85 * (view.hit & (hot == 0)).sum()
+    err = np.abs(dec.screen_xy[ok] - view.screen_xy[ok])
+    assert np.all(err < 0.5 * np.array(seq.screen_size) / 64)
+    assert np.median(err) < 0.1
+
+
+def test_other_generator_convention(rng):
+    """Frames made by another generator: sine fringes, phase decreasing along the axis, edge-of-pixel
+    origin, periods counted over 1.25 x the width, 5 uneven shifts, shown in shuffled order."""
+    w, h = 800, 600
+    L = {"x": 1000.0, "y": 750.0}
+    periods = (1.0, 3.5, 14.0, 56.0)
+    shifts = np.array([0.0, 1.1, 2.5, 3.9, 5.0])
+    specs = [(a, p, d) for a in "xy" for p in periods for d in shifts]
+    order = rng.permutation(len(specs))
+    frames = [Frame(index=int(i), axis=specs[i][0], periods=specs[i][1], shift=-specs[i][2]) for i in order]
+    seq = PhaseSequence(screen_size=(w, h), frames=frames, sign=-1, phase_offset=-np.pi / 2,
+                        origin={"x": -0.5, "y": -0.5}, length=L)
+    # the "camera": an affine view of the screen, 200 x 150 pixels
+    v, u = np.mgrid[:150, :200]
+    truth = np.stack([20 + 3.6 * u + 0.3 * v, 15 + 3.9 * v - 0.05 * u], axis=-1)
+    images = {}
+    for i in order:
+        axis, p, d = specs[i]
+        c = truth[..., "xy".index(axis)]
+        # the other generator's own formula: I = 0.5 + 0.4 sin(-2 pi p (c + 0.5) / L - d)
+        val = 0.5 + 0.4 * np.sin(-2 * np.pi * p * (c + 0.5) / L[axis] - d)
+        images[int(i)] = np.clip(np.rint(val * 4000 + rng.normal(0, 4, c.shape)), 0, 65535).astype(np.uint16)
+    dec = decode_frames(seq, [(int(i), images[int(i)]) for i in rng.permutation(order)])
+    assert dec.valid.mean() > 0.99
+    np.testing.assert_allclose(dec.screen_xy[dec.valid], truth[dec.valid], atol=0.05)
+
+
+def test_decoder_input_errors():
+    seq = make_sequence((64, 32), periods=(1, 4), shifts=4)
+    dec = PhaseDecoder(seq, (10, 12))
+    with pytest.raises(ValueError, match="expected"):
+        dec.add(0, np.zeros((10, 13), np.uint8))
+    dec.add(0, np.zeros((10, 12), np.uint8))
+    with pytest.raises(ValueError, match="added twice"):
+        dec.add(0, np.zeros((10, 12), np.uint8))
+    with pytest.raises(ValueError, match="not in the sequence"):
+        dec.add(99, np.zeros((10, 12), np.uint8))
+    with pytest.raises(ValueError, match="earlier frames are uint8"):
+        dec.add(1, np.zeros((10, 12), np.uint16))
+    with pytest.raises(ValueError, match=r"missing frames \[1, 2"):
+        dec.result()
+    three = make_sequence((64, 32), periods=(1, 4), shifts=3)
+    d3 = PhaseDecoder(three, (2, 2))
+    for f in three.frames:
+        d3.add(f.index, np.full((2, 2), 100 + f.index, np.uint16))
+    with pytest.raises(ValueError, match="no residual"):
+        d3.result()
+    with pytest.raises(ValueError, match="method must be"):
+        DecodeOptions(method="spatial")

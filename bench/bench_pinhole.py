@@ -24,42 +24,19 @@ import numpy as np
 
 
 def _rig_data(frames: int, rng):
-    from calib.pinhole import Detection, parse_board
-    from rigs import PinholeCamera, invert, look_at, make_transform, rotvec_to_matrix, transform_points
+    from calib.pinhole import parse_board
+    from calib.pinhole.synthetic import observe_board, ring_rig
 
+    cams, rig_from_camera = ring_rig(3)
     board = parse_board("charuco:8x6:30mm:22mm:DICT_5X5_100")
-    P = board.object_points
-    cams, rig_from_camera = {}, {}
-    for k in range(3):
-        a = 2 * np.pi * k / 3 + 0.3
-        rig_from_camera[f"c{k}"] = look_at(np.array([300 * np.cos(a), 300 * np.sin(a), 300.0]), np.zeros(3), up=(0, 0, 1))
-        f = 620 + 15 * k
-        cams[f"c{k}"] = PinholeCamera((640, 480), [[f, 0, 318 + 3 * k], [0, f + 1, 241 - 2 * k], [0, 0, 1]],
-                                      [-0.15 + 0.02 * k, 0.05, 0.0005, -0.0003, 0.01])
-    dets = {n: {} for n in cams}
-    while len(dets["c0"]) < frames:
-        R = rotvec_to_matrix(np.r_[rng.normal(0, 0.35, 2), rng.uniform(-np.pi, np.pi)])
-        rig_from_board = make_transform(R, np.r_[rng.normal(0, 30, 2), rng.normal(0, 20)] - R @ P.mean(0))
-        uvs = {n: c.project(transform_points(invert(rig_from_camera[n]) @ rig_from_board, P)) for n, c in cams.items()}
-        if all(cams[n].in_image(uv, margin=-10).all() for n, uv in uvs.items()):
-            key = str(len(dets["c0"]))
-            for n, uv in uvs.items():
-                dets[n][key] = Detection(np.arange(len(P)), uv + rng.normal(0, 0.1, uv.shape), P)
-    return cams, rig_from_camera, dets
+    return cams, rig_from_camera, observe_board(cams, rig_from_camera, board.object_points, frames, rng, full_views=True)
 
 
 def _pose_errors(result, rig_from_camera):
-    from rigs import invert
+    from calib.pinhole.synthetic import relative_pose_errors
 
-    names = list(rig_from_camera)
-    rot, trans = [], []
-    for n in names[1:]:
-        true = invert(rig_from_camera[names[0]]) @ rig_from_camera[n]
-        est = result.rig_from_camera[n]
-        dR = est[:3, :3] @ true[:3, :3].T
-        rot.append(np.rad2deg(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))))
-        trans.append(np.linalg.norm(est[:3, 3] - true[:3, 3]))
-    return float(max(rot)), float(max(trans))
+    err = relative_pose_errors(result.rig_from_camera, rig_from_camera)
+    return float(err[:, 0].max()), float(err[:, 1].max())
 
 
 def bench_rig(frames: int) -> dict:

@@ -1,7 +1,6 @@
 """Board specs, detection accuracy on simulated prints against the truth, and OpenCV's gold corners."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,16 +10,10 @@ from calib.pinhole.detect import detect_files
 from calib.pinhole.synthetic import board_poses, render_boards
 from rigs import PinholeCamera, make_transform, rotvec_to_matrix, transform_points
 from rigs.capture import write_image
+from conftest import shared_data
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 CAMERA = PinholeCamera((640, 480), [[600, 0, 322], [0, 601, 238], [0, 0, 1]], [-0.2, 0.08, 0.001, -0.0005, -0.01])
 
-
-def data(name):
-    path = DATA / name
-    if not path.is_dir():
-        pytest.skip(f"real data folder {path} is absent (see ../shared/data/PROVENANCE.md)")
-    return path
 
 
 @pytest.mark.parametrize(
@@ -148,7 +141,7 @@ def test_detect_files_lists_failures_and_rejects_mixed_sizes(tmp_path):
 
 @pytest.mark.parametrize("name", ["choriginal.jpg", "chocclusion_original.jpg"])
 def test_charuco_markers_match_opencv_gold_corners(name):
-    folder = data("opencv-aruco-tutorial")
+    folder = shared_data("opencv-aruco-tutorial")
     gold = json.loads((folder / "gold_corners.json").read_text())[name]
     from calib.pinhole import read_grey
 

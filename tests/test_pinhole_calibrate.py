@@ -1,7 +1,6 @@
 """Single-camera calibration: simulated boards against the truth, view rejection, bad input, and
 the published numbers of OpenCV's stereo set, Zhang's 1998 data and the ChArUco tutorial."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,16 +15,10 @@ from calib.pinhole import (
 )
 from calib.pinhole.synthetic import board_poses, render_boards
 from rigs import PinholeCamera, transform_points
+from conftest import shared_data
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 TRUTH = PinholeCamera((640, 480), [[600, 0, 322], [0, 601, 238], [0, 0, 1]], [-0.2, 0.08, 0.001, -0.0005, -0.01])
 
-
-def data(name):
-    path = DATA / name
-    if not path.is_dir():
-        pytest.skip(f"real data folder {path} is absent (see ../shared/data/PROVENANCE.md)")
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -137,7 +130,7 @@ def _zhang_detections(folder):
 def test_zhang_1998_published_intrinsics():
     """Zhang's alpha, beta, u0, v0, k1, k2 with zero skew (his own solution has gamma = 0.2 px,
     so agreement is to the few-sigma level the zero-skew model allows)."""
-    folder = data("zhang1998")
+    folder = shared_data("zhang1998")
     result = calibrate_camera(_zhang_detections(folder), (640, 480),
                               CalibrationOptions(model="opencv4", zero_tangent=True, outlier_factor=None))
     K, d, s = result.camera.K, result.camera.dist, result.std
@@ -151,7 +144,7 @@ def test_zhang_1998_published_intrinsics():
 
 
 def test_charuco_tutorial_calibration_near_published():
-    folder = data("opencv-aruco-tutorial")
+    folder = shared_data("opencv-aruco-tutorial")
     board = parse_board("charuco:5x7:40mm:20mm:DICT_6X6_250")
     found = detect_files(board, sorted(folder.glob("img_0*.jpg")))
     assert len(found.detections) == 4

@@ -1,7 +1,6 @@
 """raxel calib pinhole / calib rig / convert and the demo's pinhole stage, in-process."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,17 +10,11 @@ from calib.pinhole import load_pinhole, parse_board
 from calib.pinhole.synthetic import board_poses, render_boards
 from rigs import PinholeCamera, load_rig
 from rigs.capture import write_image
+from conftest import shared_data
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 TRUTH = PinholeCamera((640, 480), [[600, 0, 322], [0, 601, 238], [0, 0, 1]], [-0.2, 0.08, 0.001, -0.0005, -0.01])
 SPEC = "charuco:9x7:25mm:18mm:DICT_5X5_100"
 
-
-def data(name):
-    path = DATA / name
-    if not path.is_dir():
-        pytest.skip(f"real data folder {path} is absent (see ../shared/data/PROVENANCE.md)")
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +49,7 @@ def test_calib_pinhole_on_simulated_charuco(charuco_images, tmp_path, capsys):
 def test_calib_pinhole_reproduces_opencv_left_camera(tmp_path, capsys):
     """OpenCV's own test (modules/python/test/test_calibration.py): RMS 0.196334638 +- 0.01,
     K within L1 10 and distortion within L1 0.05 of its values."""
-    folder = data("opencv-stereo-left-right")
+    folder = shared_data("opencv-stereo-left-right")
     out = tmp_path / "left.yml"
     assert cli.main(["calib", "pinhole", "--board", "chessboard:9x6:30mm", "--no-plots", str(folder / "left*.jpg"), "-o", str(out)]) == 0
     text = capsys.readouterr().out
@@ -70,7 +63,7 @@ def test_calib_pinhole_reproduces_opencv_left_camera(tmp_path, capsys):
 
 
 def test_calib_rig_opencv_stereo(tmp_path, capsys):
-    folder = data("opencv-stereo-left-right")
+    folder = shared_data("opencv-stereo-left-right")
     out = tmp_path / "stereo.toml"
     # six of the thirteen pairs keep the test quick; the library test uses all of them
     code = cli.main(["calib", "rig", "--board", "chessboard:9x6:30mm", "--camera", f"left={folder / 'left0[1-6].jpg'}",

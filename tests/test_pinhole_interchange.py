@@ -3,7 +3,6 @@
 import json
 import shutil
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,8 +19,8 @@ from calib.pinhole import (
     save_pinhole,
 )
 from rigs import PinholeCamera, load_camera, transform_from_rotvec
+from conftest import shared_data
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 COEFFS = [-0.21, 0.07, 0.0011, -0.0007, -0.012, 0.03, -0.01, 0.004, 0.001, -0.0005, 0.0008, 0.0002, 0.01, -0.015]
 
 
@@ -74,15 +73,14 @@ def test_opencv_file_layout(tmp_path):
 
 
 def test_reads_opencv_tutorial_calibration():
-    path = DATA / "opencv-aruco-tutorial" / "tutorial_camera_charuco.yml"
-    if not path.exists():
-        pytest.skip(f"real data file {path} is absent (see ../shared/data/PROVENANCE.md)")
+    folder = shared_data("opencv-aruco-tutorial")
+    path = folder / "tutorial_camera_charuco.yml"
     cam = load_opencv(path)
     assert cam.image_size == (640, 480)
     assert cam.K[0, 0] == pytest.approx(452.51072219637672) and cam.K[1, 2] == pytest.approx(277.75155919135995)
     assert cam.dist.size == 5 and cam.dist[4] == pytest.approx(2.954258940681008)
     # without image size the caller must give it
-    no_size = DATA / "opencv-aruco-tutorial" / "tutorial_camera_params.yml"
+    no_size = folder / "tutorial_camera_params.yml"
     with pytest.raises(ValueError, match="no image_width"):
         load_opencv(no_size)
     assert load_opencv(no_size, image_size=(640, 480)).K[0, 0] == pytest.approx(628.158)

@@ -1,67 +1,30 @@
 """Stereo and multi-camera board calibration: simulated rigs against the truth, OpenCV's real
 stereo pair (Bouguet's published numbers) and bad input."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from calib.pinhole import CalibrationOptions, Detection, RigOptions, calibrate_rig, detect_files, frame_key, parse_board
 from calib.pinhole.multiview import _bundle, _initial_poses
-from rigs import PinholeCamera, invert, look_at, make_transform, rotvec_to_matrix, split_transform, transform_points
+from calib.pinhole.synthetic import observe_board, relative_pose_errors, ring_rig
+from rigs import PinholeCamera, invert, make_transform, split_transform
+from conftest import shared_data
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 BOARD = parse_board("charuco:8x6:30mm:22mm:DICT_5X5_100")
 
 
-def data(name):
-    path = DATA / name
-    if not path.is_dir():
-        pytest.skip(f"real data folder {path} is absent (see ../shared/data/PROVENANCE.md)")
-    return path
-
 
 def _rig(n_cameras):
-    """Cameras on a 300 mm circle around the z axis, 45 degrees down, looking at the origin."""
-    cams, rig_from_camera = {}, {}
-    for k in range(n_cameras):
-        a = 2 * np.pi * k / n_cameras + 0.3
-        eye = np.array([300 * np.cos(a), 300 * np.sin(a), 300.0])
-        rig_from_camera[f"c{k}"] = look_at(eye, np.zeros(3), up=(0, 0, 1))
-        f = 620 + 15 * k
-        cams[f"c{k}"] = PinholeCamera((640, 480), [[f, 0, 318 + 3 * k], [0, f + 1, 241 - 2 * k], [0, 0, 1]],
-                                      [-0.15 + 0.02 * k, 0.05, 0.0005, -0.0003, 0.01])
-    return cams, rig_from_camera
+    return ring_rig(n_cameras)
 
 
 def _observe(cams, rig_from_camera, frames, rng, noise_px=0.1):
-    """Synthetic ChArUco detections: board on the floor (z ~ 0) moved and tilted per frame; each
-    camera sees the points that fall in its image, with Gaussian corner noise."""
-    P = BOARD.object_points
-    dets = {n: {} for n in cams}
-    for f in range(frames):
-        R = rotvec_to_matrix(np.r_[rng.normal(0, 0.35, 2), rng.uniform(-np.pi, np.pi)])
-        rig_from_board = make_transform(R, np.r_[rng.normal(0, 40, 2), rng.normal(0, 20)] - R @ P.mean(0))
-        for n, cam in cams.items():
-            uv = cam.project(transform_points(invert(rig_from_camera[n]) @ rig_from_board, P))
-            seen = cam.in_image(uv, margin=-10)
-            seen &= rng.random(len(P)) > 0.1  # some corners missed, as with real ChArUco views
-            if seen.sum() >= 12:
-                ids = np.flatnonzero(seen)
-                dets[n][str(f)] = Detection(ids, uv[ids] + rng.normal(0, noise_px, (len(ids), 2)), P[ids])
-    return dets
+    return observe_board(cams, rig_from_camera, BOARD.object_points, frames, rng, noise_px=noise_px)
 
 
 def _pose_errors(result, rig_from_camera):
-    """Rotation (deg) and translation (mm) errors of every camera relative to the first."""
-    names = list(rig_from_camera)
-    out = []
-    for n in names[1:]:
-        true = invert(rig_from_camera[names[0]]) @ rig_from_camera[n]
-        est = result.rig_from_camera[n]
-        dR = est[:3, :3] @ true[:3, :3].T
-        out.append((np.rad2deg(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))), np.linalg.norm(est[:3, 3] - true[:3, 3])))
-    return np.array(out)
+    return relative_pose_errors(result.rig_from_camera, rig_from_camera)
 
 
 @pytest.mark.parametrize("n_cameras", [2, 3])
@@ -122,17 +85,7 @@ def test_multiview_method_on_full_views_and_its_limits():
     """OpenCV 5 calibrateMultiview on complete board views recovers the rig; partial views that
     share too few points are refused with a pointer to the bundle method."""
     cams, rig_from_camera = _rig(3)
-    rng = np.random.default_rng(4)
-    P = BOARD.object_points
-    dets = {n: {} for n in cams}
-    while len(dets["c0"]) < 10:
-        R = rotvec_to_matrix(np.r_[rng.normal(0, 0.35, 2), rng.uniform(-np.pi, np.pi)])
-        rig_from_board = make_transform(R, np.r_[rng.normal(0, 30, 2), rng.normal(0, 20)] - R @ P.mean(0))
-        uvs = {n: c.project(transform_points(invert(rig_from_camera[n]) @ rig_from_board, P)) for n, c in cams.items()}
-        if all(cams[n].in_image(uv, margin=-10).all() for n, uv in uvs.items()):
-            key = str(len(dets["c0"]))
-            for n, uv in uvs.items():
-                dets[n][key] = Detection(np.arange(len(P)), uv + rng.normal(0, 0.1, uv.shape), P)
+    dets = observe_board(cams, rig_from_camera, BOARD.object_points, 10, np.random.default_rng(4), full_views=True)
     sizes = {n: c.image_size for n, c in cams.items()}
     result = calibrate_rig(dets, sizes, RigOptions(method="multiview"))
     assert result.method.startswith("cv2.calibrateMultiview")
@@ -156,7 +109,7 @@ def test_caliscope_four_cameras_with_their_intrinsics():
     import csv
     import tomllib
 
-    folder = data("caliscope-4cam")
+    folder = shared_data("caliscope-4cam")
     rows = list(csv.DictReader(open(folder / "xy_CHARUCO.csv")))
     table = tomllib.loads((folder / "camera_array.toml").read_text())["cameras"]
     dets, known, camera_from_world = {}, {}, {}
@@ -190,7 +143,7 @@ def test_frame_key():
 
 
 def test_opencv_stereo_pair_reproduces_bouguet():
-    folder = data("opencv-stereo-left-right")
+    folder = shared_data("opencv-stereo-left-right")
     board = parse_board("chessboard:9x6:30mm")
     dets, sizes = {}, {}
     for side in ("left", "right"):

@@ -23,7 +23,7 @@ def _checked(rig: Rig, keypoints: Mapping[str, np.ndarray]) -> dict[str, np.ndar
         out[name] = as_pixels(uv, f"keypoints[{name!r}]")
     sizes = {len(uv) for uv in out.values()}
     if len(sizes) != 1:
-        raise ValueError(f"every camera needs the same number of keypoints (NaN rows where unseen), got "
+        raise ValueError("every camera needs the same number of keypoints (NaN rows where unseen), got "
                          + ", ".join(f"{n}: {len(uv)}" for n, uv in out.items()))
     return out
 

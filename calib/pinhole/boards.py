@@ -16,14 +16,13 @@ the k-th marker of the board.
 from __future__ import annotations
 
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from rigs import Plane
-from rigs.fileio import check_format
+from rigs.fileio import check_format, read_toml
 
 __all__ = ["Board", "Detection", "parse_board", "load_board", "BOARD_KINDS"]
 
@@ -321,12 +320,7 @@ def parse_board(spec: str) -> Board:
 def load_board(path) -> Board:
     """Read a board TOML file (format ``raxel.board`` version 1; keys as :meth:`Board.to_dict`)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such board file") from None
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        raise ValueError(f"{path}: not a valid TOML file ({err})") from None
+    data = read_toml(path, "board file")
     check_format(data, path, "raxel.board", (1,))
     try:
         return Board(kind=str(data["kind"]), cols=int(data["cols"]), rows=int(data["rows"]),

@@ -415,7 +415,6 @@ def _bundle(names, detections, single, camera_from_rig, poses, options):
     r_idx, c_idx = r_idx[keep], c_idx[keep]
     S = coo_matrix((np.ones(2 * len(r_idx), int), (np.r_[2 * r_idx, 2 * r_idx + 1], np.r_[c_idx, c_idx])),
                    shape=(2 * len(uv), len(x0))).tocsr()
-    starts = np.cumsum([0] + [2 * len(o[3]) for o in obs])
     n_cv = max(n_model, 5)
     S = S.tocoo()
     order = np.lexsort((S.col, S.row))  # rows, then columns: the order the blocks are filled in

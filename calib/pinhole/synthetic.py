@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from rigs import CameraModel, invert, make_transform, rotvec_to_matrix, transform_points
+from rigs import CameraModel, PinholeCamera, invert, look_at, make_transform, rotvec_to_matrix, transform_points
 from rigs.simulate import Sensor, pixel_rays, render, view_plane
 
-from .boards import Board
+from .boards import Board, Detection
 
-__all__ = ["board_poses", "render_boards"]
+__all__ = ["board_poses", "render_boards", "ring_rig", "observe_board", "relative_pose_errors"]
 
 
 def board_poses(camera: CameraModel, board: Board, count: int, *, distance_mm: float, rng: np.random.Generator,
@@ -94,3 +94,64 @@ def render_boards(camera: CameraModel, board: Board, poses, *, sensor: Sensor = 
         view = view_plane(rays, T @ invert(plane_from_board), plane)
         images.append(render(view, texture, sensor, rng, background=0.02))
     return images
+
+
+def ring_rig(n_cameras: int, radius_mm: float = 300.0) -> tuple[dict[str, PinholeCamera], dict[str, np.ndarray]]:
+    """Test rig: ``n_cameras`` distorted 640x480 pinholes ``c0, c1, ...`` on a circle of
+    ``radius_mm`` at height ``radius_mm``, looking at the origin; returns (cameras, rig_from_camera)."""
+    cams, rig_from_camera = {}, {}
+    for k in range(n_cameras):
+        a = 2 * np.pi * k / n_cameras + 0.3
+        eye = np.array([radius_mm * np.cos(a), radius_mm * np.sin(a), radius_mm])
+        rig_from_camera[f"c{k}"] = look_at(eye, np.zeros(3), up=(0, 0, 1))
+        f = 620 + 15 * k
+        cams[f"c{k}"] = PinholeCamera((640, 480), [[f, 0, 318 + 3 * k], [0, f + 1, 241 - 2 * k], [0, 0, 1]],
+                                      [-0.15 + 0.02 * k, 0.05, 0.0005, -0.0003, 0.01])
+    return cams, rig_from_camera
+
+
+def observe_board(cams: dict[str, CameraModel], rig_from_camera: dict[str, np.ndarray], points, frames: int,
+                  rng: np.random.Generator, *, noise_px: float = 0.1, miss: float = 0.1, min_points: int = 12,
+                  full_views: bool = False) -> dict[str, dict[str, Detection]]:
+    """Synthetic board detections ``{camera: {frame: Detection}}`` (no images).
+
+    The board (object ``points`` (N, 3) mm) lies near the rig origin, moved and tilted at random
+    per frame; each camera sees the points inside its image, misses a fraction ``miss`` at random
+    (as partial ChArUco views do) and adds Gaussian noise of ``noise_px`` per coordinate. With
+    ``full_views`` only frames in which every camera sees every point are kept (and none is missed).
+    """
+    P = np.asarray(points, dtype=float)
+    dets: dict[str, dict[str, Detection]] = {n: {} for n in cams}
+    frame = 0
+    while (len(dets[next(iter(cams))]) if full_views else frame) < frames:
+        R = rotvec_to_matrix(np.r_[rng.normal(0, 0.35, 2), rng.uniform(-np.pi, np.pi)])
+        rig_from_board = make_transform(R, np.r_[rng.normal(0, 30 if full_views else 40, 2), rng.normal(0, 20)] - R @ P.mean(0))
+        uvs = {n: c.project(transform_points(invert(rig_from_camera[n]) @ rig_from_board, P)) for n, c in cams.items()}
+        seen = {n: cams[n].in_image(uv, margin=-10) for n, uv in uvs.items()}
+        if full_views:
+            if all(s.all() for s in seen.values()):
+                key = str(len(dets[next(iter(cams))]))
+                for n, uv in uvs.items():
+                    dets[n][key] = Detection(np.arange(len(P)), uv + rng.normal(0, noise_px, uv.shape), P)
+        else:
+            for n, uv in uvs.items():
+                ok = seen[n] & (rng.random(len(P)) > miss)
+                if ok.sum() >= min_points:
+                    ids = np.flatnonzero(ok)
+                    dets[n][str(frame)] = Detection(ids, uv[ids] + rng.normal(0, noise_px, (len(ids), 2)), P[ids])
+        frame += 1
+    return dets
+
+
+def relative_pose_errors(estimated: dict[str, np.ndarray], truth: dict[str, np.ndarray]) -> np.ndarray:
+    """(C - 1, 2): rotation (deg) and translation (mm) errors of every camera's pose relative to
+    the first camera, between ``estimated`` (camera-0 frame, as calibrate_rig gives) and ``truth``
+    (any rig frame) ``rig_from_camera`` dicts."""
+    names = list(truth)
+    out = []
+    for n in names[1:]:
+        true = invert(truth[names[0]]) @ truth[n]
+        dR = estimated[n][:3, :3] @ true[:3, :3].T
+        angle = np.rad2deg(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
+        out.append((angle, np.linalg.norm(estimated[n][:3, 3] - true[:3, 3])))
+    return np.array(out)

@@ -1,0 +1,53 @@
+"""DNG captures: read through rawpy as the linear, black-subtracted raw mosaic, and decoded like PNGs."""
+
+import cv2
+import numpy as np
+import pytest
+
+import cli
+from dng_writer import write_dng
+from patterns import make_sequence, read_frame, read_registration, render_frame
+from rigs import load_rig, load_screen
+from rigs.capture import simulate_stage_captures
+from rigs.simulate import Sensor
+
+BLACK, WHITE = 64, 4095
+
+
+def test_read_dng_subtracts_black_and_flags_white(tmp_path):
+    rng = np.random.default_rng(0)
+    mosaic = rng.integers(BLACK, WHITE, (30, 40)).astype(np.uint16)
+    mosaic[3, 5] = WHITE
+    write_dng(tmp_path / "0000.dng", mosaic, BLACK, WHITE)
+    img = read_frame(tmp_path / "0000.dng")
+    assert img.shape == (30, 40) and img[3, 5] == np.inf
+    ok = np.isfinite(img)
+    assert ok.sum() == mosaic.size - (mosaic >= WHITE).sum()
+    np.testing.assert_array_equal(img[ok], mosaic[ok].astype(np.float32) - BLACK)
+    (tmp_path / "bad.dng").write_bytes(b"II*\0garbage")
+    with pytest.raises(ValueError, match="bad.dng: cannot read DNG"):
+        read_frame(tmp_path / "bad.dng")
+
+
+def test_dng_captures_decode_like_png(tmp_path):
+    screen = load_screen("monitor-27in-4k").scaled(0.125)
+    seq = make_sequence(screen.resolution, periods=(1, 4, 16), shifts=6, gamma=2.2)
+    seq.save(tmp_path / "sequence.json")
+    frames = [(f.index, render_frame(seq, f)) for f in seq.frames]
+    cam = load_rig()["cam1"].model.scaled(1 / 16)
+    sensor = Sensor(exposure=0.7)
+    simulate_stage_captures(cam, screen, frames, [280.0], sensor, tmp_path / "png", np.random.default_rng(1))
+    dng_pose = tmp_path / "dng" / "pose_00"
+    dng_pose.mkdir(parents=True)
+    for png in sorted((tmp_path / "png" / "pose_00").glob("*.png")):
+        dn = cv2.imread(str(png), cv2.IMREAD_UNCHANGED) >> 4  # 12-bit values, left-aligned in the PNG
+        write_dng(dng_pose / f"{png.stem}.dng", np.minimum(dn.astype(np.uint16) + BLACK, WHITE), BLACK, WHITE)
+    for name in ("png", "dng"):
+        assert cli.main(["decode", str(tmp_path / name), "--sequence", str(tmp_path / "sequence.json"),
+                         "-o", str(tmp_path / f"{name}.h5")]) == 0
+    a = read_registration(tmp_path / "png.h5")[1]["pose_00"]
+    b = read_registration(tmp_path / "dng.h5")[1]["pose_00"]
+    both = a["valid"] & b["valid"]
+    assert both.sum() > 0.95 * max(a["valid"].sum(), b["valid"].sum()) > 0
+    # the same samples up to an offset and a scale: the decoded coordinates agree
+    assert np.nanmax(np.abs(a["screen_xy"][both] - b["screen_xy"][both])) < 1e-3

@@ -10,7 +10,6 @@ Rotation vectors are axis * angle in radians (OpenCV's ``rvec``).
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 __all__ = [
     "make_transform",
@@ -77,12 +76,16 @@ def rotate_vectors(a_from_b, vectors_b) -> np.ndarray:
 
 def rotvec_to_matrix(rvec) -> np.ndarray:
     """Rotation vector(s) ``(..., 3)`` radians to matrices ``(..., 3, 3)``."""
+    from scipy.spatial.transform import Rotation
+
     rvec = np.asarray(rvec, dtype=float)
     return Rotation.from_rotvec(rvec.reshape(-1, 3)).as_matrix().reshape(rvec.shape[:-1] + (3, 3))
 
 
 def matrix_to_rotvec(R) -> np.ndarray:
     """Rotation matrix/matrices ``(..., 3, 3)`` to rotation vectors ``(..., 3)`` radians."""
+    from scipy.spatial.transform import Rotation
+
     R = np.asarray(R, dtype=float)
     return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(R.shape[:-2] + (3,))
 

@@ -443,11 +443,15 @@ def _cmd_decode(args) -> int:
     poses = pose_folders(args.capture)
     for pose in poses:  # check every folder before decoding any (strict, and no half-written output)
         frame_files(pose, seq)
+    if args.plots:
+        from patterns.plots import plot_pose
     with RegistrationWriter(args.output, seq) as out, _progress(total=len(poses) * len(seq.frames), desc="decode", unit="frame") as bar:
         for pose in poses:
             bar.set_postfix_str(pose.name)
             dec = decode_pose_folder(pose, seq, options, progress=bar.update)
             out.add(pose.name, dec, source=str(pose))
+            if args.plots:
+                plot_pose(dec, Path(args.plots) / f"{pose.name}.png", title=str(pose))
             sx, sy = (np.nanmedian(dec.sigma[..., a]) if dec.valid.any() else float("nan") for a in (0, 1))
             bar.write(f"{pose.name}: {100 * dec.valid.mean():5.1f} % valid, median sigma {sx:.3f} / {sy:.3f} screen px")
     print(f"{len(poses)} poses -> {args.output}")
@@ -622,8 +626,9 @@ def _demo_patterns(ctx: DemoContext) -> None:
     import numpy as np
 
     from patterns import DecodeOptions, PhaseDecoder, RegistrationWriter, make_sequence, render_frame
+    from patterns.plots import plot_pose
     from rigs import load_screen
-    from rigs.simulate import Sensor, stage_poses, texture_luminance, view_plane
+    from rigs.simulate import Sensor, pixel_rays, stage_poses, texture_luminance, view_plane
 
     out = ctx.out / "patterns"
     screen = load_screen("monitor-27in-4k").scaled(0.25)
@@ -646,14 +651,17 @@ def _demo_patterns(ctx: DemoContext) -> None:
         path = out / name / "registration.h5"
         errs, zs, sig = [], [], []
         seen = covered = gross = off_valid = 0
+        rays = pixel_rays(cam.model)
         with RegistrationWriter(path, seq) as writer:
             for i, pose in enumerate(poses):
-                view = view_plane(cam.model, pose, screen)
+                view = view_plane(rays, pose, screen)
                 decoder = PhaseDecoder(seq, view.screen_xy.shape[:2], DecodeOptions(saturation=sensor.max_dn))
                 for index, texture in lum:
                     decoder.add(index, sensor.capture(view.sample(texture, 0.02), ctx.rng))
                 dec = decoder.result()
                 writer.add(f"pose_{i:02d}", dec, source=f"demo {name} stage {distances[i]:.0f} mm")
+                if i == 0:
+                    plot_pose(dec, out / name / "pose_00.png", title=f"{name} at {distances[0]:.0f} mm", truth_xy=view.screen_xy)
                 truth = view.screen_xy
                 hit = view.hit
                 ok = dec.valid & hit
@@ -807,6 +815,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise", type=float, help="intensity noise sigma, image units (default: from the fit residuals)")
     s.add_argument("--threads", type=int, default=2)
     s.add_argument("-o", "--output", required=True, help="registration.h5 to write")
+    s.add_argument("--plots", help="folder for one PNG per pose (screen x, y, sigma, modulation per camera pixel)")
     s.set_defaults(func=_cmd_decode)
 
     s = sub.add_parser("demo", help="run the whole pipeline on the built-in simulated Pi HQ rig")

@@ -44,7 +44,8 @@ def test_dng_captures_decode_like_png(tmp_path):
         write_dng(dng_pose / f"{png.stem}.dng", np.minimum(dn.astype(np.uint16) + BLACK, WHITE), BLACK, WHITE)
     for name in ("png", "dng"):
         assert cli.main(["decode", str(tmp_path / name), "--sequence", str(tmp_path / "sequence.json"),
-                         "-o", str(tmp_path / f"{name}.h5")]) == 0
+                         "-o", str(tmp_path / f"{name}.h5"), "--plots", str(tmp_path / f"{name}-plots")]) == 0
+        assert cv2.imread(str(tmp_path / f"{name}-plots" / "pose_00.png")).shape[2] == 3
     a = read_registration(tmp_path / "png.h5")[1]["pose_00"]
     b = read_registration(tmp_path / "dng.h5")[1]["pose_00"]
     both = a["valid"] & b["valid"]

@@ -6,8 +6,10 @@ decoded; every figure is measured in the same run:
 
 * floor: one pass over raxel's 96 captured frames that reads each frame and adds it to a float32
   accumulator - the least any decoder that looks at every sample must do;
-* raxel: :class:`patterns.PhaseDecoder` on the same in-memory frames (file decoding excluded),
-  1 and 2 threads;
+* raxel: :class:`patterns.PhaseDecoder` on the same in-memory frames (file decoding excluded;
+  ``add(..., copy=False)`` as ``raxel decode`` does with the frames it reads), 1 and 2 threads;
+  its numba kernels are compiled (or loaded from numba's cache) on a small image first, and the
+  one-time compile time is measured in a child process with an empty cache;
 * fringes (PyPI ``fringes``, run in its own interpreter because it needs a non-headless OpenCV):
   its own 2 x 4 x 12 sequence (periods 1, 4, 16, 64), ``Fringes.decode`` (numba, after warm-up);
 * OpenCV ``cv2.structured_light`` SinusoidalPattern (PSP, 3 shifts, 64 periods per axis, spatial
@@ -80,6 +82,34 @@ def accuracy(xy, truth, valid, fine):
             "valid_offscreen": int((valid & ~hit).sum())}
 
 
+def _decode(seq, frames, sensor, threads):
+    dec = PhaseDecoder(seq, frames[0].shape, DecodeOptions(saturation=sensor.max_dn, threads=threads))
+    for f, img in zip(seq.frames, frames):
+        dec.add(f.index, img, copy=False)
+    return dec.result()
+
+
+COMPILE = """
+import time, numpy as np
+from patterns import DecodeOptions, PhaseDecoder, make_sequence
+seq = make_sequence((640, 480), bit_depth=16)
+t = time.perf_counter()
+dec = PhaseDecoder(seq, (8, 8), DecodeOptions(saturation=4095))
+for f in seq.frames:
+    dec.add(f.index, np.full((8, 8), 100 + f.index, np.uint16))
+dec.result()
+print("SECONDS", time.perf_counter() - t)
+"""
+
+
+def _compile_seconds() -> float:
+    """Seconds of the first decode in a fresh interpreter with an empty numba cache (compilation)."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=str(ROOT))
+        run = subprocess.run([sys.executable, "-c", COMPILE], capture_output=True, text=True, env=env, check=True)
+    return float(run.stdout.split("SECONDS")[1].split()[0])
+
+
 def best_of(fn, repeat):
     times = []
     for _ in range(repeat):
@@ -123,12 +153,14 @@ def main(argv=None) -> int:
     t_floor, _ = best_of(floor, args.repeat + 1)
     rows.append(("floor: read + sum 96 frames", 96, t_floor, None))
 
+    compile_s = _compile_seconds()
+    t = time.perf_counter()
+    _decode(seq, [f[:48, :64].copy() for f in frames], sensor, 2)      # warm-up (cached kernels)
+    print(f"numba kernels: compile {compile_s:.1f} s once (empty cache), then {time.perf_counter() - t:.2f} s per "
+          "process to load them from the cache")
     for threads in (1, 2):
         def run():
-            dec = PhaseDecoder(seq, (h, w), DecodeOptions(saturation=sensor.max_dn, threads=threads))
-            for f, img in zip(seq.frames, frames):
-                dec.add(f.index, img)
-            return dec.result()
+            return _decode(seq, frames, sensor, threads)
 
         t, dec = best_of(run, args.repeat)
         rows.append((f"raxel probabilistic, {threads} thread{'s' if threads > 1 else ''}", 96, t,
@@ -158,7 +190,8 @@ def main(argv=None) -> int:
             print(f"({name}: error modulo its fringe, i.e. before spatial unwrapping: median {acc['wrapped_median_px']:.3f} px; "
                   f"its constant offset was taken from the truth)")
     if args.json:
-        Path(args.json).write_text(json.dumps({"scale": args.scale, "image": [w, h], "rows": results}, indent=1))
+        Path(args.json).write_text(json.dumps({"scale": args.scale, "image": [w, h], "compile_seconds": compile_s,
+                                               "rows": results}, indent=1))
     return 0
 
 

@@ -1,6 +1,6 @@
 """Phase-shift patterns: sequence generation, N-step decoding, temporal unwrapping, registration files.
 
-Imports nothing of raxel (numpy, scipy, cv2, h5py and rawpy only).
+Imports nothing of raxel (numpy, numba, scipy, cv2, h5py and rawpy only).
 
 Typical use::
 

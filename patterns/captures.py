@@ -138,7 +138,7 @@ def decode_pose_folder(pose_dir, sequence: PhaseSequence, options: DecodeOptions
     for index, img in _frames(files, info):
         if decoder is None:
             decoder = PhaseDecoder(sequence, img.shape, options)
-        decoder.add(index, img)
+        decoder.add(index, img, copy=False)   # a fresh array per file: no copy needed
         if progress:
             progress(1)
     return decoder.result()

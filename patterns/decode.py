@@ -2,10 +2,13 @@
 
 Frames are added one at a time (any order) as integer or float images. The frames of one
 (axis, periods) group are held in their own dtype (never as floats) until the group is complete;
-the group is then fitted in cache-sized row blocks (:func:`patterns.phase.fit_group`) and only
-its phase and phase-variance factor are kept. Memory for a 4056 x 3040 capture of the default
-96-frame sequence stays near 1.5 GB when frames arrive in display order (groups one after the
-other); an interleaved order holds every open group's frames.
+the group is then fitted by a numba kernel that reads each pixel's N samples once, in row chunks
+that stay in cache (:func:`patterns.phase.fit_frames`), and only its phase and phase-variance
+factor are kept. The noise pooling, unwrapping, validity tests and fusion run in further numba
+kernels, one image row at a time. Memory for a 4056 x 3040 capture of the default 96-frame
+sequence stays near 1.5 GB when frames arrive in display order (groups one after the other; the
+frames of the open group are referenced, or copied into arrays reused from group to group); an
+interleaved order holds every open group's frames.
 
 Validity (each test physically motivated, none tuned to a simulator):
 
@@ -23,14 +26,14 @@ Validity (each test physically motivated, none tuned to a simulator):
 from __future__ import annotations
 
 import math
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
-from .phase import fit_group, shift_design
+from .phase import fit_frames, shift_design
 from .sequence import PhaseSequence
-from .unwrap import METHODS, unwrap
+from .unwrap import METHODS, TWO_PI, unwrap_row
 
 __all__ = ["DecodeOptions", "PoseDecoding", "PhaseDecoder", "decode_frames"]
 
@@ -50,8 +53,7 @@ class DecodeOptions:
         data (see :meth:`PhaseDecoder.saturated`)
     noise : intensity noise standard deviation to use instead of the fit residuals (needed when
         the shifts leave no residual, e.g. 3-step sequences)
-    threads : worker threads for fitting and unwrapping
-    block_pixels : pixels per work block (cache-sized)
+    threads : worker threads of the numba kernels (fitting and unwrapping)
     """
 
     method: str = "probabilistic"
@@ -61,7 +63,6 @@ class DecodeOptions:
     saturation: float | None = None
     noise: float | None = None
     threads: int = 2
-    block_pixels: int = 1 << 15
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -74,8 +75,8 @@ class DecodeOptions:
             raise ValueError(f"consistency_p must be in (0, 1), got {self.consistency_p}")
         if self.noise is not None and not self.noise > 0:
             raise ValueError(f"noise must be > 0, got {self.noise}")
-        if self.threads < 1 or self.block_pixels < 1:
-            raise ValueError("threads and block_pixels must be >= 1")
+        if self.threads < 1:
+            raise ValueError(f"threads must be >= 1, got {self.threads}")
 
 
 @dataclass(frozen=True)
@@ -125,10 +126,13 @@ class PhaseDecoder:
         self._other = {f.index for f in sequence.frames if f.kind != "phase"}
         self._seen: set[int] = set()
         self._buffers: dict = {}
+        self._spare: list = []  # frame copies of fitted groups, reused
+        self._copies: set[int] = set()  # ids of the held frames that are our copies
         self._filled: dict = {}
-        self._theta: dict = {}
-        self._factor: dict = {}
         h, w = self.shape
+        self._group_slot = {key: g for g, key in enumerate(self._groups)}
+        self._theta = np.empty((len(self._groups), h, w), np.float32)
+        self._factor = np.empty((len(self._groups), h, w), np.float32)
         self._rss = np.zeros((h, w), np.float32)
         self._dof = 0
         self._bsum = np.zeros((h, w), np.float32)
@@ -157,8 +161,12 @@ class PhaseDecoder:
             return at_top
         return np.zeros(peak.shape, bool)
 
-    def add(self, index: int, image: np.ndarray) -> None:
-        """Add frame ``index`` (an index of the sequence): image (H, W), integer or float."""
+    def add(self, index: int, image: np.ndarray, copy: bool = True) -> None:
+        """Add frame ``index`` (an index of the sequence): image (H, W), integer or float.
+
+        copy=False keeps a reference to ``image`` until its group is fitted instead of copying it
+        (saves a pass over the data; the caller must not modify the image meanwhile).
+        """
         image = np.asarray(image)
         if index in self._seen:
             raise ValueError(f"frame {index} was added twice")
@@ -171,61 +179,36 @@ class PhaseDecoder:
             raise ValueError(f"frame {index}: unsupported image dtype {image.dtype}")
         if self._dtype is None:
             self._dtype = image.dtype
+            low = np.iinfo(image.dtype).min if np.issubdtype(image.dtype, np.integer) else -np.inf
+            self._peak = np.full(self.shape, low, image.dtype)
         elif image.dtype != self._dtype:
             raise ValueError(f"frame {index} is {image.dtype}, earlier frames are {self._dtype}")
         self._seen.add(index)
-        if self._peak is None:
-            self._peak = image.copy()
-        else:
-            np.maximum(self._peak, image, out=self._peak)
         if index in self._other:
+            np.maximum(self._peak, image, out=self._peak)
             return
-        key, k = self._slot[index]
-        buf = self._buffers.get(key)
-        if buf is None:
-            buf = self._buffers[key] = np.empty((len(self._groups[key]),) + self.shape, image.dtype)
-            self._filled[key] = 0
-        buf[k] = image
-        self._filled[key] += 1
-        if self._filled[key] == len(buf):
+        key, k = self._slot[index]   # phase frames: their maximum is taken by the fit
+        if copy or not image.flags.c_contiguous:
+            # reuse the arrays of fitted groups: no page faults for the next group
+            held = self._spare.pop() if self._spare else np.empty(self.shape, image.dtype)
+            np.copyto(held, image)
+            self._copies.add(id(held))
+        else:
+            held = image
+        slots = self._buffers.setdefault(key, [None] * len(self._groups[key]))
+        slots[k] = held
+        self._filled[key] = self._filled.get(key, 0) + 1
+        if self._filled[key] == len(slots):
             self._fit(key, self._buffers.pop(key))
 
-    def _blocks(self):
-        h, w = self.shape
-        rows = max(1, self.options.block_pixels // w)
-        return [slice(r, min(h, r + rows)) for r in range(0, h, rows)]
-
-    def _map(self, fn, items):
-        from threadpoolctl import threadpool_limits
-
-        # small (K, N) @ (N, n) products: BLAS threads only add overhead; parallelism is ours
-        with threadpool_limits(1, user_api="blas"):
-            if self.options.threads == 1:
-                return [fn(i) for i in items]
-            with ThreadPoolExecutor(self.options.threads) as pool:
-                return list(pool.map(fn, items))
-
-    def _fit(self, key, buf: np.ndarray) -> None:
-        design = self._designs[key]
-        theta = np.empty(self.shape, np.float32)
-        factor = np.empty(self.shape, np.float32)
-        n = buf.shape[0]
-
-        def work(rows):
-            block = buf[:, rows]
-            x = block.reshape(n, -1).astype(np.float32)
-            with np.errstate(invalid="ignore", over="ignore"):
-                t, b, q, rss = fit_group(design, x)
-            shape = block.shape[1:]
-            theta[rows] = t.reshape(shape)
-            factor[rows] = q.reshape(shape)
-            self._rss[rows] += rss.reshape(shape)
-            self._bsum[rows] += b.reshape(shape)
-
-        self._map(work, self._blocks())
-        self._theta[key] = theta
-        self._factor[key] = factor
-        self._dof += design.dof
+    def _fit(self, key, frames: list) -> None:
+        g = self._group_slot[key]
+        with _kernel_threads(self.options.threads):
+            fit_frames(self._designs[key], frames, self._theta[g], self._factor[g], self._rss, self._bsum, self._peak)
+        self._dof += self._designs[key].dof
+        ours = [f for f in frames if id(f) in self._copies]
+        self._copies.difference_update(id(f) for f in ours)
+        self._spare.extend(ours)
 
     # -- result --------------------------------------------------------------------------------
 
@@ -237,17 +220,9 @@ class PhaseDecoder:
         """Intensity noise variance per pixel: fit residuals pooled over the pixel's groups and its
         5 x 5 neighbourhood (sensor noise varies smoothly with the light level; 25 x the dof keeps
         the thresholds that use it from being fooled by a lucky small residual)."""
-        import cv2
-
-        finite = np.isfinite(self._rss)
-        rss = np.where(finite, self._rss, 0).astype(np.float32)
-        k = (POOL, POOL)
-        total = cv2.boxFilter(rss, -1, k, normalize=False, borderType=cv2.BORDER_REFLECT)
-        count = cv2.boxFilter(finite.astype(np.float32), -1, k, normalize=False, borderType=cv2.BORDER_REFLECT)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            var = total / (count * np.float32(self._dof))
         step = 1.0 if np.issubdtype(self._dtype, np.integer) else 0.0
-        return np.where(finite, np.maximum(var, np.float32(step / 12 + 1e-12)), np.nan).astype(np.float32)
+        with _kernel_threads(self.options.threads):
+            return _pool_variance(self._rss, float(self._dof), step / 12 + 1e-12)
 
     def result(self) -> PoseDecoding:
         """Decode the added frames (all frames of the sequence must have been added)."""
@@ -265,45 +240,133 @@ class PhaseDecoder:
         else:
             var_i = self._pooled_variance()
         seq = self.sequence
-        xy = np.full((h, w, 2), np.nan, np.float32)
-        sig = np.full((h, w, 2), np.nan, np.float32)
+        xy = np.empty((h, w, 2), np.float32)
+        sig = np.empty((h, w, 2), np.float32)
         post = np.full((h, w, 2), np.nan, np.float32)
+        xy[..., len(seq.axes):] = sig[..., len(seq.axes):] = np.nan
         axis_ok = np.ones((h, w), bool)
         for a, axis in enumerate(seq.axes):
-            keys = [k for k in self._groups if k[0] == axis]
-            periods = np.array([k[1] for k in keys])
+            keys = sorted((k for k in self._groups if k[0] == axis), key=lambda k: k[1])   # coarse to fine
+            periods = np.array([k[1] for k in keys], np.float64)
             length, origin = seq.length[axis], seq.origin[axis]
-            extent = (-0.5 - origin, seq.extent(axis) - 0.5 - origin)
+            lo, hi = -0.5 - origin, seq.extent(axis) - 0.5 - origin
             chi2_max = chdtri(len(keys) - 1, opts.consistency_p) if len(keys) > 1 else math.inf
-            ok_axis = np.zeros((h, w), bool)
+            periodic = bool(np.all(np.abs(periods - np.rint(periods)) < 1e-9))
+            with _kernel_threads(opts.threads):
+                _decode_axis(self._theta, self._factor, var_i, np.array([self._group_slot[k] for k in keys]),
+                             length / periods, float(seq.sign), float(seq.phase_offset), opts.max_phase_sigma,
+                             float(lo), float(hi), float(length), opts.method == "hierarchical", periodic,
+                             opts.min_posterior, float(chi2_max), float(origin), a, xy, sig, post, axis_ok)
+        valid = axis_ok
+        modulation = np.empty((h, w), np.float32)
+        noise = np.empty((h, w), np.float32)
+        with _kernel_threads(opts.threads):
+            _finish(xy, sig, valid, self.saturated(), self._bsum, max(1, len(self._groups)), var_i, modulation, noise)
+        return PoseDecoding(xy, sig, valid, modulation, post, noise)
 
-            def work(rows, keys=keys, periods=periods, length=length, origin=origin, extent=extent,
-                     chi2_max=chi2_max, a=a, ok_axis=ok_axis):
-                theta = np.stack([self._theta[k][rows] for k in keys]).astype(np.float64)
-                phi = seq.sign * (theta - seq.phase_offset)
-                with np.errstate(invalid="ignore"):
-                    sd = np.sqrt(np.stack([self._factor[k][rows] for k in keys]).astype(np.float64) * var_i[rows])
-                good = np.all(np.isfinite(sd) & (sd <= opts.max_phase_sigma) & np.isfinite(phi), axis=0)
-                sd = np.where(good, np.maximum(sd, 1e-9), 1.0)
-                phi = np.where(good, phi, 0.0)
-                shape = theta.shape[1:]
-                r = unwrap(phi.reshape(len(keys), -1), sd.reshape(len(keys), -1), periods, length, extent, opts.method)
-                u, s, p, c2 = (v.reshape(shape) for v in (r.coordinate, r.sigma, r.posterior, r.chi2))
-                lo, hi = extent
-                ok = good & (p >= opts.min_posterior) & (c2 <= chi2_max) & (u >= lo - 3 * s) & (u <= hi + 3 * s)
-                xy[rows, :, a] = u + origin
-                sig[rows, :, a] = s
-                post[rows, :, a] = p
-                ok_axis[rows] = ok
 
-            self._map(work, self._blocks())
-            axis_ok &= ok_axis
-        valid = axis_ok & ~self.saturated()
-        xy[~valid] = np.nan
-        sig[~valid] = np.nan
-        n_groups = max(1, len(self._groups))
-        modulation = self._bsum / np.float32(n_groups)
-        return PoseDecoding(xy, sig, valid, modulation, post, np.sqrt(var_i).astype(np.float32))
+class _kernel_threads:
+    """Context: run the numba kernels on ``threads`` threads (at most numba's pool size)."""
+
+    def __init__(self, threads: int):
+        self.threads = min(int(threads), numba.config.NUMBA_NUM_THREADS)
+
+    def __enter__(self):
+        self.saved = numba.get_num_threads()
+        numba.set_num_threads(self.threads)
+
+    def __exit__(self, *exc):
+        numba.set_num_threads(self.saved)
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)
+def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi, length, hierarchical, periodic,
+                 min_posterior, chi2_max, origin, a, xy, sig, post, axis_ok):
+    """Per image row: the axis's phases and their sigmas, unwrapping, fusion and the validity tests."""
+    n_f = groups.shape[0]
+    h, w = var_i.shape
+    for r in numba.prange(h):
+        phi, sx = np.empty((n_f, w)), np.empty((n_f, w))
+        good = np.ones(w, np.bool_)
+        u, s, p, c2 = np.empty(w), np.empty(w), np.empty(w), np.empty(w)
+        for f in range(n_f):
+            g = groups[f]
+            for c in range(w):
+                ph = sign * (np.float64(theta[g, r, c]) - offset)
+                sd = math.sqrt(np.float64(factor[g, r, c]) * np.float64(var_i[r, c]))
+                good[c] &= math.isfinite(sd) & (sd <= max_sd) & math.isfinite(ph)
+                phi[f, c] = ph - TWO_PI * math.floor(ph / TWO_PI)
+                sx[f, c] = max(sd, 1e-9) * (lam[f] / TWO_PI)
+        for f in range(n_f):
+            for c in range(w):
+                if not good[c]:   # no usable data: a fixed input, rejected below
+                    phi[f, c] = 0.0
+                    sx[f, c] = lam[f] / TWO_PI
+        unwrap_row(phi, sx, lam, lo, hi, length, hierarchical, periodic, u, s, p, c2)
+        for c in range(w):
+            ok = good[c] & (p[c] >= min_posterior) & (c2[c] <= chi2_max) & (u[c] >= lo - 3 * s[c]) & (u[c] <= hi + 3 * s[c])
+            xy[r, c, a] = u[c] + origin
+            sig[r, c, a] = s[c]
+            post[r, c, a] = p[c]
+            axis_ok[r, c] &= ok
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)
+def _pool_variance(rss, dof, floor):
+    """Box sums (POOL x POOL, edges reflected as in ``fedcba|abcdef``) of the finite residual sums
+    and of their count, divided by count x dof; NaN where the pixel's own sum is not finite."""
+    h, w = rss.shape
+    half = POOL // 2
+    zero, one = np.float32(0), np.float32(1)
+    row_sum, row_count = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
+    for r in numba.prange(h):
+        v = np.empty(w + 2 * half, np.float32)
+        n = np.empty(w + 2 * half, np.float32)
+        for c in range(w + 2 * half):
+            x = rss[r, _reflect(c - half, w)]
+            finite = math.isfinite(x)
+            v[c] = x if finite else zero
+            n[c] = one if finite else zero
+        for c in range(w):
+            total, count = zero, zero
+            for d in range(POOL):
+                total += v[c + d]
+                count += n[c + d]
+            row_sum[r, c], row_count[r, c] = total, count
+    var = np.empty((h, w), np.float32)
+    for r in numba.prange(h):
+        total, count = np.zeros(w, np.float32), np.zeros(w, np.float32)
+        for d in range(-half, half + 1):
+            rr = _reflect(r + d, h)
+            for c in range(w):
+                total[c] += row_sum[rr, c]
+                count[c] += row_count[rr, c]
+        for c in range(w):
+            x = max(total[c] / (count[c] * np.float32(dof)), np.float32(floor))
+            var[r, c] = x if math.isfinite(rss[r, c]) else np.float32(np.nan)
+    return var
+
+
+@numba.njit(cache=True, error_model="numpy", nogil=True)
+def _reflect(i, n):
+    """Index i reflected into [0, n) with the edge repeated (OpenCV's BORDER_REFLECT)."""
+    while i < 0 or i >= n:
+        i = -1 - i if i < 0 else 2 * n - 1 - i
+    return i
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)
+def _finish(xy, sig, valid, saturated, bsum, n_groups, var_i, modulation, noise):
+    """valid &= not saturated; NaN coordinates and sigmas where invalid; mean modulation; noise sigma."""
+    h, w = valid.shape
+    for r in numba.prange(h):
+        for c in range(w):
+            ok = valid[r, c] & ~saturated[r, c]
+            valid[r, c] = ok
+            if not ok:
+                xy[r, c, 0] = xy[r, c, 1] = sig[r, c, 0] = sig[r, c, 1] = np.nan
+            modulation[r, c] = bsum[r, c] / np.float32(n_groups)
+            noise[r, c] = math.sqrt(var_i[r, c])
 
 
 def decode_frames(sequence: PhaseSequence, frames, options: DecodeOptions = DecodeOptions(), progress=None) -> PoseDecoding:

@@ -1,7 +1,6 @@
 """Capture folders, frame readers, registration.h5 and `raxel decode`, including full resolution."""
 
 import os
-import resource
 import subprocess
 import sys
 import textwrap
@@ -122,7 +121,7 @@ def test_read_dng():
     """DNG frames go through rawpy as the black-subtracted raw mosaic (needs a real DNG file)."""
     path = os.environ.get("RAXEL_TEST_DNG")
     if not path:
-        pytest.skip("no DNG sample: set RAXEL_TEST_DNG=/path/to/frame.dng (rawpy cannot write DNG files)")
+        pytest.skip("no camera DNG: set RAXEL_TEST_DNG=/path/to/frame.dng (synthetic DNGs: test_patterns_dng.py)")
     import rawpy
 
     img = read_frame(path)

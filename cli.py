@@ -97,7 +97,7 @@ def _cmd_triangulate(args) -> int:
     ids, keypoints = load_keypoints(args.keypoints)
     origins, directions = rays_from_pixels(rig, keypoints)
     points, rmse, info = closest_point(origins, directions, return_info=True, max_rmse_mm=args.max_rmse)
-    cov = covariance_from_pixels(rig, keypoints, points, args.pixel_sigma) if args.pixel_sigma else None
+    cov = covariance_from_pixels(rig, keypoints, points, args.pixel_sigma, weights=info.used.astype(float)) if args.pixel_sigma else None
     save_points(args.output, ids, points, rmse, info, list(keypoints), cov, rig=str(args.rig), keypoints=str(args.keypoints))
     ok = int((info.status == 0).sum())
     print(f"{ok}/{len(ids)} points triangulated -> {args.output}")
@@ -529,7 +529,6 @@ def _demo_pinhole(ctx: DemoContext) -> None:
         return float(np.sqrt(np.nanmean(err**2))), float(np.nanmax(err))
 
     seed = pi_hq_camera(6.0).scaled(ctx.scale)
-    ctx.seed_model = seed
     fx, cx, cy = seed.K[0, 0], seed.K[0, 2], seed.K[1, 2]
     ctx.log(f"datasheet seed: Raspberry Pi HQ 4056x3040, 1.55 um, 6 mm lens, x{ctx.scale:g} -> "
             f"{seed.image_size[0]}x{seed.image_size[1]}: f = {fx:.2f} px, c = ({cx:.2f}, {cy:.2f}) px, no distortion")
@@ -572,7 +571,8 @@ def _demo_validation(ctx: DemoContext) -> None:
     bin, seen by the demo rig; lengths measured with the true rig and with two deliberately wrong ones."""
     import numpy as np
 
-    from rigs import PinholeCamera, PupilShiftCamera, RigCamera
+    from calib.pinhole import pi_hq_camera
+    from rigs import PupilShiftCamera, RigCamera
     from rigs.target import Target, render_target, save_target
     from triangulate.shots import simulate_validation_shots, target_poses_in_bin
     from triangulate.validation import detect_shots, validate_target, write_validation_report
@@ -593,15 +593,11 @@ def _demo_validation(ctx: DemoContext) -> None:
             f"{target.markers[0]}x{target.markers[1]} markers of {target.marker_mm:g} mm; markers found per image: "
             f"min {min(seen)}, mean {np.mean(seen):.1f}")
 
-    def datasheet(model):
-        w, h = 4056, 3040
-        f = 6.0 / 0.00155
-        return PinholeCamera((w, h), [[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]]).scaled(model.image_size[0] / w)
-
+    seed = pi_hq_camera(6.0).scaled(ctx.scale)
     variants = {
         "truth": rig,
         "central (no pupil shift)": rig.with_cameras(**{n: RigCamera(n, c.model.pinhole, c.rig_from_camera) for n, c in rig.cameras.items()}),
-        "datasheet pinhole": rig.with_cameras(**{n: RigCamera(n, datasheet(c.model), c.rig_from_camera) for n, c in rig.cameras.items()}),
+        "datasheet pinhole": rig.with_cameras(**{n: RigCamera(n, seed, c.rig_from_camera) for n, c in rig.cameras.items()}),
     }
     ctx.log("  rig                        points  RMSE med  RMSE p95  side-40 mean   std  max|e|  |p - truth| rms (mm)")
     report = {}
@@ -641,13 +637,10 @@ def _demo_patterns(ctx: DemoContext) -> None:
             f"{screen.resolution[0]}x{screen.resolution[1]} @ {screen.pitch_mm:.4f} mm; {len(distances)} stage poses "
             f"{distances[0]:.0f}-{distances[-1]:.0f} mm; 12-bit sensor with Poisson-Gaussian noise")
     ctx.log("  camera  poses  coverage  |e| med (px / um)  |e| p95 (px / um)  sigma med (px)  med|e/sigma| / 0.674  gross  valid off-screen")
-    ctx.registration_paths = {}
-    ctx.pattern_screen = screen
-    ctx.pattern_poses = {}
     report = {}
     fine = np.array(seq.screen_size) / 64.0
+    poses = stage_poses(screen, distances)  # camera_from_screen: the same stage in front of every camera
     for name, cam in ctx.truth_rig.cameras.items():
-        poses = stage_poses(screen, distances)
         path = out / name / "registration.h5"
         errs, zs, sig = [], [], []
         seen = covered = gross = off_valid = 0
@@ -673,8 +666,6 @@ def _demo_patterns(ctx: DemoContext) -> None:
                 errs.append(np.linalg.norm(e, axis=1))
                 zs.append(np.abs(e / dec.sigma[ok]))
                 sig.append(np.linalg.norm(dec.sigma[ok], axis=1))
-        ctx.registration_paths[name] = path
-        ctx.pattern_poses[name] = poses
         e, z, s = np.concatenate(errs), np.concatenate(zs), np.concatenate(sig)
         um = 1000 * screen.pitch_mm
         zr = np.median(z, axis=0) / 0.6745

@@ -17,12 +17,12 @@ renames it only when every pose is written.
 
 from __future__ import annotations
 
-import os
-import tempfile
+import contextlib
 from pathlib import Path
 
 import numpy as np
 
+from ._files import atomic_path
 from .decode import PoseDecoding
 from .sequence import PhaseSequence
 
@@ -44,18 +44,17 @@ class RegistrationWriter:
         self.path = Path(path)
         self.sequence = sequence
         self._h5 = None
-        self._tmp = None
+        self._stack = contextlib.ExitStack()
 
     def __enter__(self):
         import h5py
 
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
-        os.close(fd)
-        self._tmp = Path(tmp)
-        self._h5 = h5py.File(self._tmp, "w")
-        self._h5.attrs.update(format=FORMAT, version=VERSION, screen_size=list(self.sequence.screen_size),
-                              sequence=self.sequence.to_json(), units="screen pixels (x = i: centre of column i)")
+        with self._stack as stack:  # a failure here leaves no temporary file behind
+            tmp = stack.enter_context(atomic_path(self.path))
+            self._h5 = stack.enter_context(h5py.File(tmp, "w"))
+            self._h5.attrs.update(format=FORMAT, version=VERSION, screen_size=list(self.sequence.screen_size),
+                                  sequence=self.sequence.to_json(), units="screen pixels (x = i: centre of column i)")
+            self._stack = stack.pop_all()
         return self
 
     def add(self, name: str, decoding: PoseDecoding, source: str = "") -> None:
@@ -71,14 +70,8 @@ class RegistrationWriter:
             g.create_dataset(key, data=data, chunks=chunks, compression="gzip", compression_opts=1, shuffle=True)
 
     def __exit__(self, exc_type, exc, tb):
-        try:
-            self._h5.close()
-            if exc_type is None:
-                os.replace(self._tmp, self.path)
-        finally:
-            if self._tmp.exists():
-                self._tmp.unlink()
-        return False
+        # closes the HDF5 file, then renames it onto ``path`` only if no exception is passing
+        return self._stack.__exit__(exc_type, exc, tb)
 
 
 def read_registration(path) -> tuple[dict, dict[str, dict[str, np.ndarray]]]:

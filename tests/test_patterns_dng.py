@@ -52,3 +52,16 @@ def test_dng_captures_decode_like_png(tmp_path):
     assert both.sum() > 0.95 * max(a["valid"].sum(), b["valid"].sum()) > 0
     # the same samples up to an offset and a scale: the decoded coordinates agree
     assert np.nanmax(np.abs(a["screen_xy"][both] - b["screen_xy"][both])) < 1e-3
+
+
+def test_registration_writer_leaves_nothing_when_it_fails(tmp_path):
+    from patterns import RegistrationWriter, make_sequence
+
+    seq = make_sequence((64, 32), periods=(1, 4), shifts=4)
+    with pytest.raises(RuntimeError, match="boom"):
+        with RegistrationWriter(tmp_path / "out.h5", seq):
+            raise RuntimeError("boom")
+    assert list(tmp_path.iterdir()) == []
+    with RegistrationWriter(tmp_path / "ok.h5", seq):
+        pass
+    assert [p.name for p in tmp_path.iterdir()] == ["ok.h5"]

@@ -57,6 +57,21 @@ def test_pixel_noise_covariance_matches_monte_carlo(rig, rng):
     assert s_rad[0] == pytest.approx(1 / f, rel=0.1) and s_mm[0] < 1e-3
 
 
+def test_covariance_counts_only_the_rays_used(rig, rng):
+    X = bin_points(rng, 20)
+    kp = {n: rig.project(n, X) for n in rig.names}
+    kp["cam2"] = kp["cam2"] + 40.0  # a gross outlier in one camera: the robust solve drops it
+    x, _, info = from_pixels(rig, kp, return_info=True, max_rmse_mm=0.5)
+    ok = info.n_rays == 2
+    assert ok.mean() > 0.8 and not info.used[ok, 2].any()
+    used = covariance_from_pixels(rig, kp, x, 0.3, weights=info.used.astype(float))
+    all_rays = covariance_from_pixels(rig, kp, x, 0.3)
+    # two rays constrain the point less than three: the honest covariance is larger
+    assert np.all(np.trace(used[ok], axis1=1, axis2=2) > np.trace(all_rays[ok], axis1=1, axis2=2))
+    clean = {n: uv for n, uv in kp.items() if n != "cam2"}
+    np.testing.assert_allclose(used[ok], covariance_from_pixels(rig, {**clean, "cam2": np.full_like(kp["cam2"], np.nan)}, x, 0.3)[ok])
+
+
 def test_bad_keypoints_raise(rig):
     with pytest.raises(KeyError, match="rig has no camera 'camX'"):
         from_pixels(rig, {"camX": np.zeros((2, 2))})

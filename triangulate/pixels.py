@@ -96,8 +96,12 @@ def pixel_ray_sigma(model, uv, sigma_px: float) -> tuple[np.ndarray, np.ndarray]
     return sigma_px * rms(ang), sigma_px * rms(shift)
 
 
-def covariance_from_pixels(rig: Rig, keypoints: Mapping[str, np.ndarray], points, sigma_px: float = 0.0) -> np.ndarray:
-    """(N, 3, 3) mm^2 covariance of unweighted triangulated ``points`` (N, 3) from ray uncertainty.
+def covariance_from_pixels(rig: Rig, keypoints: Mapping[str, np.ndarray], points, sigma_px: float = 0.0,
+                           weights=None) -> np.ndarray:
+    """(N, 3, 3) mm^2 covariance of triangulated ``points`` (N, 3) from ray uncertainty.
+
+    ``weights`` (N, C), optional: the ray weights of the solution (e.g. ``info.used`` of a robust
+    :func:`closest_point`, so that dropped rays do not count); None = every seen ray, weight 1.
 
     Two sources, added in quadrature per ray: keypoint noise ``sigma_px`` (pixels, isotropic),
     turned into ray sigma by :func:`pixel_ray_sigma`; and the model's own calibration uncertainty
@@ -123,4 +127,4 @@ def covariance_from_pixels(rig: Rig, keypoints: Mapping[str, np.ndarray], points
             m_rad, m_mm = (np.asarray(v, dtype=float).reshape(-1) for v in model.ray_sigma(uv[seen]))
             s_rad[seen, c] = np.hypot(s_rad[seen, c], m_rad)
             s_mm[seen, c] = np.hypot(s_mm[seen, c], m_mm)
-    return point_covariance(origins, directions, points, sigma_mm=s_mm, sigma_rad=s_rad)
+    return point_covariance(origins, directions, points, weights, sigma_mm=s_mm, sigma_rad=s_rad)

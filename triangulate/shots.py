@@ -21,7 +21,7 @@ import numpy as np
 
 from rigs import Rig, invert, make_transform, rotvec_to_matrix
 from rigs.fileio import atomic_dir, check_format, read_json, write_json
-from rigs.simulate import Sensor, pixel_rays, render, view_plane
+from rigs.simulate import Sensor, pixel_rays, texture_luminance, view_plane
 from rigs.target import RenderedTarget, Target
 
 __all__ = ["shot_paths", "read_image", "read_truth_poses", "target_poses_in_bin", "simulate_validation_shots"]
@@ -122,6 +122,7 @@ def simulate_validation_shots(
     from rigs.capture import write_sensor_image
 
     target_from_plane = invert(rendered.plane_from_target)
+    luminance = texture_luminance(rendered.texture, rendered.plane)  # once for every camera and shot
     shots = {f"shot_{i:02d}": np.asarray(T, dtype=float) for i, T in enumerate(rig_from_target)}
     with atomic_dir(out_dir) as tmp:
         for name, cam in rig.cameras.items():
@@ -129,7 +130,7 @@ def simulate_validation_shots(
             rays = pixel_rays(cam.model, supersample)
             for shot, T in shots.items():
                 view = view_plane(rays, camera_from_rig @ T @ target_from_plane, rendered.plane)
-                img = render(view, rendered.texture, sensor, rng, background=0.15)
+                img = sensor.capture(view.sample(luminance, background=0.15), rng)
                 write_sensor_image(tmp / name / f"{shot}.png", img, sensor.bit_depth)
         write_json(tmp / "truth.json", {"format": "raxel.validation-truth", "version": 1, "target": target_text,
                                         "shots": {k: v.tolist() for k, v in shots.items()}})

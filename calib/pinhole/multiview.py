@@ -17,7 +17,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rigs import DISTORTION_MODELS, PinholeCamera, Rig, RigCamera, invert, make_transform, transform_from_rotvec, transform_to_rotvec
+from rigs import (DISTORTION_MODELS, PinholeCamera, Rig, RigCamera, invert, make_transform, rotvec_to_matrix,
+                  transform_from_rotvec, transform_to_rotvec)
 from rigs.pinhole import distort_normalized
 
 from .boards import Detection
@@ -321,20 +322,6 @@ def _sort_key(key: str):
     return (0, int(key), "") if key.isdigit() else (1, 0, key)
 
 
-def _rotations(rvecs: np.ndarray) -> np.ndarray:
-    """Rotation matrices (N, 3, 3) of rotation vectors (N, 3) (Rodrigues' formula)."""
-    theta = np.linalg.norm(rvecs, axis=1)
-    small = theta < 1e-12
-    k = rvecs / np.where(small, 1.0, theta)[:, None]
-    Kx = np.zeros((len(k), 3, 3))
-    Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    Kx[:, 1, 0], Kx[:, 2, 0], Kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    s, c = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
-    R = np.eye(3) + s * Kx + (1 - c) * (Kx @ Kx)
-    R[small] = np.eye(3)
-    return R
-
-
 def _bundle(names, detections, single, camera_from_rig, poses, options):
     from scipy.optimize import least_squares
     from scipy.sparse import coo_matrix, csr_matrix
@@ -388,7 +375,7 @@ def _bundle(names, detections, single, camera_from_rig, poses, options):
     def residuals(x):
         cam_rt = np.vstack([np.zeros((1, 6)), x[:off_frame].reshape(-1, 6)])
         board_rt = x[off_frame:off_intr].reshape(-1, 6)
-        Rc, Rb = _rotations(cam_rt[:, :3]), _rotations(board_rt[:, :3])
+        Rc, Rb = rotvec_to_matrix(cam_rt[:, :3]), rotvec_to_matrix(board_rt[:, :3])
         p = np.einsum("nij,nj->ni", Rb[frame_of], P) + board_rt[frame_of, 3:]
         p = np.einsum("nij,nj->ni", Rc[cam_of], p) + cam_rt[cam_of, 3:]
         xy = p[:, :2] / p[:, 2:3]

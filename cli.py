@@ -163,15 +163,21 @@ def _expand_images(patterns) -> list[Path]:
     return paths
 
 
-def _calibration_options(args):
-    from calib.pinhole import CalibrationOptions, load_pinhole
+def _load_pinhole_option(path, option: str):
+    """The pinhole model at ``path`` (.json/.yml/.cameramodel), given through ``option``."""
+    from calib.pinhole import load_pinhole
     from rigs import PinholeCamera
 
-    initial = None
-    if args.initial:
-        initial = load_pinhole(args.initial)
-        if not isinstance(initial, PinholeCamera):
-            raise ValueError(f"{args.initial}: --initial needs a pinhole model, got {type(initial).__name__}")
+    model = load_pinhole(path)
+    if not isinstance(model, PinholeCamera):
+        raise ValueError(f"{path}: {option} needs a pinhole model, got {type(model).__name__}")
+    return model
+
+
+def _calibration_options(args):
+    from calib.pinhole import CalibrationOptions
+
+    initial = _load_pinhole_option(args.initial, "--initial") if args.initial else None
     return CalibrationOptions(model=args.model, zero_tangent=args.zero_tangent, fix_aspect=args.fix_aspect,
                               fix_principal_point=args.fix_principal_point, initial=initial,
                               outlier_factor=None if args.keep_outliers else args.outlier_factor,
@@ -235,8 +241,8 @@ def _cmd_calib_pinhole(args) -> int:
 
 
 def _cmd_calib_rig(args) -> int:
-    from calib.pinhole import RigOptions, calibrate_rig, frame_key, load_pinhole, parse_board
-    from rigs import PinholeCamera, save_rig
+    from calib.pinhole import RigOptions, calibrate_rig, frame_key, parse_board
+    from rigs import save_rig
     from rigs.fileio import write_json
 
     board = parse_board(args.board)
@@ -264,9 +270,7 @@ def _cmd_calib_rig(args) -> int:
         name, sep, path = item.partition("=")
         if not sep or name not in detections:
             raise ValueError(f"--intrinsics {item!r}: expected NAME=MODEL with NAME one of {', '.join(detections)}")
-        known[name] = load_pinhole(path)
-        if not isinstance(known[name], PinholeCamera):
-            raise ValueError(f"{path}: --intrinsics needs a pinhole model, got {type(known[name]).__name__}")
+        known[name] = _load_pinhole_option(path, "--intrinsics")
     result = calibrate_rig(detections, sizes, options, known=known or None)
     print(f"{result.method}: RMS {result.rms_px:.4f} px")
     names = list(result.cameras)

@@ -55,6 +55,14 @@ class CalibrationOptions:
             raise ValueError(f"min_views must be >= 1, got {self.min_views}")
 
 
+def cv_dist(dist, n: int) -> np.ndarray:
+    """OpenCV distortion vector (n,): ``dist`` padded with zeros, or cut, to ``n`` coefficients."""
+    out = np.zeros(n)
+    dist = np.asarray(dist, dtype=float).ravel()[:n]
+    out[: dist.size] = dist
+    return out
+
+
 def cv_flags(options: CalibrationOptions) -> int:
     """OpenCV calibration flags for ``options``."""
     import cv2
@@ -190,9 +198,7 @@ def calibrate_camera(
         K0, d0 = None, None
         if options.initial is not None:
             K0 = options.initial.K.copy()
-            d0 = np.zeros(max(n_dist, options.initial.dist.size))
-            d0[: options.initial.dist.size] = options.initial.dist
-            d0 = d0[:n_dist]
+            d0 = cv_dist(options.initial.dist, n_dist)
         try:
             rms, K, dist, rvecs, tvecs, std_i, _, _ = cv2.calibrateCameraExtended(
                 obj, img, image_size, K0, d0, flags=flags,

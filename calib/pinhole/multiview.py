@@ -22,7 +22,7 @@ from rigs import (DISTORTION_MODELS, PinholeCamera, Rig, RigCamera, invert, make
 from rigs.pinhole import distort_normalized
 
 from .boards import Detection
-from .calibrate import CalibrationOptions, CalibrationResult, ViewResult, _coverage, calibrate_camera, cv_flags
+from .calibrate import CalibrationOptions, CalibrationResult, ViewResult, _coverage, calibrate_camera, cv_dist, cv_flags
 
 __all__ = ["RigOptions", "RigCalibrationResult", "RIG_METHODS", "calibrate_rig", "frame_key"]
 
@@ -108,8 +108,7 @@ def _pnp_views(camera: PinholeCamera, detections: dict[str, Detection], image_si
 
     if tuple(camera.image_size) != tuple(image_size):
         raise ValueError(f"known model is {camera.image_size[0]}x{camera.image_size[1]}, images are {image_size[0]}x{image_size[1]}")
-    d = np.zeros(max(5, camera.dist.size))
-    d[: camera.dist.size] = camera.dist
+    d = cv_dist(camera.dist, max(5, camera.dist.size))
     views, rejected = [], {}
     for name, det in detections.items():
         if len(det) < 6:
@@ -247,7 +246,7 @@ def _multiview(names, detections, single, poses, options):
     obj = [np.ascontiguousarray(P / 1000.0, np.float32) for _ in frames]
     n_dist = max(DISTORTION_MODELS[options.intrinsics.model], 5)
     K0 = [single[n].camera.K.copy() for n in names]
-    D0 = [np.concatenate([single[n].camera.dist, np.zeros(n_dist - single[n].camera.dist.size)]).reshape(1, -1) for n in names]
+    D0 = [cv_dist(single[n].camera.dist, n_dist).reshape(1, -1) for n in names]
     intr_flags = cv_flags(replace(options.intrinsics, initial=None))
     if not options.refine_intrinsics:
         intr_flags |= cv2.CALIB_FIX_INTRINSIC
@@ -294,13 +293,12 @@ def _stereo(names, detections, single, camera_from_rig, options):
         raise ValueError(f"cameras {a!r} and {b!r} share no frame with 6 common board points")
     ca, cb = single[a].camera, single[b].camera
     n_dist = max(DISTORTION_MODELS[options.intrinsics.model], 5)
-    pad = lambda d: np.concatenate([d, np.zeros(n_dist - d.size)])  # noqa: E731
     flags = (cv_flags(replace(options.intrinsics, initial=None)) | cv2.CALIB_USE_INTRINSIC_GUESS
              if options.refine_intrinsics else cv2.CALIB_FIX_INTRINSIC)
     T0 = camera_from_rig[b] @ invert(camera_from_rig[a])
     try:
         out = cv2.stereoCalibrateExtended(
-            obj, img1, img2, ca.K.copy(), pad(ca.dist), cb.K.copy(), pad(cb.dist), tuple(ca.image_size),
+            obj, img1, img2, ca.K.copy(), cv_dist(ca.dist, n_dist), cb.K.copy(), cv_dist(cb.dist, n_dist), tuple(ca.image_size),
             T0[:3, :3].copy(), T0[:3, 3].reshape(3, 1).copy(), flags=flags | cv2.CALIB_USE_EXTRINSIC_GUESS,
             criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-12))
     except cv2.error as err:
@@ -417,9 +415,7 @@ def _bundle(names, detections, single, camera_from_rig, poses, options):
             rc, tc = (np.zeros(3), np.zeros(3)) if ci == 0 else (x[6 * (ci - 1): 6 * ci - 3], x[6 * ci - 3: 6 * ci])
             r3, t3, dr3dr1, dr3dt1, dr3dr2, dr3dt2, dt3dr1, dt3dt1, dt3dr2, dt3dt2 = cv2.composeRT(rb, tb, rc, tc)
             K, dist = unpack_camera(x, ci)
-            d = np.zeros(n_cv)
-            d[: dist.size] = dist
-            _, J = cv2.projectPoints(Pk, r3, t3, K, d)  # columns: r(3) t(3) f(2) c(2) dist(n_cv)
+            _, J = cv2.projectPoints(Pk, r3, t3, K, cv_dist(dist, n_cv))  # columns: r(3) t(3) f(2) c(2) dist(n_cv)
             Jr, Jt = J[:, 0:3], J[:, 3:6]
             blocks = [Jr @ np.hstack([dr3dr1, dr3dt1]) + Jt @ np.hstack([dt3dr1, dt3dt1])]  # board pose
             if ci > 0:

@@ -24,7 +24,7 @@ from rigs.fileio import atomic_dir, check_format, read_json, write_json
 from rigs.simulate import Sensor, pixel_rays, texture_luminance, view_plane
 from rigs.target import RenderedTarget, Target
 
-__all__ = ["shot_paths", "read_image", "read_truth_poses", "target_poses_in_bin", "simulate_validation_shots"]
+__all__ = ["shot_paths", "read_truth_poses", "target_poses_in_bin", "simulate_validation_shots"]
 
 _IMAGE = re.compile(r"^(.+)\.(png|tif|tiff)$", re.IGNORECASE)
 
@@ -50,16 +50,6 @@ def shot_paths(capdir, cameras: Sequence[str]) -> dict[str, dict[str, Path]]:
     if not shots:
         raise ValueError(f"{capdir}: camera folders hold no .png/.tif images")
     return shots
-
-
-def read_image(path) -> np.ndarray:
-    """One capture as (H, W) or (H, W, 3) array; ``ValueError`` naming the file if unreadable."""
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ValueError(f"{path}: cannot read image")
-    return img
 
 
 def read_truth_poses(capdir) -> dict[str, np.ndarray] | None:

@@ -16,12 +16,13 @@ from typing import Mapping
 import numpy as np
 
 from rigs import Rig, transform_points
+from rigs.capture import to_uint8
 from rigs.fileio import atomic_path, write_json
 from rigs.target import Target
 
 from .pixels import from_pixels
 
-__all__ = ["DetectionOptions", "to_uint8", "detect_features", "refine_quad_edges", "detect_shots", "ValidationResult", "validate_target",
+__all__ = ["DetectionOptions", "detect_features", "refine_quad_edges", "detect_shots", "ValidationResult", "validate_target",
            "write_validation_report"]
 
 #: {shot: {camera: {feature_id: uv (2,) pixels}}}
@@ -57,19 +58,6 @@ class DetectionOptions:
         p.cornerRefinementMinAccuracy = 0.01
         p.minMarkerPerimeterRate = float(self.min_perimeter_rate)
         return p
-
-
-def to_uint8(image: np.ndarray) -> np.ndarray:
-    """(H, W) uint8 for detection: grey, 16-bit images stretched so the 99.5th percentile is 255."""
-    import cv2
-
-    img = np.asarray(image)
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
-    if img.dtype == np.uint8:
-        return img
-    top = float(np.percentile(img, 99.5)) or 1.0
-    return np.clip(img.astype(np.float32) * (255.0 / top), 0, 255).astype(np.uint8)
 
 
 def detect_features(image: np.ndarray, target: Target, options: DetectionOptions = DetectionOptions()) -> dict[int, np.ndarray]:
@@ -179,13 +167,15 @@ def detect_shots(capdir, cameras, target: Target, options: DetectionOptions = De
 
     Returns {shot: {camera: {feature_id: uv (2,)}}}; ``progress(1)`` is called per image.
     """
-    from .shots import read_image, shot_paths
+    from rigs.capture import read_grey
+
+    from .shots import shot_paths
 
     out: dict[str, dict[str, dict[int, np.ndarray]]] = {}
     for shot, per_cam in shot_paths(capdir, list(cameras)).items():
         out[shot] = {}
         for cam, path in per_cam.items():
-            out[shot][cam] = detect_features(read_image(path), target, options)
+            out[shot][cam] = detect_features(read_grey(path), target, options)
             if progress:
                 progress(1)
     return out

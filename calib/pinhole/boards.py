@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from rigs import Plane
+from rigs.capture import to_uint8
 from rigs.fileio import check_format, read_toml
 
 __all__ = ["Board", "Detection", "parse_board", "load_board", "BOARD_KINDS"]
@@ -168,7 +169,7 @@ class Board:
         """
         import cv2
 
-        grey = _to_uint8(image)
+        grey = to_uint8(image, percentile=99.9)
         if self.kind == "chessboard":
             for flags in (0, cv2.CALIB_CB_NORMALIZE_IMAGE):
                 ok, corners = cv2.findChessboardCornersSB(grey, (self.cols, self.rows), flags=flags)
@@ -278,21 +279,6 @@ def _aruco():
     import cv2
 
     return cv2.aruco
-
-
-def _to_uint8(image: np.ndarray) -> np.ndarray:
-    img = np.asarray(image)
-    if img.ndim == 3:
-        import cv2
-
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    if img.ndim != 2:
-        raise ValueError(f"expected a grey (H, W) image, got shape {img.shape}")
-    if img.dtype == np.uint8:
-        return img
-    img = img.astype(np.float64)
-    top = np.percentile(img, 99.9)
-    return np.clip(img * (255.0 / max(top, 1e-12)), 0, 255).astype(np.uint8)
 
 
 def parse_board(spec: str) -> Board:

@@ -6,7 +6,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
 
-import numpy as np
+
+from rigs.capture import read_grey
 
 from .boards import Board, Detection
 
@@ -27,21 +28,6 @@ class DetectionSet:
     failed: dict[str, str]
     image_size: tuple[int, int]
     paths: dict[str, Path]
-
-
-def read_grey(path) -> np.ndarray:
-    """Read an image file as grey (H, W) uint8 or uint16; ``OSError`` naming the file if it cannot."""
-    import cv2
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such image file")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise OSError(f"{path}: cannot read image (unknown format or corrupt file)")
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
-    return img
 
 
 def detect_files(board: Board, paths: Iterable, progress: Callable[[int], None] | None = None) -> DetectionSet:

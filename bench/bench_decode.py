@@ -40,6 +40,7 @@ sys.path.insert(0, str(ROOT))
 from patterns import DecodeOptions, PhaseDecoder, make_sequence, render_frame  # noqa: E402
 from rigs import load_rig, load_screen  # noqa: E402
 from rigs.simulate import Sensor, stage_poses, texture_luminance, view_plane  # noqa: E402
+from timing import best_of  # noqa: E402  (bench/timing.py, beside this script)
 
 FRINGES_ENCODE = """
 import sys, json, numpy as np, fringes
@@ -109,14 +110,6 @@ def _compile_seconds() -> float:
         run = subprocess.run([sys.executable, "-c", COMPILE], capture_output=True, text=True, env=env, check=True)
     return float(run.stdout.split("SECONDS")[1].split()[0])
 
-
-def best_of(fn, repeat):
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return min(times), out
 
 
 def main(argv=None) -> int:

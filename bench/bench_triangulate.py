@@ -20,7 +20,6 @@ import json
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -29,15 +28,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rigs import PinholeCamera, invert, look_at, transform_points  # noqa: E402
 from triangulate import closest_point, two_view  # noqa: E402
+from timing import best_of  # noqa: E402  (bench/timing.py, beside this script)
 
-
-def best_of(fn, repeat=3):
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return min(times), out
 
 
 def random_rays(rng, n, c, sigma_mm=0.05):

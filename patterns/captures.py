@@ -15,7 +15,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from .decode import DecodeOptions, PhaseDecoder, PoseDecoding
+from .decode import DecodeOptions, PoseDecoding, decode_frames
 from .sequence import PhaseSequence
 
 __all__ = ["read_frame", "pose_folders", "frame_files", "decode_pose_folder", "EXTENSIONS"]
@@ -133,12 +133,5 @@ def decode_pose_folder(pose_dir, sequence: PhaseSequence, options: DecodeOptions
                        progress: Callable[[int], object] | None = None) -> PoseDecoding:
     """Decode one pose folder, streaming its frames (``progress(1)`` after each)."""
     files = frame_files(pose_dir, sequence)
-    info: dict = {}
-    decoder = None
-    for index, img in _frames(files, info):
-        if decoder is None:
-            decoder = PhaseDecoder(sequence, img.shape, options)
-        decoder.add(index, img, copy=False)   # a fresh array per file: no copy needed
-        if progress:
-            progress(1)
-    return decoder.result()
+    # a fresh array per file: the decoder may keep it without a copy
+    return decode_frames(sequence, _frames(files, {}), options, progress, copy=False)

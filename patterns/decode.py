@@ -369,13 +369,17 @@ def _finish(xy, sig, valid, saturated, bsum, n_groups, var_i, modulation, noise)
             noise[r, c] = math.sqrt(var_i[r, c])
 
 
-def decode_frames(sequence: PhaseSequence, frames, options: DecodeOptions = DecodeOptions(), progress=None) -> PoseDecoding:
-    """Decode one pose from an iterable of ``(index, image (H, W))`` pairs (streamed, any order)."""
+def decode_frames(sequence: PhaseSequence, frames, options: DecodeOptions = DecodeOptions(), progress=None,
+                  *, copy: bool = True) -> PoseDecoding:
+    """Decode one pose from an iterable of ``(index, image (H, W))`` pairs (streamed, any order).
+
+    ``copy=False`` lets the decoder keep references to the images (each must be a fresh array).
+    """
     decoder = None
     for index, image in frames:
         if decoder is None:
             decoder = PhaseDecoder(sequence, np.shape(image)[:2], options)
-        decoder.add(index, image)
+        decoder.add(index, image, copy=copy)
         if progress:
             progress(1)
     if decoder is None:

@@ -1,0 +1,1 @@
+"""Generic (raxel) intrinsics: one ray per pixel from monitor registrations."""

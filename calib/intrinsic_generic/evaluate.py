@@ -1,0 +1,175 @@
+"""Accuracy of a calibrated camera model against the true one, in any pair of camera frames.
+
+The estimated camera frame is only defined up to a rigid transform (the gauge), so the metric first
+finds the rigid ``truth_from_estimated`` that best puts the estimated rays through true 3D points,
+then reports each point's distance to the estimated ray of its pixel. Only ``pixel_to_ray`` and
+``image_size`` of the models are used, so central and non-central models compare alike.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rigs.camera import as_pixels, as_points
+from rigs.transforms import check_transform, make_transform, rotvec_to_matrix
+
+__all__ = ["RayErrors", "ray_errors", "align_rays"]
+
+
+@dataclass(frozen=True)
+class RayErrors:
+    """Point-to-ray distances of an estimated model against the truth.
+
+    Attributes
+    ----------
+    uv : (N, 2) pixels sampled
+    depths_mm : (D,) z-depths of the true points in the true camera frame, mm
+    distance_mm : (N, D) distance of each true point to the estimated ray of its pixel after
+        alignment, mm; NaN where the true or estimated ray is missing
+    truth_from_estimated : (4, 4) rigid alignment used (rotation, translation mm)
+    """
+
+    uv: np.ndarray
+    depths_mm: np.ndarray
+    distance_mm: np.ndarray
+    truth_from_estimated: np.ndarray
+
+    def summary(self) -> dict:
+        """``median_um, p95_um, max_um, rms_um`` (float, None when no point) over the finite distances,
+        ``n`` points measured and ``n_missing`` points skipped (int)."""
+        d = self.distance_mm[np.isfinite(self.distance_mm)] * 1e3
+        stats = {"median_um": np.median, "p95_um": lambda x: np.percentile(x, 95), "max_um": np.max,
+                 "rms_um": lambda x: np.sqrt(np.mean(x ** 2))}
+        out = {k: (float(f(d)) if d.size else None) for k, f in stats.items()}
+        return out | {"n": int(d.size), "n_missing": int(self.distance_mm.size - d.size)}
+
+
+def _residuals(T, points, origins, directions) -> np.ndarray:
+    """(M, 3) perpendicular offsets (I - d d^T)(p - o) of points from the rays mapped by ``T``."""
+    o = origins @ T[:3, :3].T + T[:3, 3]
+    d = directions @ T[:3, :3].T
+    rel = points - o
+    return rel - np.sum(rel * d, axis=1, keepdims=True) * d
+
+
+def _skew(x) -> np.ndarray:
+    """(M, 3, 3) cross-product matrices: ``_skew(x) @ w == x cross w``."""
+    z = np.zeros(len(x))
+    return np.stack([z, -x[:, 2], x[:, 1], x[:, 2], z, -x[:, 0], -x[:, 1], x[:, 0], z], 1).reshape(-1, 3, 3)
+
+
+def align_rays(points, origins, directions, *, initial=None, truth_directions=None, trim=0.0) -> np.ndarray:
+    """Rigid ``truth_from_estimated`` minimising the squared distances of points to rays.
+
+    Parameters
+    ----------
+    points : (N, 3) mm, truth frame; row i is meant to lie on ray i
+    origins, directions : (N, 3) mm and (N, 3) directions (normalised here), estimated frame
+    initial : optional (4, 4) starting ``truth_from_estimated``
+    truth_directions : optional (N, 3) true directions of the same rays (truth frame); without
+        ``initial`` they give the closed-form start (Kabsch rotation of ``directions`` onto them);
+        with neither, the start rotation is the identity
+    trim : fraction in [0, 1) of the largest distances left out of each iteration
+
+    Returns
+    -------
+    (4, 4) truth_from_estimated (rotation, translation mm). Rows with a non-finite value are
+    skipped. Without ``initial`` the start translation solves the (linear) point-to-line least
+    squares for the start rotation; then Levenberg-Marquardt on the 6-dof pose (rotation about the points' centroid,
+    composed onto the current one) runs until the step is below 1e-12 rad / mm or 50 iterations.
+    """
+    p, o, d = (as_points(a, n) for a, n in ((points, "points"), (origins, "origins"), (directions, "directions")))
+    td = None if truth_directions is None else as_points(truth_directions, "truth_directions")
+    if not len(p) == len(o) == len(d) == (len(p) if td is None else len(td)):
+        raise ValueError(f"points, origins, directions (and truth_directions) must have the same length, "
+                         f"got {len(p)}, {len(o)}, {len(d)}" + ("" if td is None else f", {len(td)}"))
+    if not 0.0 <= trim < 1.0:
+        raise ValueError(f"trim must be in [0, 1), got {trim}")
+    ok = np.isfinite(np.hstack([p, o, d] + ([] if td is None else [td]))).all(1)
+    if ok.sum() < 3:
+        raise ValueError(f"need at least 3 finite rays to align, got {int(ok.sum())}")
+    p, o, d = p[ok], o[ok], d[ok] / np.linalg.norm(d[ok], axis=1, keepdims=True)
+    if initial is not None:
+        T = check_transform(initial, "initial").copy()
+    else:
+        R = np.eye(3)
+        if td is not None:  # Kabsch: argmin sum |td - R d|^2
+            U, _, Vt = np.linalg.svd(d.T @ td[ok])
+            R = Vt.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
+        dr = d @ R.T
+        P = np.eye(3) - dr[:, :, None] * dr[:, None, :]  # (M, 3, 3) projectors across the rays
+        rhs = np.einsum("mij,mj->i", P, p - o @ R.T)
+        T = make_transform(R, np.linalg.lstsq(P.sum(0), rhs, rcond=None)[0])
+    lam, c = 1e-6, p.mean(0)
+    for _ in range(50):
+        r = _residuals(T, p, o, d)
+        dist2 = np.sum(r ** 2, axis=1)
+        keep = dist2 <= np.quantile(dist2, 1.0 - trim) if trim > 0 else np.ones(len(p), bool)
+        dr = d[keep] @ T[:3, :3].T
+        P = np.eye(3) - dr[:, :, None] * dr[:, None, :]
+        # residual of E^-1 p, E = rotation w about c then shift v: r + P ([p - c]x w - v)
+        J = np.concatenate([P @ _skew(p[keep] - c), -P], axis=2).reshape(-1, 6)
+        JtJ, g, cost = J.T @ J, J.T @ r[keep].ravel(), dist2[keep].sum()
+        while True:
+            step = np.linalg.lstsq(JtJ + lam * np.diag(np.diag(JtJ)), -g, rcond=None)[0]
+            Rw = rotvec_to_matrix(step[:3])
+            T_new = make_transform(Rw, c + step[3:] - Rw @ c) @ T
+            new = np.sum(_residuals(T_new, p[keep], o[keep], d[keep]) ** 2)
+            if new <= cost or lam > 1e8:
+                break
+            lam *= 10.0
+        if new <= cost:
+            T, lam = T_new, max(lam / 10.0, 1e-12)
+        if np.max(np.abs(step)) < 1e-12 or new > cost:
+            break
+    return T
+
+
+def ray_errors(estimated, truth, *, depths_mm=(450.0, 650.0), step_px=8, uv=None, align=True, trim=0.0) -> RayErrors:
+    """Distances of true 3D points to the estimated rays of their pixels, after rigid alignment.
+
+    Parameters
+    ----------
+    estimated, truth : rigs.CameraModel with the same ``image_size``, each in its own frame
+    depths_mm : (D,) z-depths > 0 in the TRUE camera frame (not distances along the ray): pixel i's
+        true point at depth z is ``o + s d`` on its true ray with ``o_z + s d_z = z`` (rays that
+        cannot reach z in front of their origin count as missing)
+    step_px : int, grid spacing of the sampled pixels (from pixel 0, 0) when ``uv`` is None
+    uv : optional (N, 2) pixels to sample instead of the grid
+    align : False when both models already share one frame (``truth_from_estimated`` = identity)
+    trim : fraction in [0, 1) of the largest distances left out of the alignment (all are reported)
+
+    Returns
+    -------
+    RayErrors; ``ValueError`` on different image sizes, bad ``uv``/``depths_mm``/``step_px``, or fewer
+    than 3 pixels with both rays finite.
+    """
+    if tuple(estimated.image_size) != tuple(truth.image_size):
+        raise ValueError(f"image sizes differ: estimated {tuple(estimated.image_size)}, truth {tuple(truth.image_size)}")
+    z = np.asarray(depths_mm, dtype=float).ravel()
+    if z.size == 0 or not np.all(np.isfinite(z) & (z > 0)):
+        raise ValueError(f"depths_mm must be finite and > 0 mm, got {z.tolist()}")
+    if uv is None:
+        if int(step_px) != step_px or step_px < 1:
+            raise ValueError(f"step_px must be a positive integer, got {step_px}")
+        w, h = truth.image_size
+        gu, gv = np.meshgrid(np.arange(0, w, int(step_px), dtype=float), np.arange(0, h, int(step_px), dtype=float))
+        uv = np.column_stack([gu.ravel(), gv.ravel()])
+    uv = as_pixels(uv)
+    to, td = truth.pixel_to_ray(uv)
+    eo, ed = estimated.pixel_to_ray(uv)
+    ed = ed / np.linalg.norm(ed, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = (z[None, :] - to[:, 2:3]) / td[:, 2:3]  # (N, D) parameter along the true ray
+        s[~(s > 0)] = np.nan
+    pts = to[:, None, :] + s[..., None] * td[:, None, :]  # (N, D, 3)
+    ok = np.isfinite(pts).all(2) & np.isfinite(np.hstack([eo, ed])).all(1)[:, None]
+    if ok.any(1).sum() < 3:
+        raise ValueError(f"need at least 3 pixels with finite true and estimated rays, got {int(ok.any(1).sum())}")
+    rep = lambda a: np.repeat(a[:, None, :], len(z), axis=1)[ok]  # noqa: E731  (N, 3) -> (M, 3)
+    T = align_rays(pts[ok], rep(eo), rep(ed), truth_directions=rep(td), trim=trim) if align else np.eye(4)
+    dist = np.full(ok.shape, np.nan)
+    dist[ok] = np.linalg.norm(_residuals(T, pts[ok], rep(eo), rep(ed)), axis=1)
+    return RayErrors(uv=uv, depths_mm=z, distance_mm=dist, truth_from_estimated=T)

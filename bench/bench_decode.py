@@ -37,7 +37,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from patterns import DecodeOptions, PhaseDecoder, make_sequence, render_frame  # noqa: E402
+from patterns import DecodeOptions, PhaseDecoder, decode_errors, make_sequence, render_frame  # noqa: E402
 from rigs import load_rig, load_screen  # noqa: E402
 from rigs.simulate import Sensor, stage_poses, texture_luminance, view_plane  # noqa: E402
 from timing import best_of  # noqa: E402  (bench/timing.py, beside this script)
@@ -74,13 +74,9 @@ def render_captures(view, screen, frames, sensor, rng):
 
 
 def accuracy(xy, truth, valid, fine):
-    """Median / p95 |error| (screen px), coverage of the visible screen, gross errors."""
-    hit = np.isfinite(truth[..., 0])
-    ok = valid & hit & np.isfinite(xy).all(axis=-1)
-    e = np.abs(xy[ok] - truth[ok])
-    return {"median_px": float(np.median(np.linalg.norm(e, axis=1))), "p95_px": float(np.percentile(np.linalg.norm(e, axis=1), 95)),
-            "coverage_pct": 100.0 * ok.sum() / hit.sum(), "gross": int((e > np.asarray(fine) / 2).any(axis=1).sum()),
-            "valid_offscreen": int((valid & ~hit).sum())}
+    """Median / p95 |error| (screen px), coverage of the visible screen, gross errors
+    (:func:`patterns.decode_errors`, the metric of ``raxel demo``)."""
+    return decode_errors(xy, valid, truth, fine).summary()
 
 
 def _decode(seq, frames, sensor, threads):

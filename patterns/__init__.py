@@ -8,19 +8,36 @@ Typical use::
     write_sequence(seq, "frames/")                          # sequence.json + 0000.png ...
     dec = decode_pose_folder("cap/pose_00", load_sequence("frames/sequence.json"))
     dec.screen_xy, dec.sigma, dec.valid                     # (H, W, 2) screen pixels, (H, W)
+
+The names below are loaded on first use (PEP 562), so that importing ``patterns.commands`` for
+``raxel --help`` does not load numba and scipy.
 """
 
-from .captures import decode_pose_folder, frame_files, pose_folders, read_frame
-from .decode import DecodeOptions, PhaseDecoder, PoseDecoding, decode_frames
-from .generate import make_sequence, render_frame, write_sequence
-from .phase import ShiftDesign, fit_group, shift_design
-from .registration import RegistrationWriter, read_registration
-from .sequence import Frame, PhaseSequence, load_sequence
-from .unwrap import UnwrapResult, unwrap
+import importlib
 
-__all__ = [
-    "Frame", "PhaseSequence", "load_sequence", "make_sequence", "render_frame", "write_sequence",
-    "ShiftDesign", "shift_design", "fit_group", "UnwrapResult", "unwrap", "DecodeOptions", "PhaseDecoder",
-    "PoseDecoding", "decode_frames", "read_frame", "pose_folders", "frame_files", "decode_pose_folder",
-    "RegistrationWriter", "read_registration",
-]
+#: public name -> the module of this package that defines it
+_EXPORTS = {
+    "DecodeErrors": "accuracy", "decode_errors": "accuracy",
+    "decode_pose_folder": "captures", "frame_files": "captures", "pose_folders": "captures", "read_frame": "captures",
+    "DecodeOptions": "decode", "PhaseDecoder": "decode", "PoseDecoding": "decode", "decode_frames": "decode",
+    "make_sequence": "generate", "render_frame": "generate", "write_sequence": "generate",
+    "ShiftDesign": "phase", "fit_group": "phase", "shift_design": "phase",
+    "RegistrationWriter": "registration", "read_registration": "registration",
+    "Frame": "sequence", "PhaseSequence": "sequence", "load_sequence": "sequence",
+    "UnwrapResult": "unwrapping", "unwrap": "unwrapping",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'patterns' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -33,7 +33,7 @@ import numpy as np
 
 from .phase import fit_frames, shift_design
 from .sequence import PhaseSequence
-from .unwrap import METHODS, TWO_PI, unwrap_row
+from .unwrapping import METHODS, TWO_PI, unwrap_row
 
 __all__ = ["DecodeOptions", "PoseDecoding", "PhaseDecoder", "decode_frames"]
 

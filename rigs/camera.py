@@ -103,6 +103,13 @@ class CameraModel(abc.ABC):
                 & (uv[:, 1] >= -margin) & (uv[:, 1] <= h - 1 + margin)
             )
 
+    def scaled(self, factor: float) -> "CameraModel":
+        """The same lens on an image resampled by ``factor`` (e.g. 0.125 for a fast simulation).
+
+        Models that can be resampled override this; the default raises ``NotImplementedError``.
+        """
+        raise NotImplementedError(f"{type(self).__name__} cannot be rescaled")
+
     def pixel_grid(self) -> np.ndarray:
         """All pixel centres as (h*w, 2) float, row-major (x fastest)."""
         w, h = self.image_size

@@ -1,4 +1,5 @@
-"""Capture folders: reading displayed frames and writing simulated captures with ground truth.
+"""Capture folders: reading displayed frames and writing simulated captures with ground truth
+(image files themselves are read by :mod:`rigs.images`).
 
 Layout written by :func:`simulate_stage_captures` (one camera)::
 
@@ -19,10 +20,11 @@ import numpy as np
 
 from .camera import CameraModel
 from .fileio import atomic_dir, atomic_path
+from .images import read_grey
 from .screens import Plane
 from .simulate import Sensor, pixel_rays, render, stage_poses, view_plane
 
-__all__ = ["read_frame_images", "read_grey", "to_uint8", "write_image", "write_sensor_image", "simulate_stage_captures", "read_truth"]
+__all__ = ["read_frame_images", "write_image", "write_sensor_image", "simulate_stage_captures", "read_truth"]
 
 _FRAME_NAME = re.compile(r"^(\d+)\.(png|tif|tiff)$", re.IGNORECASE)
 
@@ -48,36 +50,6 @@ def read_frame_images(folder, plane: Plane | None = None) -> list[tuple[int, np.
             )
         frames.append((index, img))
     return frames
-
-
-def read_grey(path) -> np.ndarray:
-    """An image file as grey (H, W) uint8 or uint16 (colour converted); ``OSError`` naming the file."""
-    import cv2
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such image file")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise OSError(f"{path}: cannot read image (unknown format or corrupt file)")
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
-    return img
-
-
-def to_uint8(image: np.ndarray, percentile: float = 99.5) -> np.ndarray:
-    """(H, W) uint8 for feature detectors: grey; deeper images stretched so that ``percentile`` is 255."""
-    import cv2
-
-    img = np.asarray(image)
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
-    if img.ndim != 2:
-        raise ValueError(f"expected a grey (H, W) or colour (H, W, 3) image, got shape {img.shape}")
-    if img.dtype == np.uint8:
-        return img
-    top = float(np.percentile(img, percentile)) or 1.0
-    return np.clip(img.astype(np.float32) * np.float32(255.0 / top), 0, 255).astype(np.uint8)
 
 
 def write_image(path, image: np.ndarray) -> None:

@@ -69,6 +69,12 @@ class Rig:
         """Pixels (N, 2) of rig-frame points (N, 3) mm in camera ``name`` (NaN where not visible)."""
         return self[name].model.project(transform_points(invert(self.rig_from_camera(name)), points_rig))
 
+    def scaled(self, factor: float) -> "Rig":
+        """The same rig with every camera's image resampled by ``factor`` (``CameraModel.scaled``);
+        poses and descriptions are kept, the models live in memory (no ``model_path``)."""
+        return Rig({n: RigCamera(n, c.model.scaled(factor), c.rig_from_camera, None, c.description)
+                    for n, c in self.cameras.items()}, self.description, self.path)
+
     def with_cameras(self, **updates: RigCamera) -> "Rig":
         """A copy with some cameras replaced or added."""
         return Rig({**self.cameras, **updates}, self.description, self.path)

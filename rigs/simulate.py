@@ -40,6 +40,15 @@ class PlaneView:
         """(H, W) bool: pixels whose central ray meets the plane's active area."""
         return np.isfinite(self.screen_xy[..., 0])
 
+    def reprojection_error_px(self, camera: CameraModel) -> np.ndarray:
+        """(N,) |camera.project(hit point) - pixel| over the N pixels that see the plane: a
+        self-check of the ray tracing against the model's projection (~1e-12 px when consistent)."""
+        hit = self.hit
+        uv = camera.pixel_grid().reshape(hit.shape + (2,))[hit]
+        xy = self.screen_xy[hit]
+        plane_pts = np.column_stack([xy * self.plane.pitch_mm, np.zeros(len(xy))])
+        return np.linalg.norm(camera.project(transform_points(self.camera_from_plane, plane_pts)) - uv, axis=1)
+
     def sample(self, texture: np.ndarray, background: float = 0.0) -> np.ndarray:
         """Bilinearly sample ``texture`` (h, w) (plane resolution), averaged over each pixel's
         sub-samples; (H, W) float32. Sub-samples that miss the plane see ``background``.

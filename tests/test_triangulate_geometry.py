@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rigs import PinholeCamera, RigCamera, load_rig, rotvec_to_matrix, transform_from_rotvec, transform_points
+from rigs import PinholeCamera, load_rig, rotvec_to_matrix, transform_from_rotvec, transform_points
 from triangulate import (
     curve_from_keypoints, curve_through, end_tangent, grasp_pose, rotation_between, solve_pnp, tangent_angles,
     wire_end_frame,
@@ -17,8 +17,7 @@ def helix(s):
 
 
 def test_curve_from_keypoints_of_the_simulated_rig():
-    full = load_rig()
-    rig = full.with_cameras(**{n: RigCamera(n, c.model.scaled(0.25), c.rig_from_camera) for n, c in full.cameras.items()})
+    rig = load_rig().scaled(0.25)
     s = np.linspace(0, 60, 4)
     keypoints = helix(s)
     curve = curve_from_keypoints(rig, {n: rig.project(n, keypoints) for n in rig.names})

@@ -14,8 +14,7 @@ from triangulate import covariance_from_pixels, from_pixels, pixel_ray_sigma, ra
 
 @pytest.fixture(scope="module")
 def rig():
-    full = load_rig()
-    return full.with_cameras(**{n: RigCamera(n, c.model.scaled(0.25), c.rig_from_camera) for n, c in full.cameras.items()})
+    return load_rig().scaled(0.25)
 
 
 def bin_points(rng, n):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import cli
-from rigs import RigCamera, load_rig, save_rig
+from rigs import load_rig, save_rig
 from rigs.simulate import Sensor, render, view_plane
 from rigs.target import Target, render_target, save_target
 from triangulate import covariance_from_pixels
@@ -21,8 +21,7 @@ SCALE = 0.125
 def scene(tmp_path_factory):
     """The demo-sized truth rig (1/8 scale, 507x380) saved as TOML, and 3 simulated validation shots."""
     root = tmp_path_factory.mktemp("validation")
-    full = load_rig()
-    rig = full.with_cameras(**{n: RigCamera(n, c.model.scaled(SCALE), c.rig_from_camera) for n, c in full.cameras.items()})
+    rig = load_rig().scaled(SCALE)
     save_rig(rig, root / "rig.toml")
     save_target(TARGET, root / "target.toml")
     fx = rig["cam0"].model.pinhole.K[0, 0]
@@ -165,8 +164,7 @@ def test_demo_validation_stage(tmp_path):
 @pytest.mark.slow
 def test_quarter_scale_validation_is_tighter(tmp_path):
     """1/4 scale (1014x760) from the full-resolution rig: 64 px markers, smaller length errors."""
-    full = load_rig()
-    rig = full.with_cameras(**{n: RigCamera(n, c.model.scaled(0.25), c.rig_from_camera) for n, c in full.cameras.items()})
+    rig = load_rig().scaled(0.25)
     fx = rig["cam0"].model.pinhole.K[0, 0]
     rendered = render_target(TARGET, 2 * 25.4 * fx / 600.0)
     rng = np.random.default_rng(3)

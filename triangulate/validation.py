@@ -16,7 +16,7 @@ from typing import Mapping
 import numpy as np
 
 from rigs import Rig, transform_points
-from rigs.capture import to_uint8
+from rigs.images import to_uint8
 from rigs.fileio import atomic_path, write_json
 from rigs.target import Target
 
@@ -167,7 +167,7 @@ def detect_shots(capdir, cameras, target: Target, options: DetectionOptions = De
 
     Returns {shot: {camera: {feature_id: uv (2,)}}}; ``progress(1)`` is called per image.
     """
-    from rigs.capture import read_grey
+    from rigs.images import read_grey
 
     from .shots import shot_paths
 

@@ -15,7 +15,7 @@ import numpy as np
 from rigs import DISTORTION_MODELS, CameraModel, PinholeCamera
 from rigs.pinhole import distort_normalized
 
-__all__ = ["ApproximationOptions", "ApproximationResult", "fit_pinhole"]
+__all__ = ["ApproximationOptions", "ApproximationResult", "fit_pinhole", "ray_errors_px"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -193,3 +193,13 @@ def fit_pinhole(model: CameraModel, options: ApproximationOptions = Approximatio
     errors = [np.linalg.norm(camera.project(t if directions else t - centre) - uv, axis=1) for t in targets]
     err = np.max(np.stack(errors), axis=0)
     return ApproximationResult(camera, uv.reshape(ny, nx, 2), err.reshape(ny, nx), centre)
+
+
+def ray_errors_px(model: CameraModel, truth: CameraModel, uv, depth_mm: float) -> np.ndarray:
+    """(N,) |model.project(p) - uv| where p are the points of ``truth``'s rays of pixels ``uv``
+    (N, 2) at ``depth_mm`` along z: how far ``model`` is from ``truth`` at that working distance
+    (NaN where either has no ray or projection)."""
+    o, ray = truth.pixel_to_ray(uv)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        points = o + ray * ((depth_mm - o[:, 2]) / ray[:, 2])[:, None]
+    return np.linalg.norm(model.project(points) - uv, axis=1)

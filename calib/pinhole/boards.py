@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from rigs import Plane
-from rigs.capture import to_uint8
+from rigs.images import to_uint8
 from rigs.fileio import check_format, read_toml
 
 __all__ = ["Board", "Detection", "parse_board", "load_board", "BOARD_KINDS"]

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 
-from rigs.capture import read_grey
+from rigs.images import read_grey
 
 from .boards import Board, Detection
 

@@ -1,0 +1,91 @@
+"""``raxel patterns generate`` and ``raxel decode``: each command's options beside its body.
+
+``register(cli)`` adds them to the command line (see ``cli.CommandLine``). As a command module it
+may use ``rigs`` (shipped screens by name); the rest of ``patterns`` imports nothing of raxel.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["register"]
+
+
+def register(cli) -> None:
+    """Add ``patterns generate`` and ``decode`` to ``cli.commands``."""
+    s = cli.commands.add_parser("patterns", help="phase-shift patterns to show on the monitor")
+    actions = s.add_subparsers(dest="patterns_command", required=True, metavar="ACTION")
+    t = actions.add_parser("generate", help="write sequence.json and one PNG per frame (0000.png, ... in display order)")
+    t.add_argument("--screen", required=True, help="WIDTHxHEIGHT pixels, or a shipped screen name")
+    t.add_argument("--periods", default="1,4,16,64", help="period counts across the screen, comma-separated")
+    t.add_argument("--shifts", type=int, default=12, help="phase shifts per frequency")
+    t.add_argument("--axes", default="x,y", help="x, y or x,y")
+    t.add_argument("--white-black", action="store_true", help="append a white and a black frame")
+    t.add_argument("--gamma", type=float, help="pre-compensate this display gamma (e.g. 2.2)")
+    t.add_argument("--bit-depth", type=int, choices=(8, 16), default=8)
+    t.add_argument("-o", "--output", required=True, help="output folder")
+    t.set_defaults(func=_cmd_patterns_generate)
+
+    s = cli.commands.add_parser("decode", help="decode captures of a phase-shift sequence into registration.h5")
+    s.add_argument("capture", help="capture folder holding pose_*/NNNN.{png,tif,dng,npy}")
+    s.add_argument("--sequence", required=True, help="sequence.json of the displayed frames")
+    s.add_argument("--method", choices=("probabilistic", "hierarchical"), default="probabilistic", help="temporal unwrapping")
+    s.add_argument("--min-posterior", type=float, default=0.99, help="minimum fringe-order posterior probability")
+    s.add_argument("--max-phase-sigma", type=float, default=0.3, help="maximum phase noise of any frequency, radians")
+    s.add_argument("--saturation", type=float, help="clipping level in image units (default: detected, pixels piled up at the top value)")
+    s.add_argument("--noise", type=float, help="intensity noise sigma, image units (default: from the fit residuals)")
+    s.add_argument("--threads", type=int, default=2)
+    s.add_argument("-o", "--output", required=True, help="registration.h5 to write")
+    s.add_argument("--plots", help="folder for one PNG per pose (screen x, y, sigma, modulation per camera pixel)")
+    s.set_defaults(func=_cmd_decode)
+
+
+def _screen_size(text: str, cli) -> tuple[int, int]:
+    """WIDTHxHEIGHT or a shipped screen name."""
+    if "x" in text.lower() and text.lower().replace("x", "").isdigit():
+        return cli.parse_size(text)
+    from rigs import load_screen
+
+    return load_screen(text).resolution
+
+
+def _cmd_patterns_generate(args, cli) -> int:
+    from . import make_sequence, write_sequence
+
+    try:
+        periods = [float(v) for v in args.periods.split(",")]
+    except ValueError:
+        raise ValueError(f"--periods: expected comma-separated numbers, got {args.periods!r}") from None
+    seq = make_sequence(_screen_size(args.screen, cli), periods=periods, shifts=args.shifts, axes=tuple(args.axes.split(",")),
+                        white_black=args.white_black, gamma=args.gamma, bit_depth=args.bit_depth)
+    with cli.progress(total=len(seq.frames), desc="frames", unit="frame") as bar:
+        path = write_sequence(seq, args.output, progress=bar.update)
+    w, h = seq.screen_size
+    print(f"{len(seq.frames)} frames {w}x{h} ({len(seq.groups())} groups) -> {path}")
+    return 0
+
+
+def _cmd_decode(args, cli) -> int:
+    import numpy as np
+
+    from . import DecodeOptions, RegistrationWriter, decode_pose_folder, frame_files, load_sequence, pose_folders
+
+    seq = load_sequence(args.sequence)
+    options = DecodeOptions(method=args.method, min_posterior=args.min_posterior, max_phase_sigma=args.max_phase_sigma,
+                            saturation=args.saturation, noise=args.noise, threads=args.threads)
+    poses = pose_folders(args.capture)
+    for pose in poses:  # check every folder before decoding any (strict, and no half-written output)
+        frame_files(pose, seq)
+    if args.plots:
+        from .plots import plot_pose
+    with RegistrationWriter(args.output, seq) as out, cli.progress(total=len(poses) * len(seq.frames), desc="decode", unit="frame") as bar:
+        for pose in poses:
+            bar.set_postfix_str(pose.name)
+            dec = decode_pose_folder(pose, seq, options, progress=bar.update)
+            out.add(pose.name, dec, source=str(pose))
+            if args.plots:
+                plot_pose(dec, Path(args.plots) / f"{pose.name}.png", title=str(pose))
+            sx, sy = (np.nanmedian(dec.sigma[..., a]) if dec.valid.any() else float("nan") for a in (0, 1))
+            bar.write(f"{pose.name}: {100 * dec.valid.mean():5.1f} % valid, median sigma {sx:.3f} / {sy:.3f} screen px")
+    print(f"{len(poses)} poses -> {args.output}")
+    return 0

@@ -1,0 +1,208 @@
+"""The stages of ``raxel demo``: the chain on the built-in simulated Pi HQ rig, against its truth.
+
+``cli.py`` runs the stages of :data:`DEMO_STAGES` in order; each stage is a short story of
+library calls that logs a table and fills ``ctx.report["stages"][name]`` (written to
+``report.json``). This module may import every package; nothing but ``cli`` imports it. A new
+capability adds its stage as a function ``stage(ctx: DemoContext) -> None`` here and appends
+``(name, function)`` to :data:`DEMO_STAGES` (later stages may use what earlier ones wrote in ``ctx``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["DemoContext", "DEMO_STAGES"]
+
+
+class DemoContext:
+    """What the demo stages share: the simulated rig (ground truth), the report folder, results."""
+
+    def __init__(self, out: Path, scale: float, seed: int):
+        from rigs import load_rig
+
+        self.out = out
+        self.scale = scale
+        self.rng = np.random.default_rng(seed)
+        self.truth_rig = load_rig().scaled(scale)
+        self.report: dict = {"scale": scale, "seed": seed, "stages": {}}
+
+    def log(self, text: str = "") -> None:
+        print(text, flush=True)
+
+
+def _demo_scene(ctx: DemoContext) -> None:
+    """Stage 1: the simulated rig and screen, with a geometric self-check of the simulator."""
+    from rigs import load_screen
+    from rigs.capture import write_sensor_image
+    from rigs.simulate import Sensor, render, stage_poses, view_plane
+
+    screen = load_screen("monitor-27in-4k")
+    ctx.log(f"rig: {len(ctx.truth_rig.cameras)} cameras (simulated truth, {ctx.scale:g} x 4056x3040); "
+            f"screen: {screen.name} {screen.resolution[0]}x{screen.resolution[1]} @ {screen.pitch_mm} mm")
+    checker = ((np.add.outer(np.arange(screen.resolution[1]) // 120, np.arange(screen.resolution[0]) // 120) % 2) * 255).astype(np.uint8)
+    rows = []
+    for name, cam in ctx.truth_rig.cameras.items():
+        view = view_plane(cam.model, stage_poses(screen, [300.0])[0], screen)
+        sensor = Sensor()
+        write_sensor_image(ctx.out / "scene" / f"{name}_screen_300mm.png", render(view, checker, sensor, ctx.rng), sensor.bit_depth)
+        rows.append((name, 100 * view.hit.mean(), float(view.reprojection_error_px(cam.model).max())))
+    ctx.log("  camera  sees screen at 300 mm  max |project(ray hit) - pixel|")
+    for name, cover, err in rows:
+        ctx.log(f"  {name:6s}  {cover:6.1f} %               {err:.2e} px")
+    ctx.report["stages"]["scene"] = {n: {"screen_coverage_pct": c, "max_reprojection_px": e} for n, c, e in rows}
+
+
+def _demo_pinhole(ctx: DemoContext) -> None:
+    """Stage 2: the Pi HQ datasheet model (the seed of later stages) against each truth camera,
+    and a simulated ChArUco calibration of the first camera."""
+    from calib.pinhole import (ApproximationOptions, CalibrationOptions, calibrate_camera, fit_pinhole, parse_board,
+                               pi_hq_camera, ray_errors_px)
+    from calib.pinhole.synthetic import board_poses, render_boards
+
+    def error_px(model, truth):
+        """RMS and max |model - truth| over every 7th pixel at 600 mm."""
+        err = ray_errors_px(model, truth, truth.pixel_grid()[::7], 600.0)
+        return float(np.sqrt(np.nanmean(err**2))), float(np.nanmax(err))
+
+    seed = pi_hq_camera(6.0).scaled(ctx.scale)
+    fx, cx, cy = seed.K[0, 0], seed.K[0, 2], seed.K[1, 2]
+    ctx.log(f"datasheet seed: Raspberry Pi HQ 4056x3040, 1.55 um, 6 mm lens, x{ctx.scale:g} -> "
+            f"{seed.image_size[0]}x{seed.image_size[1]}: f = {fx:.2f} px, c = ({cx:.2f}, {cy:.2f}) px, no distortion")
+    ctx.log("  camera  dfx (px)  dfy (px)  dcx (px)  dcy (px)  |seed - truth| over the image at 600 mm: RMS / max (px)")
+    report = {"K": seed.K.tolist(), "image_size": list(seed.image_size), "cameras": {}}
+    for name, cam in ctx.truth_rig.cameras.items():
+        d = seed.K - cam.model.pinhole.K  # the truth lenses are pupil-shift cameras around a pinhole
+        rms, worst = error_px(seed, cam.model)
+        ctx.log(f"  {name:6s}  {d[0, 0]:8.2f}  {d[1, 1]:8.2f}  {d[0, 2]:8.2f}  {d[1, 2]:8.2f}  {rms:8.2f} / {worst:.2f}")
+        report["cameras"][name] = {"dfx_px": d[0, 0], "dfy_px": d[1, 1], "dcx_px": d[0, 2], "dcy_px": d[1, 2],
+                                   "rms_px": rms, "max_px": worst}
+    # the board path on one camera: simulated ChArUco prints -> calibrated pinhole, against the
+    # truth and against the best pinhole any calibration could reach (fit to the truth's rays)
+    name = ctx.truth_rig.names[0]
+    truth = ctx.truth_rig[name].model
+    board = parse_board("charuco:9x7:30mm:22mm:DICT_5X5_100")
+    poses = board_poses(truth, board, 10, distance_mm=550.0, rng=ctx.rng, spread=0.7, max_tilt_deg=45.0)
+    found = {f"view{k}": det for k, img in enumerate(render_boards(truth, board, poses, rng=ctx.rng))
+             if (det := board.detect(img)) is not None}
+    calibrated = calibrate_camera(found, truth.image_size, CalibrationOptions(model="opencv5", initial=seed))
+    best = fit_pinhole(truth, ApproximationOptions(model="opencv5", grid=(64, 48), depths_mm=(600.0,)))
+    sd = calibrated.std
+    ctx.log(f"  {name}: {board.spec} x {len(found)} views: board RMS {calibrated.rms_px:.3f} px, "
+            f"fx {calibrated.camera.K[0, 0]:.2f} +- {sd['fx']:.2f}, cx {calibrated.camera.K[0, 2]:.2f} +- {sd['cx']:.2f} px "
+            f"(truth {truth.pinhole.K[0, 0]:.2f}, {truth.pinhole.K[0, 2]:.2f})")
+    ctx.log("    pinhole model vs truth (rays at 600 mm)   RMS (px)  max (px)")
+    board_report = {"views": len(found), "board_rms_px": calibrated.rms_px}
+    for label, model in [("datasheet seed", seed), ("board calibration (opencv5)", calibrated.camera),
+                         ("best opencv5 fit to the truth's rays", best.camera)]:
+        rms, worst = error_px(model, truth)
+        ctx.log(f"    {label:38s} {rms:9.3f} {worst:9.3f}")
+        board_report[label] = {"rms_px": rms, "max_px": worst}
+    report["board_calibration"] = {name: board_report}
+    ctx.report["stages"]["pinhole"] = report
+
+
+def _demo_patterns(ctx: DemoContext) -> None:
+    """Stage: phase-shift patterns on the monitor on a linear stage, decoded per camera against truth.
+
+    The 4K monitor is simulated through a quarter-resolution texture of the same physical size
+    (960x540 at 0.6216 mm), which keeps the rendering within the demo's budget.
+    """
+    from patterns import DecodeErrors, DecodeOptions, PhaseDecoder, RegistrationWriter, decode_errors, make_sequence, render_frame
+    from patterns.plots import plot_pose
+    from rigs import load_screen
+    from rigs.simulate import Sensor, pixel_rays, stage_poses, texture_luminance, view_plane
+
+    out = ctx.out / "patterns"
+    screen = load_screen("monitor-27in-4k").scaled(0.25)
+    seq = make_sequence(screen.resolution, periods=(1, 4, 16, 64), shifts=12, gamma=screen.gamma, bit_depth=16)
+    seq.save(out / "sequence.json")
+    lum = [(f.index, texture_luminance(render_frame(seq, f), screen)) for f in seq.frames]
+    distances = np.linspace(220.0, 420.0, 8)
+    sensor = Sensor()
+    ctx.log(f"{len(seq.frames)} frames (x, y) x periods 1,4,16,64 x 12 shifts, gamma-2.2 pre-compensated; screen texture "
+            f"{screen.resolution[0]}x{screen.resolution[1]} @ {screen.pitch_mm:.4f} mm; {len(distances)} stage poses "
+            f"{distances[0]:.0f}-{distances[-1]:.0f} mm; 12-bit sensor with Poisson-Gaussian noise")
+    ctx.log("  camera  poses  coverage  |e| med (px / um)  |e| p95 (px / um)  sigma med (px)  med|e/sigma| / 0.674  gross  valid off-screen")
+    report = {}
+    fine = np.array(seq.screen_size) / 64.0
+    poses = stage_poses(screen, distances)  # camera_from_screen: the same stage in front of every camera
+    um = 1000 * screen.pitch_mm
+    for name, cam in ctx.truth_rig.cameras.items():
+        path = out / name / "registration.h5"
+        rays = pixel_rays(cam.model)
+        errors = []
+        with RegistrationWriter(path, seq) as writer:
+            for i, pose in enumerate(poses):
+                view = view_plane(rays, pose, screen)
+                decoder = PhaseDecoder(seq, view.screen_xy.shape[:2], DecodeOptions(saturation=sensor.max_dn))
+                for index, texture in lum:
+                    decoder.add(index, sensor.capture(view.sample(texture, 0.02), ctx.rng))
+                dec = decoder.result()
+                writer.add(f"pose_{i:02d}", dec, source=f"demo {name} stage {distances[i]:.0f} mm")
+                if i == 0:
+                    plot_pose(dec, out / name / "pose_00.png", title=f"{name} at {distances[0]:.0f} mm", truth_xy=view.screen_xy)
+                errors.append(decode_errors(dec.screen_xy, dec.valid, view.screen_xy, fine, dec.sigma))
+        acc = DecodeErrors.merge(errors)
+        s, zr = acc.summary(), acc.z_ratio_xy
+        row = {"poses": len(poses), "coverage_pct": s["coverage_pct"], "error_median_px": s["median_px"],
+               "error_p95_px": s["p95_px"], "sigma_median_px": s["sigma_median_px"], "z_ratio_xy": zr.tolist(),
+               "gross_errors": acc.gross, "valid_off_screen": acc.valid_off_screen, "registration": str(path.relative_to(ctx.out))}
+        report[name] = row
+        ctx.log(f"  {name:6s} {len(poses):5d}  {row['coverage_pct']:7.2f} %  {s['median_px']:6.4f} / {s['median_px'] * um:5.2f}"
+                f"      {row['error_p95_px']:6.4f} / {row['error_p95_px'] * um:5.2f}       {row['sigma_median_px']:6.4f}"
+                f"          {zr[0]:.2f} / {zr[1]:.2f}            {acc.gross:5d}  {acc.valid_off_screen:5d}")
+    ctx.log("  (|e/sigma| ratio 1 = honest sigma; y exceeds it slightly: the simulator interpolates the 8.4 px fine "
+            "fringes of the reduced texture linearly, a deterministic error the noise model does not know)")
+    ctx.report["stages"]["patterns"] = {"sequence": str((out / "sequence.json").relative_to(ctx.out)),
+                                        "distances_mm": distances.tolist(), "cameras": report}
+
+
+def _demo_validation(ctx: DemoContext) -> None:
+    """Stage: metrology validation (harness paper Sec. 3.1) - a robot-held 40 mm ArUco grid in the
+    bin, seen by the demo rig; lengths measured with the true rig and with two deliberately wrong ones."""
+    from calib.pinhole import pi_hq_camera
+    from rigs import RigCamera
+    from rigs.target import Target, render_target, save_target
+    from triangulate.shots import simulate_validation_shots, target_poses_in_bin
+    from triangulate.stereo import focal_length_px
+    from triangulate.validation import detect_shots, validate_target, write_validation_report
+
+    out = ctx.out / "validation"
+    target = Target(type="aruco-grid", dictionary="DICT_4X4_50", markers=(4, 3), marker_mm=40.0, separation_mm=10.0, name="aruco-4x3-40mm")
+    save_target(target, out / "target.toml")
+    rig = ctx.truth_rig
+    first = rig[rig.names[0]].model
+    dpi = 2 * 25.4 * focal_length_px(first) / 600.0  # texture pitch ~ half a camera pixel at 600 mm; each pixel integrates 2 x 2 rays
+    rendered = render_target(target, dpi, margin_mm=10.0)
+    poses = target_poses_in_bin(target, 8, ctx.rng)
+    shots = simulate_validation_shots(rig, rendered, poses, out / "captures", ctx.rng, target_text=target.to_toml())
+    detections = detect_shots(out / "captures", rig.names, target)
+    seen = [len(f) // 4 for per in detections.values() for f in per.values()]
+    ctx.log(f"{len(shots)} shots x {len(rig.cameras)} cameras ({first.image_size[0]}x{first.image_size[1]} px), "
+            f"{target.markers[0]}x{target.markers[1]} markers of {target.marker_mm:g} mm; markers found per image: "
+            f"min {min(seen)}, mean {np.mean(seen):.1f}")
+
+    seed = pi_hq_camera(6.0).scaled(ctx.scale)
+    variants = {
+        "truth": rig,
+        "central (no pupil shift)": rig.with_cameras(**{n: RigCamera(n, c.model.pinhole, c.rig_from_camera) for n, c in rig.cameras.items()}),
+        "datasheet pinhole": rig.with_cameras(**{n: RigCamera(n, seed, c.rig_from_camera) for n, c in rig.cameras.items()}),
+    }
+    ctx.log("  rig                        points  RMSE med  RMSE p95  side-40 mean   std  max|e|  |p - truth| rms (mm)")
+    report = {}
+    for name, variant in variants.items():
+        result = validate_target(variant, target, detections, truth=shots)
+        folder = out / name.split(" ")[0]
+        summary = write_validation_report(result, folder, title=name, extra={"rig": name})
+        le, rm, pe = summary["length_error_mm"], summary["rmse_mm"], summary["point_error_mm"]
+        ctx.log(f"  {name:26s} {summary['points']:6d} {rm['median']:8.3f} {rm['p95']:8.3f} {le['mean']:+10.3f} {le['std']:7.3f} "
+                f"{le['max_abs']:7.3f} {pe['rms']:10.3f}")
+        report[name] = {k: summary[k] for k in ("points", "edges", "rmse_mm", "length_error_mm", "point_error_mm")}
+        report[name]["folder"] = str(folder.relative_to(ctx.out))
+    ctx.report["stages"]["validation"] = {"target": target.to_toml(), "dpi": dpi, "shots": len(shots), "rigs": report}
+
+
+#: ``raxel demo`` runs these in order (``--only NAME`` picks some); append a capability's stage here.
+DEMO_STAGES = [("scene", _demo_scene), ("pinhole", _demo_pinhole), ("patterns", _demo_patterns), ("validation", _demo_validation)]

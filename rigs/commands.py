@@ -1,0 +1,100 @@
+"""``raxel info``, ``raxel simulate`` and ``raxel target render``: each command's options beside its body.
+
+``register(cli)`` adds them to the command line (see ``cli.CommandLine``); heavy libraries are
+imported inside the bodies so that ``raxel --help`` stays instant.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["register"]
+
+
+def register(cli) -> None:
+    """Add ``info``, ``simulate`` and ``target render`` to ``cli.commands``."""
+    from .rig import DEFAULT_RIG
+
+    s = cli.commands.add_parser("info", help="describe a camera model or rig file")
+    s.add_argument("file", help="camera model (.json, .h5) or rig (.toml)")
+    s.set_defaults(func=_cmd_info)
+
+    s = cli.commands.add_parser("simulate", help="render captures of a screen showing a frame sequence, for every camera of a rig")
+    s.add_argument("--rig", default=str(DEFAULT_RIG), help="rig TOML (default: the built-in Pi HQ rig)")
+    s.add_argument("--frames", required=True, help="folder of frames to display (0000.png, 0001.png, ... in display order)")
+    s.add_argument("--screen", default="monitor-27in-4k", help="shipped screen name or screens TOML")
+    s.add_argument("--camera", action="append", help="only this camera (repeatable)")
+    s.add_argument("--poses", type=int, default=10, help="monitor distances along the linear stage")
+    s.add_argument("--near", type=float, default=220.0, help="nearest monitor distance, mm")
+    s.add_argument("--far", type=float, default=420.0, help="farthest monitor distance, mm")
+    s.add_argument("--scale", type=float, default=1.0, help="camera resolution factor (e.g. 0.125)")
+    s.add_argument("--bit-depth", type=int, default=12)
+    s.add_argument("--blur", type=float, default=0.0, help="optical blur sigma, camera pixels")
+    s.add_argument("--no-noise", action="store_true", help="noise-free captures")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("-o", "--output", required=True, help="capture folder: OUT/CAMERA/pose_NN/NNNN.png")
+    s.set_defaults(func=_cmd_simulate)
+
+    s = cli.commands.add_parser("target", help="printed targets (raxel.target TOML)")
+    actions = s.add_subparsers(dest="target_command", required=True, metavar="ACTION")
+    t = actions.add_parser("render", help="write a printable target image at true scale")
+    t.add_argument("target", help="target spec TOML")
+    t.add_argument("-o", "--output", required=True, help="PNG (with its print resolution)")
+    t.add_argument("--dpi", type=float, default=600.0)
+    t.add_argument("--margin", type=float, default=10.0, help="white margin, mm")
+    t.set_defaults(func=_cmd_target_render)
+
+
+def _cmd_info(args, cli) -> int:
+    import json
+
+    from . import load_camera, load_rig
+
+    path = Path(args.file)
+    if path.suffix == ".toml":
+        rig = load_rig(path)
+        print(f"rig {path}: {len(rig.cameras)} cameras")
+        for name, cam in rig.cameras.items():
+            state = "calibrated" if cam.rig_from_camera is not None else "no rig_from_camera"
+            print(f"  {name}: {type(cam.model).__name__} {cam.model.image_size[0]}x{cam.model.image_size[1]} ({state})")
+    else:
+        print(json.dumps(load_camera(path).to_dict(), indent=1))
+    return 0
+
+
+def _cmd_simulate(args, cli) -> int:
+    import numpy as np
+
+    from . import load_rig, load_screen
+    from .capture import read_frame_images, simulate_stage_captures
+    from .simulate import Sensor
+
+    rig = load_rig(args.rig)
+    screen = load_screen(args.screen)
+    frames = read_frame_images(args.frames, screen)
+    sensor = Sensor(bit_depth=args.bit_depth, noise=not args.no_noise, blur_sigma_px=args.blur)
+    distances = np.linspace(args.near, args.far, args.poses)
+    names = args.camera or rig.names
+    rng = np.random.default_rng(args.seed)
+    for name in names:
+        model = rig[name].model
+        if args.scale != 1:
+            model = model.scaled(args.scale)
+        with cli.progress(total=len(distances) * len(frames), desc=f"simulate {name}", unit="frame") as bar:
+            simulate_stage_captures(
+                model, screen, frames, distances, sensor, Path(args.output) / name, rng, progress=bar.update
+            )
+        print(f"{name}: {len(distances)} poses x {len(frames)} frames -> {Path(args.output) / name}")
+    return 0
+
+
+def _cmd_target_render(args, cli) -> int:
+    from .target import load_target, render_target, write_print_png
+
+    target = load_target(args.target)
+    rendered = render_target(target, args.dpi, args.margin)
+    write_print_png(args.output, rendered)
+    w, h = rendered.plane.size_mm
+    print(f"{target.type} {target.markers[0]}x{target.markers[1]}: {rendered.plane.resolution[0]}x{rendered.plane.resolution[1]} px "
+          f"at {args.dpi:g} dpi = {w:.1f} x {h:.1f} mm -> {args.output}")
+    return 0

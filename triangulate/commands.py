@@ -1,0 +1,80 @@
+"""``raxel triangulate`` and ``raxel validate aruco``: each command's options beside its body.
+
+``register(cli)`` adds them to the command line (see ``cli.CommandLine``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["register"]
+
+
+def register(cli) -> None:
+    """Add ``triangulate`` and ``validate aruco`` to ``cli.commands``."""
+    s = cli.commands.add_parser("triangulate", help="triangulate keypoints seen by several cameras of a calibrated rig")
+    s.add_argument("--rig", required=True, help="calibrated rig TOML (models + rig_from_camera)")
+    s.add_argument("keypoints", help="keypoints.json (raxel.keypoints: pixels per camera by id)")
+    s.add_argument("-o", "--output", required=True, help="points.json (raxel.points, mm, rig frame)")
+    s.add_argument("--max-rmse", type=float, help="robust: drop the worst ray while a point's RMSE exceeds this, mm")
+    s.add_argument("--pixel-sigma", type=float, help="keypoint noise, pixels: adds each point's covariance")
+    s.set_defaults(func=_cmd_triangulate)
+
+    s = cli.commands.add_parser("validate", help="metrology validation of a calibrated rig")
+    targets = s.add_subparsers(dest="validate_command", required=True, metavar="TARGET")
+    v = targets.add_parser("aruco", help="triangulate an ArUco/ChArUco target's corners and compare its lengths with nominal")
+    v.add_argument("--rig", required=True, help="calibrated rig TOML")
+    v.add_argument("--target", required=True, help="target spec TOML")
+    v.add_argument("capdir", help="captures: CAPDIR/<camera>/<shot>.png (same shot names across cameras)")
+    v.add_argument("-o", "--output", required=True, help="report folder")
+    v.add_argument("--refine", default="edges", choices=["edges", "subpix", "contour", "none"], help="corner refinement")
+    v.add_argument("--max-rmse", type=float, help="robust: drop the worst ray while a point's RMSE exceeds this, mm")
+    v.set_defaults(func=_cmd_validate_aruco)
+
+
+def _cmd_triangulate(args, cli) -> int:
+    from rigs import load_rig
+
+    from . import closest_point, covariance_from_pixels, rays_from_pixels
+    from .keypoint_files import load_keypoints, save_points
+
+    rig = load_rig(args.rig)
+    ids, keypoints = load_keypoints(args.keypoints)
+    origins, directions = rays_from_pixels(rig, keypoints)
+    points, rmse, info = closest_point(origins, directions, return_info=True, max_rmse_mm=args.max_rmse)
+    cov = covariance_from_pixels(rig, keypoints, points, args.pixel_sigma, weights=info.used.astype(float)) if args.pixel_sigma else None
+    save_points(args.output, ids, points, rmse, info, list(keypoints), cov, rig=str(args.rig), keypoints=str(args.keypoints))
+    ok = int((info.status == 0).sum())
+    print(f"{ok}/{len(ids)} points triangulated -> {args.output}")
+    return 0
+
+
+def _print_validation(name: str, summary: dict) -> None:
+    le, rm = summary["length_error_mm"], summary["rmse_mm"]
+    if not le:
+        print(f"  {name:18s} {summary['points']:6d} points, no complete edge to measure")
+        return
+    err = summary.get("point_error_mm", {}).get("rms")
+    print(f"  {name:18s} {summary['points']:6d} {rm['median']:8.3f} {rm['p95']:8.3f} {le['mean']:+8.3f} {le['std']:7.3f} "
+          f"{le['max_abs']:7.3f}" + (f" {err:8.3f}" if err is not None else ""))
+
+
+def _cmd_validate_aruco(args, cli) -> int:
+    from rigs import load_rig
+    from rigs.target import load_target
+
+    from .shots import read_truth_poses, shot_paths
+    from .validation import DetectionOptions, detect_shots, validate_target, write_validation_report
+
+    rig = load_rig(args.rig)
+    target = load_target(args.target)
+    n_images = sum(len(v) for v in shot_paths(args.capdir, rig.names).values())
+    with cli.progress(total=n_images, desc="detect", unit="image") as bar:
+        detections = detect_shots(args.capdir, rig.names, target, DetectionOptions(refine=args.refine), bar.update)
+    result = validate_target(rig, target, detections, truth=read_truth_poses(args.capdir), max_rmse_mm=args.max_rmse)
+    summary = write_validation_report(result, args.output, extra={"rig": str(args.rig), "capdir": str(args.capdir)})
+    print(f"  {'rig':18s} {'points':>6s} {'RMSE med':>8s} {'RMSE p95':>8s} {'len-nom':>8s} {'std':>7s} {'max|e|':>7s}"
+          + (f" {'err rms':>8s}" if "point_error_mm" in summary else "") + "   (mm)")
+    _print_validation(Path(args.rig).stem, summary)
+    print(f"report -> {args.output}/ (validation.json, points.csv, edges.csv, rmse_scatter.png, length_error_hist.png)")
+    return 0

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from calib.pinhole import CalibrationOptions, Detection, RigOptions, calibrate_rig, detect_files, frame_key, parse_board
-from calib.pinhole.multiview import _bundle, _initial_poses
 from calib.pinhole.synthetic import observe_board, relative_pose_errors, ring_rig
 from rigs import PinholeCamera, invert, make_transform, split_transform
 from conftest import shared_data
@@ -51,12 +50,42 @@ def test_bundle_adjustment_agrees_with_stereo_calibrate():
     dets = _observe(cams, rig_from_camera, 10, np.random.default_rng(5))
     sizes = {n: c.image_size for n, c in cams.items()}
     stereo = calibrate_rig(dets, sizes)
-    names = list(cams)
-    poses = {n: {v.name: v.camera_from_board for v in stereo.single[n].views} for n in names}
-    bundle = _bundle(names, dets, stereo.single, _initial_poses(names, poses), poses, RigOptions())
+    bundle = calibrate_rig(dets, sizes, RigOptions(method="bundle"))
+    assert bundle.method.startswith("bundle")
     # stereoCalibrate uses only corners seen by both cameras; the bundle uses every corner
     assert np.abs(bundle.rig_from_camera["c1"][:3, 3] - stereo.rig_from_camera["c1"][:3, 3]).max() < 0.5
     assert bundle.rms_px == pytest.approx(stereo.rms_px, rel=0.1)
+
+
+@pytest.fixture(scope="module")
+def full_views():
+    """Two cameras with complete board views (every method applies), and their image sizes."""
+    cams, rig_from_camera = _rig(2)
+    dets = observe_board(cams, rig_from_camera, BOARD.object_points, 10, np.random.default_rng(7), full_views=True)
+    return dets, {n: c.image_size for n, c in cams.items()}
+
+
+@pytest.mark.parametrize("method", ["stereo", "bundle", "multiview"])
+@pytest.mark.parametrize("option", ["zero_tangent", "fix_aspect", "fix_principal_point"])
+def test_every_method_honours_the_intrinsics_options(full_views, method, option):
+    """zero_tangent keeps p1 = p2 = 0, fix_aspect the single-camera fx / fy, fix_principal_point
+    the single-camera (cx, cy) - in the joint solve of every method, not only the single fits."""
+    dets, sizes = full_views
+    result = calibrate_rig(dets, sizes, RigOptions(method=method, intrinsics=CalibrationOptions(model="opencv5", **{option: True})))
+    for n, cam in result.cameras.items():
+        seed = result.single[n].camera
+        if option == "zero_tangent":
+            assert np.all(cam.dist[2:4] == 0), (n, cam.dist)
+        elif option == "fix_aspect":
+            assert cam.K[0, 0] / cam.K[1, 1] == pytest.approx(seed.K[0, 0] / seed.K[1, 1], rel=1e-9), n
+        else:
+            np.testing.assert_allclose(cam.K[:2, 2], seed.K[:2, 2], rtol=0, atol=1e-9, err_msg=n)
+    free = calibrate_rig(dets, sizes, RigOptions(method=method))  # without the option the joint solve moves them
+    cam, seed = free.cameras["c1"], free.single["c1"].camera
+    moved = {"zero_tangent": np.abs(cam.dist[2:4]).max() > 0,
+             "fix_aspect": abs(cam.K[0, 0] / cam.K[1, 1] - seed.K[0, 0] / seed.K[1, 1]) > 1e-9,
+             "fix_principal_point": np.abs(cam.K[:2, 2] - seed.K[:2, 2]).max() > 1e-9}[option]
+    assert moved or method == "multiview"  # calibrateMultiview keeps the intrinsics it is given
 
 
 def test_fixed_intrinsics_keep_the_single_camera_models():

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from .fastmath import atan2_f32
+
 __all__ = ["ShiftDesign", "shift_design", "fit_group", "fit_frames"]
 
 MAX_HARMONIC = 3
@@ -128,28 +130,6 @@ LANES = 8  # projections accumulated per pass over a row chunk (weights padded w
 CHUNK = 1024  # pixels of a row fitted together: their accumulators stay in L1
 
 
-@numba.njit(cache=True, error_model="numpy", nogil=True)
-def _atan2_f32(y, x):
-    """atan2 in float32 without branches that stop vectorisation (|error| < 5e-7 rad; (0, 0) -> 0).
-
-    Octant reduction to |t| <= tan(pi / 8) and the Cephes atanf polynomial."""
-    ax, ay = abs(x), abs(y)
-    lo, hi = min(ax, ay), max(ax, ay)
-    a = lo / hi if hi > 0 else np.float32(0)
-    big = a > np.float32(0.41421356)
-    t = (a - np.float32(1)) / (a + np.float32(1)) if big else a
-    z = t * t
-    r = (((np.float32(8.05374449538e-2) * z - np.float32(1.38776856032e-1)) * z + np.float32(1.99777106478e-1)) * z
-         - np.float32(3.33329491539e-1)) * z * t + t
-    if big:
-        r += np.float32(math.pi / 4)
-    if ay > ax:
-        r = np.float32(math.pi / 2) - r
-    if x < 0:
-        r = np.float32(math.pi) - r
-    return -r if y < 0 else r
-
-
 @numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True, fastmath={"contract"})
 def _fit_kernel(frames, weights, isotropic, v00, v01, v11, theta, factor, rss, modulation, peak):
     n = len(frames)
@@ -193,7 +173,7 @@ def _fit_kernel(frames, weights, isotropic, v00, v01, v11, theta, factor, rss, m
             for j in range(size):
                 cj, sj = c[j], s[j]
                 b2 = cj * cj + sj * sj
-                theta[r, c0 + j] = _atan2_f32(-sj, cj)
+                theta[r, c0 + j] = atan2_f32(-sj, cj)
                 if isotropic:  # e.g. equally spaced shifts: 2 / (N B^2)
                     factor[r, c0 + j] = v00 / b2
                 else:

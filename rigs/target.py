@@ -35,7 +35,7 @@ from .fileio import atomic_path, check_format, read_toml
 from .screens import Plane
 from .transforms import make_transform
 
-__all__ = ["Target", "RenderedTarget", "load_target", "save_target", "render_target", "write_print_png"]
+__all__ = ["Target", "RenderedTarget", "load_target", "save_target", "render_target", "write_print_png", "black_rectangles"]
 
 TARGET_TYPES = ("aruco-grid", "charuco")
 INK_BLACK = 0.05
@@ -240,7 +240,7 @@ def _coverage(n_pixels: int, edges_px: np.ndarray) -> np.ndarray:
     return np.clip(np.minimum(lo + 1, edges_px[None, 1:]) - np.maximum(lo, edges_px[None, :-1]), 0, None)
 
 
-def _black_rectangles(target: Target) -> list[tuple[float, float, float, float, np.ndarray]]:
+def black_rectangles(target: Target) -> list[tuple[float, float, float, float, np.ndarray]]:
     """Black areas as ``(x0, y0, x1, y1, cells)`` in target mm; ``cells`` (n, n) 1 = ink."""
     import cv2
 
@@ -283,7 +283,7 @@ def render_target(target: Target, dpi: float = 600.0, margin_mm: float = 10.0) -
         raise ValueError(f"target at {dpi} dpi would be {w}x{h} pixels; use a lower dpi")
     ink = np.zeros((h, w), dtype=np.float64)
     origin = margin_px - 0.5  # board origin in texture-pixel coordinates
-    for x0, y0, x1, y1, cells in _black_rectangles(target):
+    for x0, y0, x1, y1, cells in black_rectangles(target):
         ny, nx = cells.shape
         ex = origin + np.linspace(x0, x1, nx + 1) / pitch
         ey = origin + np.linspace(y0, y1, ny + 1) / pitch

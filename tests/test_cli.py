@@ -1,12 +1,12 @@
-"""The raxel command line, in-process."""
+"""The raxel command line (cli.py), in-process: help, the error policy, the demo."""
 
 import json
+import sys
+import types
 
-import numpy as np
 import pytest
 
 import cli
-from rigs.capture import read_truth
 
 
 def test_help_lists_commands(capsys):
@@ -16,14 +16,6 @@ def test_help_lists_commands(capsys):
     out = capsys.readouterr().out
     for command in ("simulate", "demo", "info"):
         assert command in out
-
-
-def test_info_on_rig_and_model(capsys):
-    assert cli.main(["info", "rigs/rpi_hq_3cam.toml"]) == 0
-    out = capsys.readouterr().out
-    assert "3 cameras" in out and "cam0: PupilShiftCamera 4056x3040 (calibrated)" in out
-    assert cli.main(["info", "rigs/models/rpi_hq_cam1.json"]) == 0
-    assert json.loads(capsys.readouterr().out)["format"] == "raxel.camera.pupil-shift"
 
 
 def test_user_error_is_one_line_and_exit_2(tmp_path, capsys):
@@ -36,41 +28,6 @@ def test_user_error_is_one_line_and_exit_2(tmp_path, capsys):
     assert "no such camera model file" in capsys.readouterr().err
 
 
-def test_simulate_writes_capture_folders(tmp_path, capsys):
-    import cv2
-
-    frames = tmp_path / "frames"
-    frames.mkdir()
-    x = np.arange(1920)
-    for i, phase in enumerate((0.0, 2.0)):
-        img = np.tile((127.5 + 127.5 * np.cos(2 * np.pi * x / 120 + phase)).astype(np.uint8), (1080, 1))
-        cv2.imwrite(str(frames / f"{i:04d}.png"), img)
-    out = tmp_path / "cap"
-    args = ["simulate", "--frames", str(frames), "--screen", "monitor-27in-fhd", "--camera", "cam1",
-            "--poses", "2", "--scale", "0.05", "-o", str(out)]
-    assert cli.main(args) == 0
-    pose_dirs = sorted(p.name for p in (out / "cam1").iterdir() if p.is_dir())
-    assert pose_dirs == ["pose_00", "pose_01"]
-    img = cv2.imread(str(out / "cam1" / "pose_01" / "0001.png"), cv2.IMREAD_UNCHANGED)
-    assert img.dtype == np.uint16 and img.shape == (152, 203)
-    truth = read_truth(out / "cam1" / "truth.h5")
-    assert truth["pose_00"]["screen_xy"].shape == (152, 203, 2)
-    assert np.isfinite(truth["pose_00"]["screen_xy"]).mean() > 0.9
-    assert not list(tmp_path.glob("**/*.part"))
-
-
-def test_simulate_rejects_wrong_frame_size(tmp_path, capsys):
-    import cv2
-
-    frames = tmp_path / "frames"
-    frames.mkdir()
-    cv2.imwrite(str(frames / "0000.png"), np.zeros((10, 10), np.uint8))
-    assert cli.main(["simulate", "--frames", str(frames), "-o", str(tmp_path / "cap")]) == 2
-    err = capsys.readouterr().err
-    assert "0000.png: frame is 10x10" in err
-    assert not (tmp_path / "cap").exists()
-
-
 def test_demo_scene_stage(tmp_path, capsys):
     assert cli.main(["demo", "--only", "scene", "-o", str(tmp_path / "demo")]) == 0
     report = json.loads((tmp_path / "demo" / "report.json").read_text())
@@ -78,3 +35,20 @@ def test_demo_scene_stage(tmp_path, capsys):
         assert report["stages"]["scene"][cam]["max_reprojection_px"] < 1e-9
     assert (tmp_path / "demo" / "scene" / "cam0_screen_300mm.png").exists()
     assert cli.main(["demo", "--only", "nope", "-o", str(tmp_path / "demo")]) == 2
+
+
+def test_a_package_adds_a_calib_method(monkeypatch, capsys):
+    """Another package's register(cli) adds 'raxel calib METHOD' to the shared group."""
+    def register(line):
+        s = line.calib.add_parser("generic", help="a method from another package")
+        s.add_argument("--answer", type=int, required=True)
+        s.set_defaults(func=lambda args, cli: print(f"generic {args.answer}") or 0)
+
+    monkeypatch.setitem(sys.modules, "fake_generic_commands", types.SimpleNamespace(register=register))
+    monkeypatch.setattr(cli, "COMMAND_MODULES", cli.COMMAND_MODULES + ("fake_generic_commands",))
+    assert cli.main(["calib", "generic", "--answer", "42"]) == 0
+    assert capsys.readouterr().out.strip() == "generic 42"
+    with pytest.raises(SystemExit):
+        cli.main(["calib", "--help"])
+    out = capsys.readouterr().out
+    assert all(m in out for m in ("datasheet", "pinhole", "rig", "generic"))

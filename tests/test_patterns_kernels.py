@@ -11,7 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from patterns import DecodeOptions, PhaseDecoder, make_sequence, shift_design
-from patterns.phase import _atan2_f32, fit_frames
+from patterns.fastmath import atan2_f32
+from patterns.phase import fit_frames
 
 
 def _reference(shifts, frames):
@@ -53,15 +54,15 @@ def test_fit_frames_matches_lstsq(seed, n, dtype):
     np.testing.assert_allclose(factor.ravel(), expect, rtol=1e-4)
 
 
-def test_atan2_f32_all_octants():
+def testatan2_f32_all_octants():
     rng = np.random.default_rng(3)
     y = np.concatenate([rng.normal(0, 1, 20000), [0, 0, 1, -1, 1, -1]]).astype(np.float32)
     x = np.concatenate([rng.normal(0, 1, 20000), [1, -1, 0, 0, 1, -1]]).astype(np.float32)
-    got = np.array([_atan2_f32(a, b) for a, b in zip(y[:2000], x[:2000])] +
-                   [_atan2_f32(a, b) for a, b in zip(y[-6:], x[-6:])], np.float32)
+    got = np.array([atan2_f32(a, b) for a, b in zip(y[:2000], x[:2000])] +
+                   [atan2_f32(a, b) for a, b in zip(y[-6:], x[-6:])], np.float32)
     ref = np.arctan2(np.r_[y[:2000], y[-6:]], np.r_[x[:2000], x[-6:]])
     assert np.max(np.abs(got - ref)) < 5e-7
-    assert _atan2_f32(np.float32(0), np.float32(0)) == 0
+    assert atan2_f32(np.float32(0), np.float32(0)) == 0
 
 
 @pytest.mark.parametrize("order", ["display", "reversed"])

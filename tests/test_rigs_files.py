@@ -84,3 +84,15 @@ def test_atomic_path_leaves_nothing_on_failure(tmp_path):
             tmp.write_text("half")
             raise RuntimeError("boom")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_rig_scaled_keeps_poses_and_scales_every_model():
+    from rigs import load_rig
+
+    full = load_rig()
+    small = full.scaled(0.25)
+    assert small.names == full.names
+    for n in full.names:
+        np.testing.assert_array_equal(small.rig_from_camera(n), full.rig_from_camera(n))
+        assert small[n].model.image_size == full[n].model.scaled(0.25).image_size == (1014, 760)
+        assert small[n].model_path is None

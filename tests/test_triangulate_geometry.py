@@ -24,8 +24,7 @@ def test_curve_from_keypoints_of_the_simulated_rig():
     np.testing.assert_allclose(curve.points, keypoints, atol=1e-6)
     np.testing.assert_allclose(curve(curve.s), keypoints, atol=1e-6)
     # natural spline: zero second derivative at both ends
-    cs = curve._spline()
-    np.testing.assert_allclose(cs(curve.s[[0, -1]], 2), 0, atol=1e-9)
+    np.testing.assert_allclose(curve.derivative(curve.s[[0, -1]], 2), 0, atol=1e-9)
     dense = helix(np.linspace(0, 60, 200))
     true_len = np.linalg.norm(np.diff(dense, axis=0), axis=1).sum()
     assert curve.length_mm == pytest.approx(true_len, rel=0.01)

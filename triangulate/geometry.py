@@ -38,9 +38,10 @@ class Curve:
         """(M, 3) mm points at chord parameters ``s`` (M,) mm."""
         return self._spline()(np.asarray(s, dtype=float))
 
-    def derivative(self, s) -> np.ndarray:
-        """(M, 3) d point / d s at ``s`` (M,) (not normalised)."""
-        return self._spline()(np.asarray(s, dtype=float), 1)
+    def derivative(self, s, order: int = 1) -> np.ndarray:
+        """(M, 3) d^order point / d s^order at ``s`` (M,) (not normalised; 2 = curvature vector
+        for unit speed, zero at both ends of the natural spline)."""
+        return self._spline()(np.asarray(s, dtype=float), order)
 
     def sample(self, n: int = 100) -> np.ndarray:
         """(n, 3) mm points evenly spaced in the chord parameter."""

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from rigs.target import Target, load_target, render_target, save_target, write_print_png
+from rigs.target import Target, black_rectangles, load_target, render_target, save_target, write_print_png
 
 GRID = """format = "raxel.target"
 version = 1
@@ -94,8 +94,7 @@ def test_render_is_true_scale(tmp_path, text, dpi):
     assert w_mm == pytest.approx(t.size_mm[0] + 20, abs=2 * r.plane.pitch_mm)
     # total ink equals the black area of the board (area coverage is exact)
     ink_mm2 = (1 - r.texture.astype(float)).sum() * r.plane.pitch_mm**2
-    from rigs.target import _black_rectangles
-    expected = sum((x1 - x0) * (y1 - y0) * cells.mean() for x0, y0, x1, y1, cells in _black_rectangles(t))
+    expected = sum((x1 - x0) * (y1 - y0) * cells.mean() for x0, y0, x1, y1, cells in black_rectangles(t))
     assert ink_mm2 == pytest.approx(expected, rel=1e-6)
     # detected features land on the object points (texture pixel i at i * pitch in the plane frame)
     grey = r.to_uint8()

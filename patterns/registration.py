@@ -74,10 +74,12 @@ class RegistrationWriter:
         return self._stack.__exit__(exc_type, exc, tb)
 
 
-def read_registration(path) -> tuple[dict, dict[str, dict[str, np.ndarray]]]:
+def read_registration(path, datasets=None) -> tuple[dict, dict[str, dict[str, np.ndarray]]]:
     """Read a registration file: ``(attrs, {pose: {dataset: array}})``.
 
     ``attrs`` holds ``screen_size`` (w, h) and ``sequence`` (a :class:`PhaseSequence`).
+    ``datasets`` (names) reads only those of every pose (each must be present), e.g.
+    ``("screen_xy", "sigma", "valid")`` to save memory; None reads all.
     Raises ValueError naming the file when it is not a raxel.registration v1 file.
     """
     import json
@@ -99,9 +101,10 @@ def read_registration(path) -> tuple[dict, dict[str, dict[str, np.ndarray]]]:
         attrs = {"screen_size": tuple(int(v) for v in h5.attrs["screen_size"]),
                  "sequence": PhaseSequence.from_dict(json.loads(h5.attrs["sequence"]), f"{path}:sequence")}
         poses = {}
+        required = ("screen_xy", "sigma", "valid", "modulation") if datasets is None else tuple(datasets)
         for name, g in h5.items():
-            missing = [k for k in ("screen_xy", "sigma", "valid", "modulation") if k not in g]
+            missing = [k for k in required if k not in g]
             if missing:
                 raise ValueError(f"{path}: pose {name!r} lacks {missing}")
-            poses[name] = {k: g[k][()] for k in g}
+            poses[name] = {k: g[k][()] for k in (g if datasets is None else required)}
     return attrs, poses

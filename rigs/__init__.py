@@ -7,6 +7,7 @@ y down, pixel centres at integer coordinates, transforms named ``a_from_b``.
 from .camera import CameraModel, load_camera, register_format
 from .pinhole import DISTORTION_MODELS, PinholeCamera
 from .pupil_shift import PupilShiftCamera
+from .raxel_camera import RaxelCamera
 from .rig import DEFAULT_RIG, Rig, RigCamera, load_rig, save_rig
 from .screens import Plane, load_screen, screen_names
 from .target import Target, load_target, render_target, save_target
@@ -25,7 +26,7 @@ from .transforms import (
 
 __all__ = [
     "CameraModel", "load_camera", "register_format", "PinholeCamera", "DISTORTION_MODELS",
-    "PupilShiftCamera", "Rig", "RigCamera", "load_rig", "save_rig", "DEFAULT_RIG", "Plane",
+    "PupilShiftCamera", "RaxelCamera", "Rig", "RigCamera", "load_rig", "save_rig", "DEFAULT_RIG", "Plane",
     "load_screen", "screen_names", "invert", "look_at", "make_transform", "matrix_to_rotvec",
     "rotate_vectors", "rotvec_to_matrix", "split_transform", "transform_from_rotvec",
     "transform_points", "transform_to_rotvec", "Target", "load_target", "render_target", "save_target",

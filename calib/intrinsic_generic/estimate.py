@@ -1,0 +1,394 @@
+"""Generic calibration of one camera from monitor registrations: the raxel model and its variants.
+
+Steps (``calibrate_generic``):
+
+1. Seed: OpenCV's 12-coefficient model on a subsample of the correspondences
+   (:mod:`.seed`), which gives the screen poses.
+2. Poses. Free (tilted) poses: variable projection on a subsample of pixels (:mod:`.poses`),
+   with robust re-weighting. Linear stage (parallel poses, known positions along a known axis):
+   the poses are known in the first screen's frame and nothing is estimated - with parallel
+   poses every pixel's points are affine in the stage position, so no rotation, axis or depth
+   could be estimated from the rays (a tilt of the true axis against the given one shears the
+   whole ray field by that angle).
+3. The camera frame (gauge) from the rays (:mod:`.gauge`).
+4. Every pixel's line in closed form (:mod:`.lines`), in chunks, with outlier observations
+   (> ``outlier_sigma`` robust sigmas) and outlier pixels rejected; covariance per line scaled by
+   the overall reduced chi-square.
+5. Variants: central (all rays through one point; poses re-solved) and a smooth field (a cubic
+   B-spline per line parameter, :mod:`.smooth`), each with its fit RMS against the decoder's
+   noise, and the recommendation of the simplest one the data supports.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from rigs import PinholeCamera
+from rigs.raxel_camera import RaxelCamera
+
+from .gauge import canonical_from_working
+from .lines import fit_lines, line_residuals, residual_variance, screen_points
+from .observations import MIN_POSES, Observations
+from .poses import refine_poses
+from .seed import PinholeSeed, max_relative_tilt_deg, pinhole_seed, stage_offsets
+from .smooth import fit_bspline_field
+
+__all__ = ["GenericOptions", "VariantFit", "GenericCalibration", "calibrate_generic", "VARIANTS"]
+
+VARIANTS = ("per-pixel", "central", "smooth")
+
+
+@dataclass(frozen=True, kw_only=True)
+class GenericOptions:
+    """Options of :func:`calibrate_generic`.
+
+    stage_positions_mm : positions of the poses on a linear stage, in the registration's pose
+        order (only differences matter; larger = screen farther from the camera); None = free poses
+    stage_axis : stage direction in the screen frame (default the screen's +z normal, away from the viewer)
+    variant : the model returned as ``camera``: 'per-pixel', 'central' or 'smooth'
+    knot_spacing_px : B-spline knot spacing of the smooth variant (None: image width / 40, >= 8)
+    outlier_sigma : observations beyond this many robust sigmas are rejected
+    pose_pixels : pixels in the subsample that the poses are solved on
+    min_tilt_deg : free poses must differ by at least this rotation (else they count as parallel)
+    chunk_pixels : pixels per chunk of the full-field passes (memory)
+    compare : the variants fitted beside ``variant`` for the report (() for speed)
+    """
+
+    stage_positions_mm: tuple[float, ...] | None = None
+    stage_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    variant: str = "per-pixel"
+    knot_spacing_px: float | None = None
+    outlier_sigma: float = 5.0
+    pose_pixels: int = 6000
+    min_tilt_deg: float = 5.0
+    chunk_pixels: int = 200_000
+    compare: tuple[str, ...] = ("central", "smooth")
+    seed: int = 0
+
+    def __post_init__(self):
+        for v in (self.variant, *self.compare):
+            if v not in VARIANTS:
+                raise ValueError(f"unknown variant {v!r} (known: {', '.join(VARIANTS)})")
+        a = np.asarray(self.stage_axis, dtype=float)
+        if a.shape != (3,) or not np.isfinite(a).all() or np.linalg.norm(a) == 0:
+            raise ValueError(f"stage_axis must be a non-zero 3-vector, got {self.stage_axis}")
+        if self.stage_positions_mm is not None:
+            s = np.asarray(self.stage_positions_mm, dtype=float)
+            if s.ndim != 1 or not np.isfinite(s).all():
+                raise ValueError(f"stage positions must be finite numbers (mm), got {self.stage_positions_mm}")
+            if np.ptp(s) == 0:
+                raise ValueError("stage positions are all equal: the depth scale needs the screen to move")
+
+
+@dataclass(frozen=True)
+class VariantFit:
+    """One model fitted to the data.
+
+    rms_um : RMS distance of the screen points from their pixels' lines, um
+    normalized_rms : sqrt(chi2 / dof) against the decoder's sigma (1 = fits to the noise)
+    per_pose_rms_um : (K,) RMS per pose, um
+    """
+
+    name: str
+    camera: RaxelCamera
+    rms_um: float
+    normalized_rms: float
+    per_pose_rms_um: np.ndarray
+    valid_fraction: float
+
+
+@dataclass(frozen=True)
+class GenericCalibration:
+    """Result of :func:`calibrate_generic`.
+
+    camera : the model of ``options.variant``
+    variants : every variant by name ('per-pixel', 'central', 'smooth')
+    camera_from_screen : (K, 4, 4) mm, the screen poses in the camera frame
+    predicted_rms_um : the per-pixel fit RMS that the decoder's sigma predicts
+    seed : the OpenCV 12-coefficient fit of the same data (its frame is its own pinhole)
+    recommended : the simplest variant whose normalized RMS is within 10 % of the per-pixel one
+    """
+
+    camera: RaxelCamera
+    variants: dict[str, VariantFit]
+    camera_from_screen: np.ndarray
+    pose_names: tuple[str, ...]
+    predicted_rms_um: float
+    seed: PinholeSeed
+    recommended: str
+    info: dict = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        """JSON-friendly numbers of the calibration (per-pose RMS, variants, seed)."""
+        return {
+            "poses": list(self.pose_names),
+            "predicted_rms_um": self.predicted_rms_um,
+            "recommended": self.recommended,
+            "variants": {n: {"rms_um": v.rms_um, "normalized_rms": v.normalized_rms, "valid_fraction": v.valid_fraction,
+                             "per_pose_rms_um": [float(x) for x in v.per_pose_rms_um]} for n, v in self.variants.items()},
+            "opencv12_rms_px": self.seed.rms_px,
+        } | self.info
+
+
+class _Field:
+    """Accumulates a full-image fit chunk by chunk."""
+
+    def __init__(self, h: int, w: int, k: int):
+        self.lines = np.full((h * w, 4), np.nan)
+        self.cov = np.full((h * w, 10), np.nan, np.float32)
+        self.rms = np.full(h * w, np.nan, np.float32)
+        self.used = np.zeros((k, h * w), bool)
+        self.chi2 = self.dof = self.pred = self.n = 0.0
+        self.pose_sq = np.zeros(k)
+        self.pose_n = np.zeros(k)
+
+
+def _chunks(n: int, size: int):
+    for start in range(0, n, size):
+        yield np.arange(start, min(n, start + size))
+
+
+def _fit_field(obs: Observations, R, t, *, scale: float, outlier_sigma: float, centre=None, fixed_lines=None,
+               masks=None, chunk: int, progress=None) -> _Field:
+    """Per-pixel lines (or residuals of ``fixed_lines`` (H*W, 4)) over the whole image in chunks."""
+    w, h = obs.image_size
+    out = _Field(h, w, obs.n_poses)
+    triu = np.triu_indices(4)
+    for idx in _chunks(h * w, chunk):
+        S, sig, m = obs.flat(idx)
+        if masks is not None:
+            m &= masks[:, idx]
+        P = screen_points(np.nan_to_num(S), R, t)
+        if fixed_lines is not None:
+            L = fixed_lines[idx]
+            var = residual_variance(R, sig, L[:, 2:])
+            m &= np.isfinite(L).all(axis=1)[None]
+            normalized, dist, chi2 = line_residuals(L, P, var, m)
+            ok = np.isfinite(chi2) & (m.sum(axis=0) >= MIN_POSES)
+            dof = 2 * m.sum(axis=0)
+        else:
+            fit = fit_lines(P, residual_variance(R, sig, None), m, centre)
+            for _ in range(3):
+                var = residual_variance(R, sig, fit.lines[:, 2:])
+                fit = fit_lines(P, var, m, centre)
+                with np.errstate(invalid="ignore"):
+                    out_obs = (np.abs(fit.normalized) > outlier_sigma * scale).any(axis=2) & m
+                if not out_obs.any():
+                    break
+                m &= ~out_obs
+            fit = fit_lines(P, var, m, centre)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                ok = (fit.n_obs >= MIN_POSES) & (fit.chi2 <= (3 * scale) ** 2 * np.maximum(fit.dof, 1))
+            L, normalized, dist, chi2, dof = fit.lines, fit.normalized, fit.distance_mm, fit.chi2, fit.dof
+            out.cov[idx[ok]] = fit.covariance[ok][:, triu[0], triu[1]]
+        m &= ok[None]
+        out.lines[idx[ok]] = L[ok]
+        out.used[:, idx] = m
+        d2 = np.where(m, dist, 0.0) ** 2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out.rms[idx[ok]] = np.sqrt(d2.sum(axis=0)[ok] / m.sum(axis=0)[ok])
+        out.chi2 += float(chi2[ok].sum())
+        out.dof += float(dof[ok].sum())
+        nk = m.sum(axis=0)
+        vsum = np.where(m, var.sum(axis=2), 0.0).sum(axis=0)
+        out.pred += float((vsum[ok] * dof[ok] / np.maximum(2 * nk[ok], 1)).sum())
+        out.n += float(nk[ok].sum())
+        out.pose_sq += d2.sum(axis=1)
+        out.pose_n += m.sum(axis=1)
+        if progress:
+            progress(len(idx))
+    return out
+
+
+def _variant(name: str, fld: _Field, obs: Observations, meta: dict, with_cov: bool) -> VariantFit:
+    w, h = obs.image_size
+    valid = np.isfinite(fld.lines).all(axis=1).reshape(h, w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        per_pose = np.sqrt(fld.pose_sq / fld.pose_n) * 1e3
+        rms_um = float(np.sqrt(fld.pose_sq.sum() / max(fld.pose_n.sum(), 1)) * 1e3)
+    s2 = fld.chi2 / max(fld.dof, 1)
+    cov = fld.cov.reshape(h, w, 10) * np.float32(max(s2, 1.0)) if with_cov else None
+    meta = dict(meta, variant=name, per_pose_rms_um=[float(x) for x in per_pose], rms_um=rms_um,
+                normalized_rms=float(np.sqrt(s2)))
+    camera = RaxelCamera(fld.lines.reshape(h, w, 4), valid, fld.rms.reshape(h, w), cov, meta)
+    return VariantFit(name, camera, rms_um, float(np.sqrt(s2)), per_pose, float(valid.mean()))
+
+
+def _subsample(obs: Observations, n: int, rng) -> np.ndarray:
+    seen = obs.valid.reshape(obs.n_poses, -1).sum(axis=0)
+    idx = np.flatnonzero(seen >= MIN_POSES)
+    return idx if len(idx) <= n else np.sort(rng.choice(idx, n, replace=False))
+
+
+def _robust_scale(normalized: np.ndarray, fit_dof: np.ndarray, n_obs: np.ndarray) -> float:
+    r = np.abs(normalized[np.isfinite(normalized)])
+    if r.size == 0:
+        return 1.0
+    shrink = np.sqrt(max(fit_dof.sum(), 1) / max(2 * n_obs.sum(), 1))  # residuals are smaller than the noise
+    return float(max(1.4826 * np.median(r) / shrink, 1e-6))
+
+
+def _check_stage(obs: Observations, positions, seed: PinholeSeed) -> float:
+    """Check the stage positions against the independent planar-view seed.
+
+    With parallel views the seed's depths are known only up to one common scale (focal length
+    and distance trade off), but their changes must still be proportional to the position
+    changes, with a positive factor. Returns the relative misfit; raises when the positions are
+    reversed or do not follow the poses (misfit > 15 %).
+    """
+    s = np.asarray(positions, dtype=float)
+    n = seed.R[0][:, 2]  # the first screen's normal (away from the viewer) in the camera frame
+    dz = (seed.planar_t - seed.planar_t[0]) @ n
+    ds = s - s[0]
+    use = np.isfinite(dz)
+    alpha = float(dz[use] @ ds[use] / (ds[use] @ ds[use]))
+    misfit = float(np.sqrt(np.mean((dz[use] - alpha * ds[use]) ** 2) / max(np.mean((alpha * ds[use]) ** 2), 1e-300)))
+    if alpha <= 0:
+        raise ValueError(f"{obs.source}: the stage positions are reversed: the screen comes closer as the position "
+                         "grows (a larger position must mean a farther screen)")
+    if misfit > 0.15:
+        raise ValueError(f"{obs.source}: the stage positions do not match the poses: the screen depths seen by a "
+                         f"pinhole fit are not proportional to them (misfit {100 * misfit:.0f} %); check their order "
+                         f"and values ({', '.join(f'{v:g}' for v in s)})")
+    return misfit
+
+
+def _central(obs, per_pixel: _Field, sub, R, t, stage: bool, scale, opts, meta, progress):
+    """Central variant: the poses (free poses only) and one centre re-solved on the subsample,
+    then every pixel's direction through the centre, which becomes the camera-frame origin."""
+    S, sig, m = obs.flat(sub)
+    m &= per_pixel.used[:, sub]
+    m &= (m.sum(axis=0) >= MIN_POSES)[None]
+    var = residual_variance(R, sig, per_pixel.lines[sub, 2:])
+    sol = refine_poses(np.nan_to_num(S), var, m, R, t, fixed=None if stage else 0, central=True,
+                       centre0=np.zeros(3), scale_mm=float(np.median(np.linalg.norm(t, axis=1))))
+    fld = _fit_field(obs, sol.R, sol.t - sol.centre[None], scale=scale, outlier_sigma=opts.outlier_sigma,
+                     centre=np.zeros(3), chunk=opts.chunk_pixels, progress=progress)
+    return _variant("central", fld, obs, dict(meta, centre_in_per_pixel_frame_mm=sol.centre.tolist()), True), sol.steps
+
+
+def _smooth(obs, per_pixel: _Field, R, t, scale, opts, meta, progress):
+    """Smooth variant: a B-spline surface per line parameter, weighted by each line's precision
+    at the poses' median depth; its residuals against the per-pixel fit's inlier observations."""
+    w, h = obs.image_size
+    knots = opts.knot_spacing_px or max(8.0, w / 40.0)
+    z = float(np.median(t[:, 2]))
+    C = per_pixel.cov.astype(float)
+    var = (C[:, 0] + 2 * z * C[:, 2] + z * z * C[:, 7]) + (C[:, 4] + 2 * z * C[:, 6] + z * z * C[:, 9])
+    good = np.isfinite(per_pixel.lines).all(axis=1) & (var > 0)
+    weights = np.where(good, 1.0 / np.where(good, var, 1.0), 0.0)
+    spline = fit_bspline_field(per_pixel.lines.reshape(h, w, 4), weights.reshape(h, w), knot_spacing_px=knots)
+    seen = (obs.valid.sum(axis=0) >= MIN_POSES).ravel()
+    lines = np.where(seen[:, None], spline.evaluate_grid().reshape(-1, 4), np.nan)
+    fld = _fit_field(obs, R, t, scale=scale, outlier_sigma=opts.outlier_sigma, fixed_lines=lines,
+                     masks=per_pixel.used | ~good[None], chunk=opts.chunk_pixels, progress=progress)
+    return _variant("smooth", fld, obs, dict(meta, knot_spacing_px=knots), False)
+
+
+def calibrate_generic(obs: Observations, options: GenericOptions = GenericOptions(),
+                      progress: Callable[[str, int, int], None] | None = None) -> GenericCalibration:
+    """Calibrate the raxel model of one camera from its :class:`Observations`.
+
+    ``progress(stage, done, total)`` is called as the full-image passes advance (pixels).
+    Raises ``ValueError`` for parallel free poses, mismatched stage positions or unusable data.
+    """
+    opts = options
+    rng = np.random.default_rng(opts.seed)
+    w, h = obs.image_size
+    K = obs.n_poses
+    stage = None if opts.stage_positions_mm is None else stage_offsets(opts.stage_positions_mm, opts.stage_axis)
+    if stage is not None and len(stage) != K:
+        raise ValueError(f"{obs.source}: {len(stage)} stage positions for {K} poses "
+                         f"({', '.join(obs.pose_names)}); give one position per pose, in that order")
+    seed = pinhole_seed(obs, stage_offsets_mm=stage, seed=opts.seed)
+    info: dict = {}
+    if stage is not None:
+        info["stage_misfit"] = _check_stage(obs, opts.stage_positions_mm, seed)
+    sub = _subsample(obs, opts.pose_pixels, rng)
+    S, sig, m = obs.flat(sub)
+    S = np.nan_to_num(S)
+
+    if stage is None:
+        if not np.isfinite(seed.R).all():
+            raise ValueError(f"{obs.source}: the pinhole seed could not place every pose (too few valid pixels in some)")
+        tilt = max_relative_tilt_deg(seed.R)
+        info["max_relative_tilt_deg"] = tilt
+        if tilt < opts.min_tilt_deg:
+            raise ValueError(f"{obs.source}: the screen poses are parallel (largest relative tilt {tilt:.1f} deg < "
+                             f"{opts.min_tilt_deg} deg): their poses cannot be estimated from the rays. Give the stage "
+                             "positions (--stage-positions-mm) or record tilted poses")
+        R, t = seed.R, seed.t
+        scale = 1.0
+        for _ in range(2):  # solve, reject outliers on the subsample, solve again
+            var = residual_variance(R, sig, None)
+            fit = fit_lines(screen_points(S, R, t), var, m)
+            var = residual_variance(R, sig, fit.lines[:, 2:])
+            sol = refine_poses(S, var, m & (fit.n_obs >= MIN_POSES)[None], R, t, fixed=0,
+                               scale_mm=float(np.median(np.linalg.norm(t, axis=1))))
+            R, t = sol.R, sol.t
+            fit = fit_lines(screen_points(S, R, t), var, m)
+            scale = _robust_scale(fit.normalized, fit.dof, fit.n_obs)
+            with np.errstate(invalid="ignore"):
+                bad = (np.abs(fit.normalized) > opts.outlier_sigma * scale).any(axis=2)
+            if not bad.any():
+                break
+            m &= ~bad
+        info.update(pose_steps=sol.steps, pose_cost_initial=sol.initial_cost, pose_cost=sol.cost,
+                    pose_converged=sol.converged)
+    else:
+        R = np.repeat(np.eye(3)[None], K, axis=0)
+        t = stage.copy()
+        fit = fit_lines(screen_points(S, R, t), residual_variance(R, sig, None), m)
+        fit = fit_lines(screen_points(S, R, t), residual_variance(R, sig, fit.lines[:, 2:]), m)
+        scale = _robust_scale(fit.normalized, fit.dof, fit.n_obs)
+    info["noise_scale"] = scale
+
+    # the camera frame from the rays of a coarse grid
+    step = max(1, int(np.sqrt(w * h / 20000)))
+    grid = np.arange(0, h, step)[:, None] * w + np.arange(0, w, step)[None, :]
+    Sg, sg, mg = obs.flat(grid.ravel())
+    Pg = screen_points(np.nan_to_num(Sg), R, t)
+    fg = fit_lines(Pg, residual_variance(R, sg, None), mg)
+    G = canonical_from_working(fg.lines.reshape(grid.shape + (4,)))
+    R = G[:3, :3] @ R
+    t = t @ G[:3, :3].T + G[:3, 3]
+
+    def bar(stage_name):
+        if progress is None:
+            return None
+        done = [0]
+
+        def tick(n):
+            done[0] += n
+            progress(stage_name, done[0], w * h)
+        return tick
+
+    meta = {"registration": obs.source, "registration_sha256": obs.digest, "pitch_mm": obs.pitch_mm,
+            "poses": list(obs.pose_names), "stage_positions_mm": None if stage is None else list(map(float, opts.stage_positions_mm)),
+            "stage_axis": list(map(float, opts.stage_axis)) if stage is not None else None,
+            "options": {"outlier_sigma": opts.outlier_sigma, "pose_pixels": opts.pose_pixels},
+            "gauge": "origin at the rays' least-squares centre, z the mean viewing direction, x along image rows"}
+    per_pixel = _fit_field(obs, R, t, scale=scale, outlier_sigma=opts.outlier_sigma, chunk=opts.chunk_pixels,
+                           progress=bar("per-pixel rays"))
+    cam_from_screen = np.repeat(np.eye(4)[None], K, axis=0)
+    cam_from_screen[:, :3, :3], cam_from_screen[:, :3, 3] = R, t
+    meta["camera_from_screen"] = cam_from_screen.tolist()
+    variants = {"per-pixel": _variant("per-pixel", per_pixel, obs, meta, True)}
+
+    wanted = set(opts.compare) | {opts.variant}
+    if "central" in wanted:
+        variants["central"], info["central_pose_steps"] = _central(obs, per_pixel, sub, R, t, stage is not None,
+                                                                   scale, opts, meta, bar("central rays"))
+    if "smooth" in wanted:
+        variants["smooth"] = _smooth(obs, per_pixel, R, t, scale, opts, meta, bar("smooth field residuals"))
+        info["knot_spacing_px"] = variants["smooth"].camera.metadata["knot_spacing_px"]
+
+    base = variants["per-pixel"].normalized_rms
+    recommended = next(n for n in ("central", "smooth", "per-pixel")
+                       if n in variants and variants[n].normalized_rms <= 1.1 * base)
+    predicted = float(np.sqrt(per_pixel.pred / max(per_pixel.n, 1)) * 1e3)
+    return GenericCalibration(variants[opts.variant].camera, variants, cam_from_screen, obs.pose_names, predicted,
+                              seed, recommended, info)

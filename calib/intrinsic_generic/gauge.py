@@ -1,0 +1,55 @@
+"""The camera frame of a generic model (its 6-dof gauge), fixed from the rays themselves.
+
+Rays alone define a camera only up to a rigid motion. raxel fixes it as: origin at the rays'
+least-squares centre (the point closest to all of them: the pinhole of a central camera, the
+mean pupil of a non-central one), z along the mean viewing direction, x along the image rows
+(the mean change of direction from one column to the next, made orthogonal to z), y = z x x
+(down the image). The result is the same frame whatever the working frame of the solve was.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["canonical_from_working", "closest_point_to_lines"]
+
+
+def _unit_dirs(lines: np.ndarray) -> np.ndarray:
+    d = np.concatenate([lines[..., 2:4], np.ones(lines.shape[:-1] + (1,))], axis=-1)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def closest_point_to_lines(lines: np.ndarray) -> np.ndarray:
+    """(3,) mm: the point with the least sum of squared distances to lines (n, 4) (NaN rows skipped)."""
+    lines = lines[np.isfinite(lines).all(axis=1)]
+    d = _unit_dirs(lines)
+    o = np.column_stack([lines[:, :2], np.zeros(len(lines))])
+    P = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
+    return np.linalg.solve(P.sum(axis=0), np.einsum("nij,nj->i", P, o))
+
+
+def canonical_from_working(grid_lines: np.ndarray) -> np.ndarray:
+    """(4, 4) transform from the working frame into the canonical camera frame.
+
+    Parameters
+    ----------
+    grid_lines : (h, w, 4) lines ``(ox, oy, a, b)`` of a regular grid of pixels (rows of the
+        grid along image rows), working frame; NaN where invalid
+    """
+    ok = np.isfinite(grid_lines).all(axis=2)
+    if ok.sum() < 3 or not (ok[:, 1:] & ok[:, :-1]).any():
+        raise ValueError("too few valid rays to fix the camera frame")
+    d = _unit_dirs(grid_lines)
+    z = d[ok].mean(axis=0)
+    z /= np.linalg.norm(z)
+    pair = ok[:, 1:] & ok[:, :-1]
+    x = (d[:, 1:] - d[:, :-1])[pair].mean(axis=0)
+    x -= z * (x @ z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    c = closest_point_to_lines(grid_lines.reshape(-1, 4))
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = -R @ c
+    return T

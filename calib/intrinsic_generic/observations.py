@@ -1,0 +1,96 @@
+"""Dense screen correspondences of one camera, read from a ``raxel.registration`` file.
+
+Every pose holds, per camera pixel, the screen point it sees (mm in that screen's frame: texture
+pixel (x, y) at ``(x * pitch, y * pitch, 0)``), its standard deviation and a validity flag.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Observations", "read_observations", "MIN_POSES"]
+
+#: A pixel needs this many poses for its line to be tested (two points always fit a line).
+MIN_POSES = 3
+
+
+@dataclass(frozen=True)
+class Observations:
+    """Screen points seen by every pixel of one camera at K screen poses.
+
+    screen_mm : (K, H, W, 2) float32, mm in each pose's screen frame, NaN where invalid
+    sigma_mm : (K, H, W, 2) float32, mm, standard deviation of each coordinate
+    valid : (K, H, W) bool
+    pose_names : K names, in the registration's order
+    source : where the data came from (file path) and ``digest`` its SHA-256
+    """
+
+    screen_mm: np.ndarray
+    sigma_mm: np.ndarray
+    valid: np.ndarray
+    pose_names: tuple[str, ...]
+    pitch_mm: float
+    source: str = ""
+    digest: str = ""
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        k, h, w = self.valid.shape
+        return w, h
+
+    @property
+    def n_poses(self) -> int:
+        return self.valid.shape[0]
+
+    def flat(self, index: np.ndarray):
+        """Observations of flat pixel indices ``index`` (n,): S (K, n, 2) mm, sigma (K, n, 2) mm, mask (K, n)."""
+        k = self.n_poses
+        S = self.screen_mm.reshape(k, -1, 2)[:, index].astype(np.float64)
+        sig = self.sigma_mm.reshape(k, -1, 2)[:, index].astype(np.float64)
+        m = self.valid.reshape(k, -1)[:, index].copy()
+        return S, sig, m
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def read_observations(path, pitch_mm: float) -> Observations:
+    """Read a registration file and convert its screen pixels to mm with ``pitch_mm``.
+
+    Raises ``ValueError`` naming the file when it is not a registration, its poses differ in
+    image size, it has fewer than :data:`MIN_POSES` poses, or no pixel is valid in enough poses.
+    """
+    from patterns.registration import read_registration
+
+    path = Path(path)
+    if not (isinstance(pitch_mm, (int, float)) and np.isfinite(pitch_mm) and pitch_mm > 0):
+        raise ValueError(f"the screen pixel pitch must be a positive number of mm, got {pitch_mm!r}")
+    _, poses = read_registration(path, datasets=("screen_xy", "sigma", "valid"))
+    if len(poses) < MIN_POSES:
+        raise ValueError(f"{path}: {len(poses)} pose(s); generic calibration needs at least {MIN_POSES} screen poses")
+    shapes = {name: p["valid"].shape for name, p in poses.items()}
+    if len(set(shapes.values())) != 1:
+        listing = ", ".join(f"{n}: {s[1]}x{s[0]}" for n, s in shapes.items())
+        raise ValueError(f"{path}: poses have different image sizes ({listing})")
+    names = tuple(poses)
+    valid = np.stack([poses[n]["valid"] & np.isfinite(poses[n]["screen_xy"]).all(axis=2)
+                      & (np.isfinite(poses[n]["sigma"]) & (poses[n]["sigma"] > 0)).all(axis=2) for n in names])
+    if not (valid.sum(axis=0) >= MIN_POSES).any():
+        raise ValueError(f"{path}: no pixel is valid in {MIN_POSES} or more poses (valid pixels per pose: "
+                         + ", ".join(f"{n} {int(v.sum())}" for n, v in zip(names, valid)) + ")")
+    scale = np.float32(pitch_mm)
+    screen = np.stack([np.where(valid[i][..., None], poses[n]["screen_xy"], np.nan).astype(np.float32) * scale
+                       for i, n in enumerate(names)])
+    sigma = np.stack([np.where(valid[i][..., None], poses[n]["sigma"], np.nan).astype(np.float32) * scale
+                      for i, n in enumerate(names)])
+    del poses
+    return Observations(screen, sigma, valid, names, float(pitch_mm), str(path), _sha256(path))

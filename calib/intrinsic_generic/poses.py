@@ -1,0 +1,142 @@
+"""Screen poses by variable projection: each pixel's best line is eliminated in closed form and
+the poses are optimised on the cost that remains (jax + optimistix Levenberg-Marquardt, x64).
+
+Alternating between lines and poses crawls along the poorly determined directions; eliminating
+the lines gives a small problem (6 parameters per free pose, 3 more for a central model's
+centre) with exact Jacobians, solved on a subsample of pixels. The gauge (the camera frame) is
+fixed by holding one pose; a central model's centre is free.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["PoseSolution", "refine_poses", "rotation_from_rotvec"]
+
+
+def _jax():
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    return jax, jnp
+
+
+def rotation_from_rotvec(w):
+    """(..., 3, 3) rotation matrices of rotation vectors ``w`` (..., 3) in jax, with finite
+    gradients at ``w = 0`` (Taylor series below 1e-6 rad; ``norm`` alone has NaN gradients there)."""
+    _, jnp = _jax()
+    t2 = jnp.sum(w * w, axis=-1)[..., None, None]
+    small = t2 < 1e-12
+    t2s = jnp.where(small, 1.0, t2)
+    t = jnp.sqrt(t2s)
+    A = jnp.where(small, 1.0 - t2 / 6.0, jnp.sin(t) / t)
+    B = jnp.where(small, 0.5 - t2 / 24.0, (1.0 - jnp.cos(t)) / t2s)
+    zero = jnp.zeros_like(w[..., 0])
+    K = jnp.stack([jnp.stack([zero, -w[..., 2], w[..., 1]], -1),
+                   jnp.stack([w[..., 2], zero, -w[..., 0]], -1),
+                   jnp.stack([-w[..., 1], w[..., 0], zero], -1)], -2)
+    return jnp.eye(3) + A * K + B * (K @ K)
+
+
+@dataclass(frozen=True)
+class PoseSolution:
+    """working_from_screen poses ``R`` (K, 3, 3), ``t`` (K, 3) mm; ``centre`` (3,) mm or None;
+    ``cost`` final sum of squared normalized residuals; ``steps`` LM steps; ``converged``."""
+
+    R: np.ndarray
+    t: np.ndarray
+    centre: np.ndarray | None
+    cost: float
+    initial_cost: float
+    steps: int
+    converged: bool
+
+
+def _eliminated_residuals(jnp, P, w, centre):
+    """Normalized residuals of the closed-form best lines through P (K, n, 3) with weights w (K, n, 2)."""
+    z = P[..., 2]
+    out = []
+    for axis in (0, 1):
+        wa, x = w[..., axis], P[..., axis]
+        if centre is None:
+            sw = wa.sum(axis=0)
+            zbar = (wa * z).sum(axis=0) / sw
+            xbar = (wa * x).sum(axis=0) / sw
+            zc, xc = z - zbar, x - xbar
+            slope = (wa * zc * xc).sum(axis=0) / (wa * zc * zc).sum(axis=0)
+            r = xc - slope * zc
+        else:
+            zc, xc = z - centre[2], x - centre[axis]
+            slope = (wa * zc * xc).sum(axis=0) / (wa * zc * zc).sum(axis=0)
+            r = xc - slope * zc
+        out.append(jnp.sqrt(wa) * r)
+    return jnp.stack(out).ravel()
+
+
+def refine_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool = False, centre0=None,
+                 scale_mm: float = 300.0, max_steps: int = 100) -> PoseSolution:
+    """Optimise the screen poses (and a central model's centre) on the line-eliminated cost.
+
+    Parameters
+    ----------
+    S : (K, n, 2) screen points of n pixels, mm (any finite value where not observed)
+    var : (K, n, 2) lateral residual variances, mm^2 (weights are 1 / var, fixed during the solve)
+    mask : (K, n) bool, observations to use; every pixel needs >= 3
+    R0, t0 : (K, 3, 3), (K, 3) mm, initial working_from_screen poses
+    fixed : index of the pose held fixed (the gauge), or None to hold every pose (then only a
+        central model's centre moves)
+    central : fit lines through one centre (starting at ``centre0``, default the origin)
+    scale_mm : working distance; rotations are scaled by it so that all parameters move points by mm
+    """
+    jax, jnp = _jax()
+    import lineax as lx
+    import optimistix as optx
+
+    K = len(R0)
+    free = np.ones(K, bool) if fixed is not None else np.zeros(K, bool)
+    if fixed is not None:
+        free[fixed] = False
+    n_free = int(free.sum())
+    if n_free == 0 and not central:
+        raise ValueError("nothing to optimise: every pose is fixed and the model is not central")
+    m = np.asarray(mask, bool)
+    w = jnp.asarray(np.where(m[..., None], 1.0 / np.where(m[..., None], var, 1.0), 0.0))
+    Sj = jnp.asarray(np.where(m[..., None], S, 0.0))
+    R0j, t0j = jnp.asarray(R0, dtype=float), jnp.asarray(t0, dtype=float)
+    idx = jnp.asarray(np.flatnonzero(free))
+    c0 = jnp.zeros(3) if centre0 is None else jnp.asarray(centre0, dtype=float)
+
+    def unpack(y):
+        R, t = R0j, t0j
+        if n_free:
+            dR = rotation_from_rotvec(y["w"] / scale_mm)
+            R = R.at[idx].set(dR @ R0j[idx])
+            t = t.at[idx].add(y["t"])
+        return R, t, (y["c"] if central else None)
+
+    def residuals(y, _):
+        R, t, c = unpack(y)
+        P = jnp.einsum("kij,knj->kni", R[:, :, :2], Sj) + t[:, None, :]
+        return _eliminated_residuals(jnp, P, w, c)
+
+    y0 = {}
+    if n_free:
+        y0["w"] = jnp.zeros((n_free, 3))
+        y0["t"] = jnp.zeros((n_free, 3))
+    if central:
+        y0["c"] = c0
+    initial = float(jnp.sum(residuals(y0, None) ** 2))
+    # normal equations (J^T J is 6K x 6K) are 3-4x faster than QR of the tall Jacobian, same result
+    solver = optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10, linear_solver=lx.Normal(lx.Cholesky()))
+    sol = optx.least_squares(jax.jit(residuals), solver, y0, max_steps=max_steps, throw=False)
+    R, t, c = unpack(sol.value)
+    cost = float(jnp.sum(residuals(sol.value, None) ** 2))
+    if not np.isfinite(cost):
+        raise ValueError("the pose optimisation diverged (non-finite cost); check the registrations and the pitch")
+    converged = bool(sol.result == optx.RESULTS.successful)
+    return PoseSolution(np.asarray(R), np.asarray(t), None if c is None else np.asarray(c), cost, initial,
+                        int(sol.stats["num_steps"]), converged)

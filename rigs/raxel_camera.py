@@ -1,0 +1,426 @@
+"""The raxel model: one 3D line per pixel (non-central), stored as HDF5 ("raxel.camera.raxel" v1).
+
+Each pixel's ray is kept in the 4-parameter form of a line that crosses the camera frame's plane
+z = 0: ``lines[j, i] = (ox, oy, a, b)`` means the ray starts at ``(ox, oy, 0)`` mm (the canonical
+origin) and runs along ``(a, b, 1)`` (normalised when returned). Neighbouring pixels then have
+smoothly varying parameters, which are interpolated at sub-pixel positions by a Catmull-Rom
+bicubic (bilinear on the one-pixel rim of the valid region). ``project`` inverts the field by a
+safeguarded Newton iteration on the pixel, with the interpolant's analytic Jacobian, from a
+nearest-neighbour look-up seed.
+
+File layout (HDF5)::
+
+    attrs: format = "raxel.camera.raxel", version = 1, image_size [W, H], metadata (JSON text)
+    /origins    (H, W, 3) float64 mm, canonical origins (z = 0), NaN where invalid
+    /directions (H, W, 3) float64 unit vectors, NaN where invalid
+    /valid      (H, W) bool
+    /rms_mm     (H, W) float32, per-ray fit RMS, mm
+    /covariance (H, W, 10) float32, optional: upper triangle (row-major) of the 4 x 4 covariance
+                of (ox, oy, a, b), mm^2 / mm / 1
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .camera import CameraModel, as_pixels, as_points, register_format
+from .fileio import atomic_path
+
+__all__ = ["RaxelCamera", "lines_from_rays", "FORMAT", "VERSION"]
+
+FORMAT = "raxel.camera.raxel"
+VERSION = 1
+_TRIU = np.triu_indices(4)
+
+
+def lines_from_rays(origins, directions) -> np.ndarray:
+    """(..., 4) line parameters ``(ox, oy, a, b)`` of rays (..., 3) mm / (..., 3) (direction z > 0)."""
+    o = np.asarray(origins, dtype=float)
+    d = np.asarray(directions, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a, b = d[..., 0] / d[..., 2], d[..., 1] / d[..., 2]
+        ox, oy = o[..., 0] - a * o[..., 2], o[..., 1] - b * o[..., 2]
+    out = np.stack([ox, oy, a, b], axis=-1)
+    out[~(d[..., 2] > 0)] = np.nan
+    return out
+
+
+def _catmull_rom(f: np.ndarray):
+    """Weights (N, 4) of taps -1, 0, 1, 2 and their derivatives for fractions ``f`` (N,)."""
+    f2, f3 = f * f, f * f * f
+    w = np.stack([(-f3 + 2 * f2 - f) / 2, (3 * f3 - 5 * f2 + 2) / 2, (-3 * f3 + 4 * f2 + f) / 2, (f3 - f2) / 2], axis=1)
+    dw = np.stack([(-3 * f2 + 4 * f - 1) / 2, (9 * f2 - 10 * f) / 2, (-9 * f2 + 8 * f + 1) / 2, (3 * f2 - 2 * f) / 2], axis=1)
+    return w, dw
+
+
+def _linear(f: np.ndarray):
+    z = np.zeros_like(f)
+    return np.stack([z, 1 - f, f, z], axis=1), np.stack([z, -np.ones_like(f), np.ones_like(f), z], axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class RaxelCamera(CameraModel):
+    """Per-pixel ray field.
+
+    Parameters
+    ----------
+    lines : (H, W, 4) float64, per pixel ``(ox, oy, a, b)``: origin ``(ox, oy, 0)`` mm, direction
+        along ``(a, b, 1)``; camera frame (z forward, x right, y down)
+    valid : (H, W) bool, pixels with a calibrated ray
+    rms_mm : (H, W) float32, RMS distance of the pixel's calibration points from its line, mm
+        (NaN where unknown)
+    covariance : (H, W, 10) float32 or None, packed upper triangle of the 4 x 4 covariance of
+        ``(ox, oy, a, b)`` (see :meth:`line_covariance`)
+    metadata : JSON-serialisable dict of what produced the model (registration digest, pitch,
+        stage positions, options, per-pose RMS, ...)
+    """
+
+    format_name = FORMAT
+    lines: np.ndarray
+    valid: np.ndarray
+    rms_mm: np.ndarray | None = None
+    covariance: np.ndarray | None = None
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        lines = np.asarray(self.lines, dtype=np.float64)
+        if lines.ndim != 3 or lines.shape[2] != 4 or min(lines.shape[:2]) < 2:
+            raise ValueError(f"lines must be (H, W, 4) with H, W >= 2, got shape {lines.shape}")
+        h, w = lines.shape[:2]
+        valid = np.asarray(self.valid, dtype=bool)
+        if valid.shape != (h, w):
+            raise ValueError(f"valid must be {(h, w)}, got shape {valid.shape}")
+        valid = valid & np.isfinite(lines).all(axis=2)
+        lines = np.where(valid[..., None], lines, np.nan)
+        rms = np.full((h, w), np.nan, np.float32) if self.rms_mm is None else np.asarray(self.rms_mm, np.float32)
+        if rms.shape != (h, w):
+            raise ValueError(f"rms_mm must be {(h, w)}, got shape {rms.shape}")
+        cov = self.covariance
+        if cov is not None:
+            cov = np.asarray(cov, dtype=np.float32)
+            if cov.shape == (h, w, 4, 4):
+                cov = cov[:, :, _TRIU[0], _TRIU[1]]
+            if cov.shape != (h, w, 10):
+                raise ValueError(f"covariance must be {(h, w, 10)} (packed) or {(h, w, 4, 4)}, got shape {cov.shape}")
+        for name, value in (("lines", lines), ("valid", valid), ("rms_mm", rms), ("covariance", cov)):
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "_cache", {})
+
+    # --- geometry -------------------------------------------------------------------------------
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        h, w = self.lines.shape[:2]
+        return w, h
+
+    @property
+    def is_central(self) -> bool:
+        o = self.lines[..., :2][self.valid]
+        return bool(o.size) and float(np.ptp(o, axis=0).max()) == 0.0
+
+    @property
+    def origins(self) -> np.ndarray:
+        """(H, W, 3) canonical ray origins (z = 0), mm; NaN where invalid."""
+        o = np.zeros(self.lines.shape[:2] + (3,))
+        o[..., :2] = self.lines[..., :2]
+        o[~self.valid] = np.nan
+        return o
+
+    @property
+    def directions(self) -> np.ndarray:
+        """(H, W, 3) unit ray directions; NaN where invalid."""
+        return _unit(self.lines[..., 2], self.lines[..., 3])
+
+    def _padded(self):
+        """Lines and validity padded by 2 pixels of linear extrapolation (so +-0.5 px edges interpolate)."""
+        if "padded" not in self._cache:
+            L = np.pad(self.lines, ((2, 2), (2, 2), (0, 0)), mode="reflect", reflect_type="odd")
+            V = np.pad(self.valid, 2, mode="edge")
+            V[:2] &= V[2:3] & V[3:4]
+            V[-2:] &= V[-3:-2] & V[-4:-3]
+            V[:, :2] &= V[:, 2:3] & V[:, 3:4]
+            V[:, -2:] &= V[:, -3:-2] & V[:, -4:-3]
+            self._cache["padded"] = (np.ascontiguousarray(np.nan_to_num(L).reshape(-1, 4)), V.ravel(), V.shape[1])
+        return self._cache["padded"]
+
+    def interpolate(self, uv, derivatives: bool = False):
+        """Line parameters at sub-pixel positions.
+
+        Parameters
+        ----------
+        uv : (N, 2) float pixels
+
+        Returns
+        -------
+        lines : (N, 4) ``(ox, oy, a, b)``, NaN rows outside the valid region
+        d_du, d_dv : (N, 4) derivatives per pixel (only with ``derivatives=True``)
+        """
+        uv = as_pixels(uv)
+        flat, vflat, wp = self._padded()
+        w, h = self.image_size
+        with np.errstate(invalid="ignore"):
+            inside = (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)
+        u = np.where(inside, uv[:, 0], 0.0) + 2
+        v = np.where(inside, uv[:, 1], 0.0) + 2
+        i0 = np.clip(np.floor(u), 1, w + 1).astype(np.int64)
+        j0 = np.clip(np.floor(v), 1, h + 1).astype(np.int64)
+        fu, fv = u - i0, v - j0
+        idx = (j0[:, None, None] + np.arange(-1, 3)[None, :, None]) * wp + (i0[:, None, None] + np.arange(-1, 3)[None, None, :])
+        ok = vflat[idx]  # (N, 4, 4) taps [row, col]
+        cubic = ok.all(axis=(1, 2))
+        # bilinear fallback: only the taps with a non-zero weight must be valid
+        linear = ok[:, 1, 1] & (ok[:, 1, 2] | (fu == 0)) & (ok[:, 2, 1] | (fv == 0)) & (ok[:, 2, 2] | (fu == 0) | (fv == 0))
+        wu, dwu = _catmull_rom(fu)
+        wv, dwv = _catmull_rom(fv)
+        lu, dlu = _linear(fu)
+        lv, dlv = _linear(fv)
+        pick = cubic[:, None]
+        wu, dwu = np.where(pick, wu, lu), np.where(pick, dwu, dlu)
+        wv, dwv = np.where(pick, wv, lv), np.where(pick, dwv, dlv)
+        taps = flat[idx]  # (N, 4, 4, 4)
+        good = inside & (cubic | linear)
+        along_u = np.einsum("ni,njic->njc", wu, taps)
+        out = np.einsum("nj,njc->nc", wv, along_u)
+        out[~good] = np.nan
+        if not derivatives:
+            return out
+        du = np.einsum("nj,ni,njic->nc", wv, dwu, taps)
+        dv = np.einsum("nj,njc->nc", dwv, along_u)
+        du[~good] = np.nan
+        dv[~good] = np.nan
+        return out, du, dv
+
+    def pixel_to_ray(self, uv):
+        L = self.interpolate(uv)
+        origins = np.column_stack([L[:, 0], L[:, 1], np.where(np.isnan(L[:, 0]), np.nan, 0.0)])
+        return origins, _unit(L[:, 2], L[:, 3])
+
+    def _seed_index(self):
+        """KD-tree over the slopes, seen from the mean origin, of a subsample of valid pixels."""
+        if "seed" not in self._cache:
+            from scipy.spatial import cKDTree
+
+            w, h = self.image_size
+            step = max(1, int(np.sqrt(w * h / 2.0e5)))
+            vv, uu = np.mgrid[0:h:step, 0:w:step]
+            keep = self.valid[vv, uu]
+            uv = np.column_stack([uu[keep], vv[keep]]).astype(float)
+            L = self.lines[vv[keep], uu[keep]]
+            if len(uv) < 4:
+                raise ValueError("the raxel model has too few valid pixels to project points")
+            centre = L[:, :2].mean(axis=0)
+            self._cache["seed"] = (cKDTree(L[:, 2:4]), uv, centre)
+        return self._cache["seed"]
+
+    def project(self, points, iterations: int = 30, tol_px: float = 1e-9) -> np.ndarray:
+        p = as_points(points)
+        out = np.full((len(p), 2), np.nan)
+        with np.errstate(invalid="ignore"):
+            todo = np.isfinite(p).all(axis=1) & (p[:, 2] > 0)
+        if not todo.any():
+            return out
+        tree, seeds, centre = self._seed_index()
+        P = p[todo]
+        slopes = (P[:, :2] - centre) / P[:, 2:3]
+        uv = seeds[tree.query(slopes)[1]].copy()
+        r, J = self._residual(uv, P)
+        active = np.isfinite(r).all(axis=1)
+        done = np.zeros(len(P), bool)
+        for _ in range(iterations):
+            idx = np.flatnonzero(active & ~done)
+            if idx.size == 0:
+                break
+            step = _solve2(J[idx], -r[idx])
+            norm = np.linalg.norm(step, axis=1)
+            step *= np.minimum(1.0, 16.0 / np.maximum(norm, 1e-300))[:, None]  # trust region: 16 px
+            cur = np.linalg.norm(r[idx], axis=1)
+            accepted = np.zeros(idx.size, bool)
+            for _halving in range(8):  # backtracking: accept a step that reduces |r| and stays valid
+                trial = np.flatnonzero(~accepted)
+                if trial.size == 0:
+                    break
+                t_idx = idx[trial]
+                cand = uv[t_idx] + step[trial]
+                r_new, J_new = self._residual(cand, P[t_idx])
+                better = np.isfinite(r_new).all(axis=1) & (np.linalg.norm(r_new, axis=1) <= cur[trial] * (1 + 1e-12))
+                ok_t = trial[better]
+                uv[idx[ok_t]] = cand[better]
+                r[idx[ok_t]], J[idx[ok_t]] = r_new[better], J_new[better]
+                accepted[ok_t] = True
+                step[~accepted] *= 0.5
+            converged = accepted & (np.linalg.norm(step, axis=1) < tol_px)
+            done[idx[converged]] = True
+            active[idx[~accepted]] = False  # stuck: no valid step reduces the residual
+        # accept only points whose line passes through them (to 1e-6 px): others are outside the field
+        final = np.isfinite(r).all(axis=1)
+        err_px = np.full(len(P), np.inf)
+        if final.any():
+            err_px[final] = np.linalg.norm(_solve2(J[final], r[final]), axis=1)
+        good = final & (err_px < 1e-6)
+        res = np.full((len(P), 2), np.nan)
+        res[good] = uv[good]
+        out[todo] = res
+        return out
+
+    def _residual(self, uv, P):
+        """Lateral offset (N, 2) mm of points P (N, 3) from the lines at ``uv`` and its Jacobian (N, 2, 2)."""
+        L, du, dv = self.interpolate(uv, derivatives=True)
+        z = P[:, 2]
+        r = np.column_stack([P[:, 0] - L[:, 0] - L[:, 2] * z, P[:, 1] - L[:, 1] - L[:, 3] * z])
+        J = np.empty((len(P), 2, 2))
+        J[:, 0, 0] = -(du[:, 0] + du[:, 2] * z)
+        J[:, 0, 1] = -(dv[:, 0] + dv[:, 2] * z)
+        J[:, 1, 0] = -(du[:, 1] + du[:, 3] * z)
+        J[:, 1, 1] = -(dv[:, 1] + dv[:, 3] * z)
+        return r, J
+
+    # --- uncertainty ----------------------------------------------------------------------------
+
+    def line_covariance(self, uv) -> np.ndarray:
+        """(N, 4, 4) covariance of ``(ox, oy, a, b)`` at the nearest pixel of ``uv`` (N, 2); NaN where unknown."""
+        uv = as_pixels(uv)
+        out = np.full((len(uv), 4, 4), np.nan)
+        if self.covariance is None:
+            return out
+        w, h = self.image_size
+        with np.errstate(invalid="ignore"):
+            i = np.rint(uv[:, 0])
+            j = np.rint(uv[:, 1])
+            ok = (i >= 0) & (i < w) & (j >= 0) & (j < h)
+        i, j = i[ok].astype(int), j[ok].astype(int)
+        packed = self.covariance[j, i].astype(float)
+        full = np.zeros((len(i), 4, 4))
+        full[:, _TRIU[0], _TRIU[1]] = packed
+        full[:, _TRIU[1], _TRIU[0]] = packed
+        full[~self.valid[j, i]] = np.nan
+        out[ok] = full
+        return out
+
+    def ray_sigma_at(self, uv, points) -> np.ndarray:
+        """(N,) mm: calibration sigma of the rays of ``uv`` (N, 2) at camera-frame ``points`` (N, 3).
+
+        The lateral covariance of the line at the point's depth z, ``J C J^T`` with
+        ``J = [[1, 0, z, 0], [0, 1, 0, z]]``, as the RMS over its two axes (an isotropic sigma
+        perpendicular to the ray, as :func:`triangulate.point_covariance` takes it).
+        """
+        C = self.line_covariance(uv)
+        z = as_points(points)[:, 2]
+        var_x = C[:, 0, 0] + 2 * z * C[:, 0, 2] + z * z * C[:, 2, 2]
+        var_y = C[:, 1, 1] + 2 * z * C[:, 1, 3] + z * z * C[:, 3, 3]
+        return np.sqrt(np.maximum((var_x + var_y) / 2, 0))
+
+    # --- resampling and files -------------------------------------------------------------------
+
+    def scaled(self, factor: float) -> "RaxelCamera":
+        """The same lens on an image resampled by ``factor`` (pixel edges kept aligned)."""
+        if not factor > 0:
+            raise ValueError(f"scale factor must be > 0, got {factor}")
+        w, h = self.image_size
+        W, H = max(2, int(round(w * factor))), max(2, int(round(h * factor)))
+        vv, uu = np.mgrid[0:H, 0:W].astype(float)
+        uv = np.column_stack([(uu.ravel() + 0.5) * w / W - 0.5, (vv.ravel() + 0.5) * h / H - 0.5])
+        L = self.interpolate(uv).reshape(H, W, 4)
+        src = np.clip(np.rint(uv), 0, [w - 1, h - 1]).astype(int)
+        rms = self.rms_mm[src[:, 1], src[:, 0]].reshape(H, W)
+        meta = dict(self.metadata, scaled_from=[w, h])
+        return RaxelCamera(L, np.isfinite(L).all(axis=2), rms, None, meta)
+
+    def to_dict(self) -> dict:
+        """Summary (the per-pixel arrays live in the HDF5 file written by :meth:`save`)."""
+        w, h = self.image_size
+        return {"format": FORMAT, "version": VERSION, "image_size": [w, h],
+                "valid_fraction": float(self.valid.mean()), "has_covariance": self.covariance is not None,
+                "median_rms_mm": _nanmedian(self.rms_mm[self.valid]), "metadata": self.metadata}
+
+    def save(self, path) -> None:
+        """Write the HDF5 file (atomically)."""
+        import h5py
+
+        path = Path(path)
+        w, h = self.image_size
+        chunks = (min(h, 256), min(w, 256))
+        with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+            f.attrs.update(format=FORMAT, version=VERSION, image_size=[w, h],
+                           metadata=json.dumps(self.metadata, default=_json_default))
+            opts = dict(compression="gzip", compression_opts=1, shuffle=True)
+            f.create_dataset("origins", data=self.origins, chunks=chunks + (3,), **opts)
+            f.create_dataset("directions", data=self.directions, chunks=chunks + (3,), **opts)
+            f.create_dataset("valid", data=self.valid, chunks=chunks, **opts)
+            f.create_dataset("rms_mm", data=self.rms_mm, chunks=chunks, **opts)
+            if self.covariance is not None:
+                ds = f.create_dataset("covariance", data=self.covariance, chunks=chunks + (10,), **opts)
+                ds.attrs["layout"] = "upper triangle, row-major, of the 4x4 covariance of (ox, oy, a, b)"
+
+    @classmethod
+    def load(cls, path) -> "RaxelCamera":
+        """Read a file written by :meth:`save`; ``ValueError`` naming the file if it is not one."""
+        import h5py
+
+        path = Path(path)
+        try:
+            f = h5py.File(path, "r")
+        except FileNotFoundError:
+            raise FileNotFoundError(f"{path}: no such camera model file") from None
+        except OSError as err:
+            raise ValueError(f"{path}: not a readable HDF5 file ({err})") from None
+        with f:
+            fmt, version = f.attrs.get("format"), f.attrs.get("version")
+            version = version.item() if isinstance(version, np.generic) else version
+            if fmt != FORMAT:
+                raise ValueError(f"{path}: format is {fmt!r}, expected {FORMAT!r}")
+            if version != VERSION:
+                raise ValueError(f"{path}: {FORMAT} version {version!r} is not supported (this raxel reads [{VERSION}])")
+            missing = [k for k in ("origins", "directions", "valid") if k not in f]
+            if missing:
+                raise ValueError(f"{path}: lacks datasets {missing}")
+            o, d, valid = f["origins"][()], f["directions"][()], f["valid"][()]
+            if o.shape != d.shape or o.ndim != 3 or o.shape[2] != 3 or valid.shape != o.shape[:2]:
+                raise ValueError(f"{path}: origins {o.shape}, directions {d.shape} and valid {valid.shape} disagree")
+            size = [int(s) for s in f.attrs.get("image_size", [])]
+            if size != [o.shape[1], o.shape[0]]:
+                raise ValueError(f"{path}: image_size {size} does not match the ray field {o.shape[1]}x{o.shape[0]}")
+            rms = f["rms_mm"][()] if "rms_mm" in f else None
+            cov = f["covariance"][()] if "covariance" in f else None
+            try:
+                meta = json.loads(f.attrs.get("metadata", "{}"))
+            except json.JSONDecodeError as err:
+                raise ValueError(f"{path}: metadata is not JSON ({err})") from None
+        lines = lines_from_rays(o, d)
+        try:
+            return cls(lines, valid, rms, cov, meta)
+        except ValueError as err:
+            raise ValueError(f"{path}: {err}") from None
+
+
+def _unit(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    d = np.stack([a, b, np.ones_like(a)], axis=-1)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def _solve2(J: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Solve (N, 2, 2) x = (N, 2) in closed form (NaN where singular)."""
+    det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x0 = (J[:, 1, 1] * r[:, 0] - J[:, 0, 1] * r[:, 1]) / det
+        x1 = (J[:, 0, 0] * r[:, 1] - J[:, 1, 0] * r[:, 0]) / det
+    return np.column_stack([x0, x1])
+
+
+def _nanmedian(x: np.ndarray) -> float | None:
+    x = x[np.isfinite(x)]
+    return float(np.median(x)) if x.size else None
+
+
+def _json_default(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
+
+
+register_format("hdf5", lambda data, path: RaxelCamera.load(path))

@@ -18,7 +18,8 @@ from pathlib import Path
 USER_ERRORS = (ValueError, OSError, KeyError)
 
 #: Modules whose ``register(cli)`` adds commands, in ``--help`` order (add a package's here).
-COMMAND_MODULES = ("rigs.commands", "patterns.commands", "calib.pinhole.commands", "triangulate.commands")
+COMMAND_MODULES = ("rigs.commands", "patterns.commands", "calib.pinhole.commands", "calib.intrinsic_generic.commands",
+                   "triangulate.commands")
 
 
 def progress(iterable=None, **kwargs):

@@ -1,0 +1,269 @@
+"""``raxel calib generic``: the raxel model (one ray per pixel) of one camera from its registration file.
+
+``register(cli)`` adds the method to the shared ``raxel calib`` group (``cli.calib``); heavy
+libraries are imported inside the body so that ``raxel --help`` stays instant. Every bad input
+raises ``ValueError`` naming the registration file (one line, exit 2 by ``cli.main``'s policy),
+before anything is written: the model, ``<stem>-report/summary.json`` and the PNG plots are all
+computed first, rendered into a temporary folder and moved into place at the end.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["register"]
+
+
+def register(cli) -> None:
+    """Add ``calib generic``."""
+    s = cli.calib.add_parser("generic", help="raxel model (one non-central ray per pixel) from a registration.h5")
+    s.add_argument("registration", help="registration file of one camera (raxel decode: raxel.registration v1)")
+    s.add_argument("--pitch-mm", type=float, metavar="P", help="screen pixel pitch, mm")
+    s.add_argument("--screen", metavar="NAME|TOML", help="shipped screen name or screens TOML (gives the pitch)")
+    s.add_argument("--stage-positions-mm", metavar="S0,S1,...",
+                   help="linear stage: position of every pose in the registration's order, mm (larger = screen farther)")
+    s.add_argument("--stage-axis", metavar="AX,AY,AZ", help="stage direction in the screen frame (default 0,0,1: the screen normal)")
+    variant = s.add_mutually_exclusive_group()
+    variant.add_argument("--central", action="store_true", help="write the central variant (all rays through one point)")
+    variant.add_argument("--smooth", action="store_true", help="write the smooth (B-spline) variant")
+    s.add_argument("--knot-spacing-px", type=float, metavar="N", help="B-spline knot spacing of the smooth variant (default image width / 40, >= 8)")
+    s.add_argument("--outlier-sigma", type=float, default=5.0, help="reject observations beyond this many robust sigmas (default 5)")
+    s.add_argument("--no-compare", action="store_true", help="fit only the written variant (no variant comparison)")
+    s.add_argument("-o", "--output", required=True, help="raxel model, HDF5 (.h5)")
+    s.add_argument("--plots", metavar="DIR", help="report folder: summary.json and PNGs (default OUTPUT_STEM-report beside the model)")
+    s.set_defaults(func=_cmd_calib_generic)
+
+
+def _numbers(text: str, option: str, source, count: int | None = None) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if not values or (count is not None and len(values) != count):
+        what = f"{count} comma-separated numbers" if count else "comma-separated numbers (mm), e.g. 0,30,60"
+        raise ValueError(f"{source}: {option} {text!r}: expected {what}")
+    return values
+
+
+def _pitch(args, source) -> float:
+    if args.pitch_mm is not None and args.screen is not None:
+        raise ValueError(f"{source}: give the screen pitch once: --pitch-mm or --screen, not both")
+    if args.screen is not None:
+        from rigs import load_screen
+
+        try:
+            return load_screen(args.screen).pitch_mm
+        except ValueError as err:
+            raise ValueError(f"{source}: --screen: {err}") from None
+    if args.pitch_mm is None:
+        raise ValueError(f"{source}: the screen pixel pitch is missing: give --pitch-mm P or --screen NAME|TOML")
+    import math
+
+    if not (math.isfinite(args.pitch_mm) and args.pitch_mm > 0):
+        raise ValueError(f"{source}: --pitch-mm {args.pitch_mm:g}: the screen pixel pitch must be a positive number of mm")
+    return args.pitch_mm
+
+
+def _options(args, source):
+    from .estimate import VARIANTS, GenericOptions
+
+    positions = None if args.stage_positions_mm is None else _numbers(args.stage_positions_mm, "--stage-positions-mm", source)
+    if args.stage_axis is not None and positions is None:
+        raise ValueError(f"{source}: --stage-axis needs --stage-positions-mm")
+    axis = (0.0, 0.0, 1.0) if args.stage_axis is None else _numbers(args.stage_axis, "--stage-axis", source, 3)
+    variant = "central" if args.central else "smooth" if args.smooth else "per-pixel"
+    compare = () if args.no_compare else tuple(v for v in VARIANTS if v not in ("per-pixel", variant))
+    if args.knot_spacing_px is not None:
+        if not args.knot_spacing_px > 0:
+            raise ValueError(f"{source}: --knot-spacing-px {args.knot_spacing_px:g}: must be a positive number of pixels")
+        if "smooth" not in (variant, *compare):
+            raise ValueError(f"{source}: --knot-spacing-px is for the smooth variant, which --no-compare leaves out "
+                             "(add --smooth)")
+    if not args.outlier_sigma > 0:
+        raise ValueError(f"{source}: --outlier-sigma {args.outlier_sigma:g}: must be positive")
+    try:
+        return GenericOptions(stage_positions_mm=positions, stage_axis=axis, variant=variant, compare=compare,
+                              knot_spacing_px=args.knot_spacing_px, outlier_sigma=args.outlier_sigma)
+    except ValueError as err:
+        raise ValueError(f"{source}: {err}") from None
+
+
+class _Bars:
+    """Adapts ``progress(stage, done, total)`` to one progress bar per stage."""
+
+    def __init__(self, factory):
+        self.factory, self.stage, self.bar = factory, None, None
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if stage != self.stage:
+            self.close()
+            self.stage, self.bar = stage, self.factory(total=total, desc=stage, unit="px")
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        self.stage = self.bar = None
+
+
+def _pose_depths(obs, camera_from_screen):
+    """(K,) mm: z in the camera frame of the median screen point each pose shows."""
+    import numpy as np
+
+    out = np.full(obs.n_poses, np.nan)
+    for k in range(obs.n_poses):
+        s = obs.screen_mm[k, ::4, ::4].reshape(-1, 2)
+        s = s[np.isfinite(s).all(axis=1)]
+        if len(s):
+            p = np.array([*np.median(s, axis=0), 0.0])
+            out[k] = (camera_from_screen[k, :3, :3] @ p + camera_from_screen[k, :3, 3])[2]
+    return out
+
+
+def _jsonable(value):
+    import json
+
+    import numpy as np
+
+    def default(v):
+        if isinstance(v, np.ndarray):
+            return v.tolist()
+        if isinstance(v, np.generic):
+            return v.item()
+        try:
+            return float(v)  # jax scalars and the like
+        except (TypeError, ValueError):
+            return str(v)
+
+    return json.loads(json.dumps(value, default=default))
+
+
+def _bar(value: float, full: float, width: int = 30) -> str:
+    import math
+
+    if not (math.isfinite(value) and full > 0):
+        return ""
+    return "#" * max(0, min(width, int(round(width * value / full))))
+
+
+def _print_report(path, obs, result, depths, approx, approx_depths, variant: str) -> None:
+    import numpy as np
+
+    w, h = obs.image_size
+    stage = result.info.get("stage_misfit") is not None
+    print(f"{path}: {obs.n_poses} poses of {w}x{h} pixels, screen pitch {obs.pitch_mm:g} mm, "
+          + ("linear stage (poses known from the positions)" if stage else "free (tilted) poses"))
+    print(f"seed: OpenCV 12-coefficient pinhole, RMS {result.seed.rms_px:.4f} px")
+    info = result.info
+    if stage:
+        print(f"stage: positions follow the seed's depths within {100 * info['stage_misfit']:.2f} %")
+    else:
+        print(f"poses: largest relative tilt {info.get('max_relative_tilt_deg', float('nan')):.1f} deg; "
+              f"variable projection {info.get('pose_steps')} steps "
+              f"({'converged' if bool(info.get('pose_converged')) else 'NOT converged'}), "
+              f"cost {float(info.get('pose_cost_initial', np.nan)):.6g} -> {float(info.get('pose_cost', np.nan)):.6g}")
+    extra = [f"noise scale {float(info['noise_scale']):.3f}"] if "noise_scale" in info else []
+    if "central_pose_steps" in info:
+        extra.append(f"central solve {info['central_pose_steps']} steps")
+    if "knot_spacing_px" in info:
+        extra.append(f"knot spacing {float(info['knot_spacing_px']):g} px")
+    if extra:
+        print("  " + ", ".join(extra))
+
+    names = list(result.variants)
+    pp = result.variants["per-pixel"].per_pose_rms_um
+    full = float(np.nanmax(pp)) if np.isfinite(pp).any() else 0.0
+    print("per-pose RMS (um), point-to-ray distance:")
+    print("  pose            depth (mm)  valid px " + "".join(f"{n:>10s}" for n in names) + "   per-pixel")
+    valid = obs.valid.reshape(obs.n_poses, -1).sum(axis=1)
+    for k, pose in enumerate(result.pose_names):
+        cells = "".join(f"{result.variants[n].per_pose_rms_um[k]:10.3f}" for n in names)
+        print(f"  {pose:16s}{depths[k]:10.1f}  {int(valid[k]):8d} {cells}   {_bar(float(pp[k]), full)}")
+
+    best = result.variants["per-pixel"]
+    print(f"overall RMS {best.rms_um:.3f} um against {result.predicted_rms_um:.3f} um predicted by the decoder's sigma "
+          f"(normalized RMS {best.normalized_rms:.3f}; 1 = fits to the noise)")
+    print("  variant      RMS (um)  normalized RMS  valid")
+    for n, v in result.variants.items():
+        mark = "  <- written" if n == variant else ""
+        print(f"  {n:10s} {v.rms_um:10.3f} {v.normalized_rms:15.3f}  {100 * v.valid_fraction:5.1f} %{mark}")
+    if len(result.variants) > 1:
+        print(f"the data supports: {result.recommended} (the simplest variant within 10 % of the per-pixel normalized RMS)")
+    where = ", ".join(f"{d:.0f}" for d in approx_depths)
+    print(f"best OpenCV 12-coefficient pinhole of the {variant} model at {where} mm: "
+          f"RMS {approx.rms_px:.4f} px, max {approx.max_px:.4f} px from the generic field")
+
+
+def _cmd_calib_generic(args, cli) -> int:
+    import os
+    import shutil
+    import tempfile
+
+    import numpy as np
+
+    from calib.pinhole import ApproximationOptions, fit_pinhole
+    from rigs.fileio import write_json
+
+    from .estimate import calibrate_generic
+    from .observations import read_observations
+    from .plots import plot_pinhole_difference, plot_pose_rms, plot_rms_histogram, plot_rms_map
+
+    source = Path(args.registration)
+    out = Path(args.output)
+    if out.suffix.lower() not in (".h5", ".hdf5"):
+        raise ValueError(f"{out}: the raxel model is an HDF5 file: give -o NAME.h5")
+    report = Path(args.plots) if args.plots else out.with_name(out.stem + "-report")
+    pitch = _pitch(args, source)
+    options = _options(args, source)
+    if not source.is_file():
+        raise FileNotFoundError(f"{source}: no such registration file")
+
+    obs = read_observations(source, pitch)
+    bars = _Bars(cli.progress)
+    try:
+        result = calibrate_generic(obs, options, progress=bars)
+    finally:
+        bars.close()
+    depths = _pose_depths(obs, result.camera_from_screen)
+    good = depths[np.isfinite(depths) & (depths > 0)]
+    approx_depths = (float(np.median(good)),) if good.size else (500.0,)
+    if good.size and np.ptp(good) > 0.05 * np.median(good):
+        approx_depths = (float(good.min()), float(np.median(good)), float(good.max()))
+    approx = fit_pinhole(result.camera, ApproximationOptions(model="opencv12", depths_mm=approx_depths,
+                                                             fit_centre=len(approx_depths) > 1))
+    _print_report(source, obs, result, depths, approx, approx_depths, options.variant)
+
+    summary = dict(result.summary(), registration=str(source), model=str(out), variant=options.variant,
+                   image_size=list(obs.image_size), pitch_mm=obs.pitch_mm,
+                   stage_positions_mm=None if options.stage_positions_mm is None else list(options.stage_positions_mm),
+                   stage_axis=list(options.stage_axis) if options.stage_positions_mm is not None else None,
+                   pose_depths_mm=[float(d) for d in depths],
+                   pose_valid_pixels=[int(v) for v in obs.valid.reshape(obs.n_poses, -1).sum(axis=1)],
+                   camera_from_screen=result.camera_from_screen.tolist(),
+                   best_pinhole=dict(approx.summary(), depths_mm=list(approx_depths)))
+    del obs
+
+    # everything into a temporary folder first: a failure leaves neither the model nor a partial report
+    report.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{report.name}.", suffix=".part", dir=report.parent))
+    try:
+        write_json(tmp / "summary.json", _jsonable(summary))
+        rms_um = result.camera.rms_mm.astype(float) * 1e3
+        plot_rms_map(rms_um, tmp / "rms.png", f"{options.variant} model: per-ray fit RMS (overall "
+                     f"{result.variants[options.variant].rms_um:.2f} um, predicted {result.predicted_rms_um:.2f} um)")
+        plot_pose_rms(result.pose_names, {n: v.per_pose_rms_um for n, v in result.variants.items()},
+                      tmp / "pose_rms.png", result.predicted_rms_um)
+        plot_rms_histogram(rms_um, tmp / "rms_histogram.png", result.predicted_rms_um, f"{options.variant} model: per-ray fit RMS")
+        plot_pinhole_difference(approx.uv, approx.error_px, result.camera.image_size, tmp / "pinhole_difference.png",
+                                f"best OpenCV 12-coefficient pinhole vs the {options.variant} field\nat "
+                                + ", ".join(f"{d:.0f}" for d in approx_depths)
+                                + f" mm: RMS {approx.rms_px:.3f} px, max {approx.max_px:.3f} px")
+        result.camera.save(out)
+        report.mkdir(parents=True, exist_ok=True)
+        for f in sorted(tmp.iterdir()):
+            os.replace(f, report / f.name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(f"raxel model ({options.variant}) -> {out}; report (summary.json, rms.png, pose_rms.png, "
+          f"rms_histogram.png, pinhole_difference.png) in {report}/")
+    return 0

@@ -1,0 +1,185 @@
+"""raxel calib generic on small synthetic registrations, in-process: model, report, bad input."""
+
+import contextlib
+import io
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+import cli
+from calib.intrinsic_generic.synthetic import registration_arrays, stage_scene_poses, tilted_poses, wavy_pupil_lens, write_registration
+from patterns import make_sequence
+from patterns.registration import RegistrationWriter
+from rigs import RaxelCamera, load_camera, load_screen
+
+SCREEN = "monitor-27in-4k"
+PLANE = load_screen(SCREEN)
+LENS = wavy_pupil_lens((160, 120))
+POSITIONS = (0.0, 40.0, 80.0, 120.0, 160.0, 200.0)
+REPORT_FILES = ("summary.json", "rms.png", "pose_rms.png", "rms_histogram.png", "pinhole_difference.png")
+
+
+def _run(argv):
+    """(exit code, stdout, stderr) of ``raxel ARGV``."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli.main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("generic")
+    write_registration(folder / "free.h5", LENS, PLANE, tilted_poses(PLANE, 6), sigma_px=0.02, seed=1)
+    write_registration(folder / "stage.h5", LENS, PLANE, stage_scene_poses(PLANE, POSITIONS), sigma_px=0.02, seed=2)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def free_run(files, tmp_path_factory):
+    out = tmp_path_factory.mktemp("free-out") / "camera.h5"
+    code, text, err = _run(["calib", "generic", str(files / "free.h5"), "--pitch-mm", str(PLANE.pitch_mm), "-o", str(out)])
+    assert code == 0, err
+    return out, text
+
+
+def test_free_poses_model_report_and_table(free_run):
+    out, text = free_run
+    cam = load_camera(out)
+    assert isinstance(cam, RaxelCamera) and cam.image_size == (160, 120)
+    assert cam.valid.mean() > 0.9 and cam.metadata["variant"] == "per-pixel"
+    report = out.with_name("camera-report")
+    for name in REPORT_FILES:
+        assert (report / name).is_file(), name
+        if name.endswith(".png"):
+            assert (report / name).read_bytes()[:4] == b"\x89PNG"
+    assert sorted(p.name for p in out.parent.iterdir()) == ["camera-report", "camera.h5"]  # no temporaries left
+    summary = json.loads((report / "summary.json").read_text())
+    assert set(summary["variants"]) == {"per-pixel", "central", "smooth"}
+    assert summary["recommended"] in summary["variants"] and len(summary["pose_depths_mm"]) == 6
+    per_pixel = summary["variants"]["per-pixel"]
+    # 0.02 screen px of noise: the fit is at the noise the decoder's sigma predicts
+    assert 0.8 < per_pixel["normalized_rms"] < 1.2
+    assert 0.5 * summary["predicted_rms_um"] < per_pixel["rms_um"] < 1.5 * summary["predicted_rms_um"]
+    assert summary["best_pinhole"]["rms_px"] > 0
+    # the printed report: per-pose table, overall against predicted, variants, recommendation, seed
+    assert "per-pose RMS (um)" in text
+    for k in range(6):
+        line = next(ln for ln in text.splitlines() if ln.strip().startswith(f"pose_{k:02d}"))
+        assert f"{per_pixel['per_pose_rms_um'][k]:.3f}" in line
+    assert "predicted by the decoder's sigma" in text and "normalized RMS" in text
+    assert all(f"  {v} " in text for v in ("per-pixel", "central", "smooth"))
+    assert f"the data supports: {summary['recommended']}" in text
+    assert "OpenCV 12-coefficient pinhole, RMS" in text and "variable projection" in text
+
+
+def test_convert_and_info_on_the_model(free_run, tmp_path):
+    out, _ = free_run
+    yml = tmp_path / "cam.yml"
+    code, text, err = _run(["convert", str(out), str(yml), "--model", "opencv12", "--depth-mm", "250", "--depth-mm", "400",
+                            "--error-map", str(tmp_path / "err.png")])
+    assert code == 0, err
+    assert "RaxelCamera -> opencv12" in text and yml.is_file() and (tmp_path / "err.png").is_file()
+    assert load_camera(out).image_size == load_camera_yml(yml).image_size
+    code, text, err = _run(["info", str(out)])
+    assert code == 0, err
+    info = json.loads(text)
+    assert info["format"] == "raxel.camera.raxel" and info["image_size"] == [160, 120]
+    assert info["metadata"]["registration"].endswith("free.h5")
+
+
+def load_camera_yml(path):
+    from calib.pinhole import load_pinhole
+
+    return load_pinhole(path)
+
+
+def test_stage_central_variant_with_screen(files, tmp_path):
+    out = tmp_path / "stage.h5"
+    code, text, err = _run(["calib", "generic", str(files / "stage.h5"), "--screen", SCREEN, "--stage-positions-mm",
+                            ",".join(f"{p:g}" for p in POSITIONS), "--central", "--no-compare", "-o", str(out),
+                            "--plots", str(tmp_path / "plots")])
+    assert code == 0, err
+    cam = load_camera(out)
+    assert isinstance(cam, RaxelCamera) and cam.metadata["variant"] == "central"
+    assert cam.metadata["stage_positions_mm"] == list(POSITIONS)
+    assert all((tmp_path / "plots" / n).is_file() for n in REPORT_FILES)
+    summary = json.loads((tmp_path / "plots" / "summary.json").read_text())
+    assert set(summary["variants"]) == {"per-pixel", "central"} and summary["variant"] == "central"
+    assert "linear stage" in text and "<- written" in text
+    depths = summary["pose_depths_mm"]
+    assert np.allclose(np.diff(depths), 40.0, rtol=0.05)  # the screen moves away by the stage steps
+
+
+@dataclass(frozen=True)
+class _Decoded:
+    screen_xy: np.ndarray
+    sigma: np.ndarray
+    valid: np.ndarray
+    modulation: np.ndarray
+    posterior: np.ndarray
+    noise: np.ndarray
+
+
+def _write(path, arrays):
+    """A registration file of poses given as (screen_xy, sigma, valid)."""
+    with RegistrationWriter(path, make_sequence(PLANE.resolution)) as out:
+        for k, (xy, sigma, valid) in enumerate(arrays):
+            z = np.zeros(valid.shape, np.float32)
+            out.add(f"pose_{k:02d}", _Decoded(xy, sigma, valid, z + 1, np.ones(xy.shape, np.float32), z))
+
+
+@pytest.fixture(scope="module")
+def bad_files(files, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("bad")
+    rng = np.random.default_rng(3)
+    poses = tilted_poses(PLANE, 4)
+    small = wavy_pupil_lens((40, 30))
+    arrays = [registration_arrays(small, PLANE, T, 0.02, rng) for T in poses]
+    (folder / "text.h5").write_text("not a registration\n")
+    _write(folder / "two-poses.h5", arrays[:2])
+    _write(folder / "no-valid.h5", [(xy, s, np.zeros_like(v)) for xy, s, v in arrays])
+    other = registration_arrays(wavy_pupil_lens((48, 36)), PLANE, poses[3], 0.02, rng)
+    _write(folder / "sizes.h5", arrays[:3] + [other])
+    write_registration(folder / "parallel.h5", small, PLANE, stage_scene_poses(PLANE, POSITIONS), seed=4)
+    free_model = folder / "model.h5"  # an HDF5 file of another kind: a camera model
+    arr = np.zeros((30, 40, 4))
+    arr[..., 2:] = 0.01
+    RaxelCamera(arr, np.ones((30, 40), bool)).save(free_model)
+    return folder
+
+
+PITCH = ["--pitch-mm", str(PLANE.pitch_mm)]
+BAD = {
+    "missing pitch": ("stage.h5", [], "pitch"),
+    "not a registration (text)": ("text.h5", PITCH, "not a readable HDF5 file"),
+    "not a registration (camera model)": ("model.h5", PITCH, "expected 'raxel.registration'"),
+    "missing file": ("absent.h5", PITCH, "no such registration file"),
+    "no valid pixels": ("no-valid.h5", PITCH, "no pixel is valid"),
+    "different image sizes": ("sizes.h5", PITCH, "different image sizes"),
+    "fewer than 3 poses": ("two-poses.h5", PITCH, "at least 3"),
+    "parallel poses without stage": ("parallel.h5", PITCH, "parallel"),
+    "stage positions vs pose count": ("stage.h5", PITCH + ["--stage-positions-mm", "0,40,80,120,160"], "5 stage positions for 6 poses"),
+    "unparseable stage positions": ("stage.h5", PITCH + ["--stage-positions-mm", "0,40,x,120"], "--stage-positions-mm"),
+    "equal stage positions": ("stage.h5", PITCH + ["--stage-positions-mm", "5,5,5,5,5,5"], "all equal"),
+    "bad stage axis": ("stage.h5", PITCH + ["--stage-positions-mm", ",".join(map(str, POSITIONS)), "--stage-axis", "0,1"], "--stage-axis"),
+    "stage axis without positions": ("free.h5", PITCH + ["--stage-axis", "0,0,1"], "--stage-axis needs"),
+    "negative pitch": ("free.h5", ["--pitch-mm", "-0.1"], "positive"),
+    "unknown screen": ("free.h5", ["--screen", "nope"], "unknown screen"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, files, bad_files, tmp_path):
+    name, extra, expected = BAD[case]
+    source = (files if (files / name).exists() or name == "absent.h5" else bad_files) / name
+    out = tmp_path / "out" / "camera.h5"
+    code, text, err = _run(["calib", "generic", str(source), *extra, "-o", str(out)])
+    assert code == 2, (case, text, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("raxel: error: "), err
+    assert expected in lines[0], lines[0]
+    assert str(source) in lines[0], lines[0]
+    assert not (tmp_path / "out").exists()  # neither the model nor its report, nor a temporary

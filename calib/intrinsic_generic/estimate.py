@@ -29,7 +29,7 @@ import numpy as np
 from rigs import PinholeCamera
 from rigs.raxel_camera import RaxelCamera
 
-from .gauge import canonical_from_working
+from .gauge import canonical_from_working, transform_covariance, transform_lines
 from .lines import fit_lines, line_residuals, residual_variance, screen_points
 from .observations import MIN_POSES, Observations
 from .poses import refine_poses
@@ -256,6 +256,21 @@ def _check_stage(obs: Observations, positions, seed: PinholeSeed) -> float:
     return misfit
 
 
+def _regauge(fld: _Field, R, t, h: int, w: int, chunk: int):
+    """Fix the gauge on the final lines of every pixel (the solve used a subsample): move the
+    lines, their covariances and the poses into that frame; returns the new poses."""
+    G = canonical_from_working(fld.lines.reshape(h, w, 4))
+    triu = np.triu_indices(4)
+    for idx in _chunks(h * w, chunk):
+        ok = idx[np.isfinite(fld.lines[idx]).all(axis=1)]
+        C = np.zeros((len(ok), 4, 4))
+        C[:, triu[0], triu[1]] = fld.cov[ok]
+        C[:, triu[1], triu[0]] = fld.cov[ok]
+        fld.cov[ok] = transform_covariance(fld.lines[ok], C, G)[:, triu[0], triu[1]]
+        fld.lines[ok] = transform_lines(fld.lines[ok], G)
+    return G[:3, :3] @ R, t @ G[:3, :3].T + G[:3, 3]
+
+
 def _central(obs, per_pixel: _Field, sub, R, t, stage: bool, scale, opts, meta, progress):
     """Central variant: the poses (free poses only) and one centre re-solved on the subsample,
     then every pixel's direction through the centre, which becomes the camera-frame origin."""
@@ -373,6 +388,7 @@ def calibrate_generic(obs: Observations, options: GenericOptions = GenericOption
             "gauge": "origin at the rays' least-squares centre, z the mean viewing direction, x along image rows"}
     per_pixel = _fit_field(obs, R, t, scale=scale, outlier_sigma=opts.outlier_sigma, chunk=opts.chunk_pixels,
                            progress=bar("per-pixel rays"))
+    R, t = _regauge(per_pixel, R, t, h, w, opts.chunk_pixels)
     cam_from_screen = np.repeat(np.eye(4)[None], K, axis=0)
     cam_from_screen[:, :3, :3], cam_from_screen[:, :3, 3] = R, t
     meta["camera_from_screen"] = cam_from_screen.tolist()

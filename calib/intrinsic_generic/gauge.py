@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["canonical_from_working", "closest_point_to_lines"]
+__all__ = ["canonical_from_working", "closest_point_to_lines", "transform_lines", "transform_covariance"]
 
 
 def _unit_dirs(lines: np.ndarray) -> np.ndarray:
@@ -24,8 +24,9 @@ def closest_point_to_lines(lines: np.ndarray) -> np.ndarray:
     lines = lines[np.isfinite(lines).all(axis=1)]
     d = _unit_dirs(lines)
     o = np.column_stack([lines[:, :2], np.zeros(len(lines))])
-    P = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
-    return np.linalg.solve(P.sum(axis=0), np.einsum("nij,nj->i", P, o))
+    A = len(d) * np.eye(3) - d.T @ d  # sum of (I - d d^T)
+    b = o.sum(axis=0) - d.T @ np.einsum("ni,ni->n", d, o)
+    return np.linalg.solve(A, b)
 
 
 def canonical_from_working(grid_lines: np.ndarray) -> np.ndarray:
@@ -53,3 +54,23 @@ def canonical_from_working(grid_lines: np.ndarray) -> np.ndarray:
     T[:3, :3] = R
     T[:3, 3] = -R @ c
     return T
+
+
+def transform_lines(lines: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Lines (n, 4) moved by the rigid ``T`` (4, 4): ``new_from_old``, re-based on the new z = 0 plane."""
+    from rigs.raxel_camera import lines_from_rays
+
+    o = np.column_stack([lines[:, :2], np.zeros(len(lines))])
+    d = np.column_stack([lines[:, 2:], np.ones(len(lines))])
+    return lines_from_rays(o @ T[:3, :3].T + T[:3, 3], d @ T[:3, :3].T)
+
+
+def transform_covariance(lines: np.ndarray, cov: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Covariances (n, 4, 4) of lines (n, 4) carried through :func:`transform_lines` (first order,
+    Jacobian by central differences)."""
+    J = np.empty(cov.shape)
+    for i, h in enumerate((1e-4, 1e-4, 1e-7, 1e-7)):
+        step = np.zeros(4)
+        step[i] = h
+        J[:, :, i] = (transform_lines(lines + step, T) - transform_lines(lines - step, T)) / (2 * h)
+    return J @ cov @ np.swapaxes(J, 1, 2)

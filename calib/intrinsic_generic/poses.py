@@ -85,7 +85,7 @@ def refine_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool =
     ----------
     S : (K, n, 2) screen points of n pixels, mm (any finite value where not observed)
     var : (K, n, 2) lateral residual variances, mm^2 (weights are 1 / var, fixed during the solve)
-    mask : (K, n) bool, observations to use; every pixel needs >= 3
+    mask : (K, n) bool, observations to use; pixels with fewer than 3 are left out
     R0, t0 : (K, 3, 3), (K, 3) mm, initial working_from_screen poses
     fixed : index of the pose held fixed (the gauge), or None to hold every pose (then only a
         central model's centre moves)
@@ -104,6 +104,10 @@ def refine_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool =
     if n_free == 0 and not central:
         raise ValueError("nothing to optimise: every pose is fixed and the model is not central")
     m = np.asarray(mask, bool)
+    keep = m.sum(axis=0) >= 3  # a pixel with fewer observations has no residual (and 0/0 lines)
+    if keep.sum() < 10:
+        raise ValueError("fewer than 10 pixels are seen in 3 or more poses: the poses cannot be solved")
+    m, S, var = m[:, keep], np.asarray(S)[:, keep], np.asarray(var)[:, keep]
     w = jnp.asarray(np.where(m[..., None], 1.0 / np.where(m[..., None], var, 1.0), 0.0))
     Sj = jnp.asarray(np.where(m[..., None], S, 0.0))
     R0j, t0j = jnp.asarray(R0, dtype=float), jnp.asarray(t0, dtype=float)

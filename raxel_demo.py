@@ -100,6 +100,7 @@ def _demo_pinhole(ctx: DemoContext) -> None:
         ctx.log(f"    {label:38s} {rms:9.3f} {worst:9.3f}")
         board_report[label] = {"rms_px": rms, "max_px": worst}
     report["board_calibration"] = {name: board_report}
+    ctx.board_camera = {name: calibrated.camera}
     ctx.report["stages"]["pinhole"] = report
 
 
@@ -155,8 +156,55 @@ def _demo_patterns(ctx: DemoContext) -> None:
                 f"          {zr[0]:.2f} / {zr[1]:.2f}            {acc.gross:5d}  {acc.valid_off_screen:5d}")
     ctx.log("  (|e/sigma| ratio 1 = honest sigma; y exceeds it slightly: the simulator interpolates the 8.4 px fine "
             "fringes of the reduced texture linearly, a deterministic error the noise model does not know)")
+    ctx.monitor = (screen, distances, poses)
     ctx.report["stages"]["patterns"] = {"sequence": str((out / "sequence.json").relative_to(ctx.out)),
                                         "distances_mm": distances.tolist(), "cameras": report}
+
+
+def _demo_generic(ctx: DemoContext) -> None:
+    """Stage: the raxel model of every camera from the registrations of the patterns stage (the
+    monitor on a linear stage with known positions and axis), against the truth lenses."""
+    from calib.intrinsic_generic import GenericOptions, calibrate_generic, ray_errors, read_observations
+    from rigs import RigCamera
+
+    screen, distances, poses = ctx.monitor
+    # what the user of a stage knows: the positions along the rail and its direction in the screen frame
+    shift = np.array([T[:3, 3] - poses[0][:3, 3] for T in poses])
+    positions = np.linalg.norm(shift, axis=1)
+    axis = poses[0][:3, :3].T @ (shift[-1] / positions[-1])
+    options = GenericOptions(stage_positions_mm=tuple(positions), stage_axis=tuple(axis))
+    out = ctx.out / "generic"
+    ctx.log(f"stage: {len(poses)} positions 0-{positions[-1]:.0f} mm along ({axis[0]:.4f}, {axis[1]:.4f}, {axis[2]:.4f}) "
+            f"in the screen frame; rays vs truth: true points at 450-650 mm, after the best rigid alignment")
+    ctx.log("  camera  model                       fit RMS (um)  /noise   rays vs truth: median   p95    max (um)")
+    report, cameras = {}, {}
+    for name, cam in ctx.truth_rig.cameras.items():
+        obs = read_observations(ctx.out / "patterns" / name / "registration.h5", screen.pitch_mm)
+        result = calibrate_generic(obs, options)
+        result.camera.save(out / f"{name}.h5")
+        models = {v: (result.variants[v].camera, result.variants[v]) for v in ("per-pixel", "smooth", "central")}
+        models["OpenCV 12-coef, same data"] = (result.seed.camera, None)
+        if name in getattr(ctx, "board_camera", {}):
+            models["board pinhole (opencv5)"] = (ctx.board_camera[name], None)
+        rows = {}
+        for label, (model, fit) in models.items():
+            err = ray_errors(model, cam.model, step_px=4)
+            e = err.summary()
+            rows[label] = e | ({"fit_rms_um": fit.rms_um, "normalized_rms": fit.normalized_rms} if fit else {})
+            fit_text = f"{fit.rms_um:12.2f}  {fit.normalized_rms:6.2f}" if fit else " " * 20
+            ctx.log(f"  {name:6s}  {label:26s} {fit_text}   {e['median_um']:18.2f} {e['p95_um']:7.2f} {e['max_um']:8.1f}")
+            if label == "per-pixel":
+                truth_from_est = err.truth_from_estimated
+        per_pose = " ".join(f"{v:.2f}" for v in result.variants["per-pixel"].per_pose_rms_um)
+        ctx.log(f"          per-pose RMS (um): {per_pose}; predicted from the decoder's sigma {result.predicted_rms_um:.2f}; "
+                f"the data supports: {result.recommended}")
+        # extrinsics: the truth's until the ICP extrinsics land, composed with the model's own frame
+        cameras[name] = RigCamera(name, result.camera, cam.rig_from_camera @ truth_from_est, out / f"{name}.h5")
+        report[name] = {"models": rows, "per_pose_rms_um": result.variants["per-pixel"].per_pose_rms_um.tolist(),
+                        "predicted_rms_um": result.predicted_rms_um, "recommended": result.recommended,
+                        "model": str((out / f"{name}.h5").relative_to(ctx.out))}
+    ctx.generic_rig = ctx.truth_rig.with_cameras(**cameras)
+    ctx.report["stages"]["generic"] = {"stage_positions_mm": positions.tolist(), "stage_axis": axis.tolist(), "cameras": report}
 
 
 def _demo_validation(ctx: DemoContext) -> None:
@@ -190,6 +238,8 @@ def _demo_validation(ctx: DemoContext) -> None:
         "central (no pupil shift)": rig.with_cameras(**{n: RigCamera(n, c.model.pinhole, c.rig_from_camera) for n, c in rig.cameras.items()}),
         "datasheet pinhole": rig.with_cameras(**{n: RigCamera(n, seed, c.rig_from_camera) for n, c in rig.cameras.items()}),
     }
+    if hasattr(ctx, "generic_rig"):
+        variants["generic (raxel model)"] = ctx.generic_rig
     ctx.log("  rig                        points  RMSE med  RMSE p95  side-40 mean   std  max|e|  |p - truth| rms (mm)")
     report = {}
     for name, variant in variants.items():
@@ -205,4 +255,5 @@ def _demo_validation(ctx: DemoContext) -> None:
 
 
 #: ``raxel demo`` runs these in order (``--only NAME`` picks some); append a capability's stage here.
-DEMO_STAGES = [("scene", _demo_scene), ("pinhole", _demo_pinhole), ("patterns", _demo_patterns), ("validation", _demo_validation)]
+DEMO_STAGES = [("scene", _demo_scene), ("pinhole", _demo_pinhole), ("patterns", _demo_patterns), ("generic", _demo_generic),
+               ("validation", _demo_validation)]

@@ -40,15 +40,15 @@ def test_demo_scene_stage(tmp_path, capsys):
 def test_a_package_adds_a_calib_method(monkeypatch, capsys):
     """Another package's register(cli) adds 'raxel calib METHOD' to the shared group."""
     def register(line):
-        s = line.calib.add_parser("generic", help="a method from another package")
+        s = line.calib.add_parser("example", help="a method from another package")
         s.add_argument("--answer", type=int, required=True)
-        s.set_defaults(func=lambda args, cli: print(f"generic {args.answer}") or 0)
+        s.set_defaults(func=lambda args, cli: print(f"example {args.answer}") or 0)
 
     monkeypatch.setitem(sys.modules, "fake_generic_commands", types.SimpleNamespace(register=register))
     monkeypatch.setattr(cli, "COMMAND_MODULES", cli.COMMAND_MODULES + ("fake_generic_commands",))
-    assert cli.main(["calib", "generic", "--answer", "42"]) == 0
-    assert capsys.readouterr().out.strip() == "generic 42"
+    assert cli.main(["calib", "example", "--answer", "42"]) == 0
+    assert capsys.readouterr().out.strip() == "example 42"
     with pytest.raises(SystemExit):
         cli.main(["calib", "--help"])
     out = capsys.readouterr().out
-    assert all(m in out for m in ("datasheet", "pinhole", "rig", "generic"))
+    assert all(m in out for m in ("datasheet", "pinhole", "rig", "generic", "example"))

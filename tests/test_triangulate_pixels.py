@@ -143,3 +143,29 @@ def test_model_ray_uncertainty_enters_the_covariance(rig, rng):
     np.testing.assert_allclose(tr(cov_both), tr(cov_model) + tr(cov_pixels), rtol=0.05)
     with pytest.raises(ValueError, match="no ray uncertainty"):
         covariance_from_pixels(rig, kp, X)
+
+
+def test_raxel_line_covariance_enters_the_covariance(rig, rng):
+    """A raxel model's per-ray line covariance is taken at each point's depth (ray_sigma_at)."""
+    from rigs import RaxelCamera
+    from rigs.raxel_camera import lines_from_rays
+    from triangulate import point_covariance
+
+    cams = {}
+    for n, c in rig.cameras.items():
+        w, h = c.model.image_size
+        o, d = c.model.pixel_to_ray(c.model.pixel_grid())
+        C = np.zeros((h, w, 4, 4))
+        C[..., 0, 0] = C[..., 1, 1] = 1e-4      # 10 um at z = 0 ...
+        C[..., 2, 2] = C[..., 3, 3] = 1e-10     # ... and 10 urad
+        cams[n] = RigCamera(n, RaxelCamera(lines_from_rays(o, d).reshape(h, w, 4), np.ones((h, w), bool), None, C),
+                            c.rig_from_camera)
+    rrig = Rig(cams)
+    X = bin_points(rng, 4)
+    kp = {n: rrig.project(n, X) for n in rrig.names}
+    points, _ = from_pixels(rrig, kp)
+    cov = covariance_from_pixels(rrig, kp, points)
+    origins, directions = rays_from_pixels(rrig, kp)
+    z = np.stack([(X - rrig.rig_from_camera(n)[:3, 3]) @ rrig.rig_from_camera(n)[:3, :3][:, 2] for n in rrig.names], 1)
+    expected = point_covariance(origins, directions, points, sigma_mm=np.sqrt(1e-4 + 1e-10 * z**2))
+    np.testing.assert_allclose(cov, expected, rtol=1e-3)

@@ -8,6 +8,7 @@ import numpy as np
 
 from rigs import Rig
 from rigs.camera import as_pixels
+from rigs.transforms import invert, transform_points
 
 from .rays import closest_point, point_covariance
 
@@ -105,13 +106,15 @@ def covariance_from_pixels(rig: Rig, keypoints: Mapping[str, np.ndarray], points
 
     Two sources, added in quadrature per ray: keypoint noise ``sigma_px`` (pixels, isotropic),
     turned into ray sigma by :func:`pixel_ray_sigma`; and the model's own calibration uncertainty
-    where the model provides it, as a method ``ray_sigma(uv) -> (sigma_rad (N,), sigma_mm (N,))``.
+    where the model provides it: ``ray_sigma_at(uv, points_camera) -> sigma_mm (N,)`` at the
+    point (the raxel model, from its per-ray line covariance), or else
+    ``ray_sigma(uv) -> (sigma_rad (N,), sigma_mm (N,))``.
     ``points`` are the result of :func:`from_pixels` on the same ``keypoints`` (NaN stays NaN).
     """
     if not sigma_px >= 0:
         raise ValueError(f"sigma_px must be >= 0, got {sigma_px}")
     kp = _checked(rig, keypoints)
-    if sigma_px == 0 and not any(hasattr(rig[n].model, "ray_sigma") for n in kp):
+    if sigma_px == 0 and not any(hasattr(rig[n].model, a) for n in kp for a in ("ray_sigma", "ray_sigma_at")):
         raise ValueError("no ray uncertainty: give sigma_px > 0 (no camera model provides ray_sigma)")
     origins, directions = rays_from_pixels(rig, kp)
     s_rad = np.zeros(origins.shape[:2])
@@ -123,7 +126,11 @@ def covariance_from_pixels(rig: Rig, keypoints: Mapping[str, np.ndarray], points
         model = rig[name].model
         if sigma_px > 0:
             s_rad[seen, c], s_mm[seen, c] = pixel_ray_sigma(model, uv[seen], sigma_px)
-        if hasattr(model, "ray_sigma"):
+        if hasattr(model, "ray_sigma_at"):  # the calibration's own sigma at the point (e.g. the raxel model)
+            cam_from_rig = invert(rig.rig_from_camera(name))
+            at = transform_points(cam_from_rig, np.nan_to_num(np.asarray(points, dtype=float)[seen]))
+            s_mm[seen, c] = np.hypot(s_mm[seen, c], np.nan_to_num(model.ray_sigma_at(uv[seen], at)))
+        elif hasattr(model, "ray_sigma"):
             m_rad, m_mm = (np.asarray(v, dtype=float).reshape(-1) for v in model.ray_sigma(uv[seen]))
             s_rad[seen, c] = np.hypot(s_rad[seen, c], m_rad)
             s_mm[seen, c] = np.hypot(s_mm[seen, c], m_mm)

@@ -49,19 +49,6 @@ def lines_from_rays(origins, directions) -> np.ndarray:
     return out
 
 
-def _catmull_rom(f: np.ndarray):
-    """Weights (N, 4) of taps -1, 0, 1, 2 and their derivatives for fractions ``f`` (N,)."""
-    f2, f3 = f * f, f * f * f
-    w = np.stack([(-f3 + 2 * f2 - f) / 2, (3 * f3 - 5 * f2 + 2) / 2, (-3 * f3 + 4 * f2 + f) / 2, (f3 - f2) / 2], axis=1)
-    dw = np.stack([(-3 * f2 + 4 * f - 1) / 2, (9 * f2 - 10 * f) / 2, (-9 * f2 + 8 * f + 1) / 2, (3 * f2 - 2 * f) / 2], axis=1)
-    return w, dw
-
-
-def _linear(f: np.ndarray):
-    z = np.zeros_like(f)
-    return np.stack([z, 1 - f, f, z], axis=1), np.stack([z, -np.ones_like(f), np.ones_like(f), z], axis=1)
-
-
 @dataclass(frozen=True, eq=False)
 class RaxelCamera(CameraModel):
     """Per-pixel ray field.
@@ -159,40 +146,13 @@ class RaxelCamera(CameraModel):
         lines : (N, 4) ``(ox, oy, a, b)``, NaN rows outside the valid region
         d_du, d_dv : (N, 4) derivatives per pixel (only with ``derivatives=True``)
         """
-        uv = as_pixels(uv)
+        from . import raxel_kernels
+
+        uv = np.ascontiguousarray(as_pixels(uv))
         flat, vflat, wp = self._padded()
         w, h = self.image_size
-        with np.errstate(invalid="ignore"):
-            inside = (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)
-        u = np.where(inside, uv[:, 0], 0.0) + 2
-        v = np.where(inside, uv[:, 1], 0.0) + 2
-        i0 = np.clip(np.floor(u), 1, w + 1).astype(np.int64)
-        j0 = np.clip(np.floor(v), 1, h + 1).astype(np.int64)
-        fu, fv = u - i0, v - j0
-        idx = (j0[:, None, None] + np.arange(-1, 3)[None, :, None]) * wp + (i0[:, None, None] + np.arange(-1, 3)[None, None, :])
-        ok = vflat[idx]  # (N, 4, 4) taps [row, col]
-        cubic = ok.all(axis=(1, 2))
-        # bilinear fallback: only the taps with a non-zero weight must be valid
-        linear = ok[:, 1, 1] & (ok[:, 1, 2] | (fu == 0)) & (ok[:, 2, 1] | (fv == 0)) & (ok[:, 2, 2] | (fu == 0) | (fv == 0))
-        wu, dwu = _catmull_rom(fu)
-        wv, dwv = _catmull_rom(fv)
-        lu, dlu = _linear(fu)
-        lv, dlv = _linear(fv)
-        pick = cubic[:, None]
-        wu, dwu = np.where(pick, wu, lu), np.where(pick, dwu, dlu)
-        wv, dwv = np.where(pick, wv, lv), np.where(pick, dwv, dlv)
-        taps = flat[idx]  # (N, 4, 4, 4)
-        good = inside & (cubic | linear)
-        along_u = np.einsum("ni,njic->njc", wu, taps)
-        out = np.einsum("nj,njc->nc", wv, along_u)
-        out[~good] = np.nan
-        if not derivatives:
-            return out
-        du = np.einsum("nj,ni,njic->nc", wv, dwu, taps)
-        dv = np.einsum("nj,njc->nc", dwv, along_u)
-        du[~good] = np.nan
-        dv[~good] = np.nan
-        return out, du, dv
+        out, du, dv = raxel_kernels.interpolate(flat, vflat, wp, w, h, uv, derivatives)
+        return (out, du, dv) if derivatives else out
 
     def pixel_to_ray(self, uv):
         L = self.interpolate(uv)
@@ -217,66 +177,22 @@ class RaxelCamera(CameraModel):
         return self._cache["seed"]
 
     def project(self, points, iterations: int = 30, tol_px: float = 1e-9) -> np.ndarray:
-        p = as_points(points)
-        out = np.full((len(p), 2), np.nan)
-        with np.errstate(invalid="ignore"):
-            todo = np.isfinite(p).all(axis=1) & (p[:, 2] > 0)
-        if not todo.any():
-            return out
-        tree, seeds, centre = self._seed_index()
-        P = p[todo]
-        slopes = (P[:, :2] - centre) / P[:, 2:3]
-        uv = seeds[tree.query(slopes)[1]].copy()
-        r, J = self._residual(uv, P)
-        active = np.isfinite(r).all(axis=1)
-        done = np.zeros(len(P), bool)
-        for _ in range(iterations):
-            idx = np.flatnonzero(active & ~done)
-            if idx.size == 0:
-                break
-            step = _solve2(J[idx], -r[idx])
-            norm = np.linalg.norm(step, axis=1)
-            step *= np.minimum(1.0, 16.0 / np.maximum(norm, 1e-300))[:, None]  # trust region: 16 px
-            cur = np.linalg.norm(r[idx], axis=1)
-            accepted = np.zeros(idx.size, bool)
-            for _halving in range(8):  # backtracking: accept a step that reduces |r| and stays valid
-                trial = np.flatnonzero(~accepted)
-                if trial.size == 0:
-                    break
-                t_idx = idx[trial]
-                cand = uv[t_idx] + step[trial]
-                r_new, J_new = self._residual(cand, P[t_idx])
-                better = np.isfinite(r_new).all(axis=1) & (np.linalg.norm(r_new, axis=1) <= cur[trial] * (1 + 1e-12))
-                ok_t = trial[better]
-                uv[idx[ok_t]] = cand[better]
-                r[idx[ok_t]], J[idx[ok_t]] = r_new[better], J_new[better]
-                accepted[ok_t] = True
-                step[~accepted] *= 0.5
-            converged = accepted & (np.linalg.norm(step, axis=1) < tol_px)
-            done[idx[converged]] = True
-            active[idx[~accepted]] = False  # stuck: no valid step reduces the residual
-        # accept only points whose line passes through them (to 1e-6 px): others are outside the field
-        final = np.isfinite(r).all(axis=1)
-        err_px = np.full(len(P), np.inf)
-        if final.any():
-            err_px[final] = np.linalg.norm(_solve2(J[final], r[final]), axis=1)
-        good = final & (err_px < 1e-6)
-        res = np.full((len(P), 2), np.nan)
-        res[good] = uv[good]
-        out[todo] = res
-        return out
+        """Pixels (N, 2) of camera-frame points (N, 3) mm: the pixel whose line passes through the
+        point, by Newton's method from the nearest sampled ray; NaN where no pixel's line does
+        (outside the calibrated field, behind the camera)."""
+        from . import raxel_kernels
 
-    def _residual(self, uv, P):
-        """Lateral offset (N, 2) mm of points P (N, 3) from the lines at ``uv`` and its Jacobian (N, 2, 2)."""
-        L, du, dv = self.interpolate(uv, derivatives=True)
-        z = P[:, 2]
-        r = np.column_stack([P[:, 0] - L[:, 0] - L[:, 2] * z, P[:, 1] - L[:, 1] - L[:, 3] * z])
-        J = np.empty((len(P), 2, 2))
-        J[:, 0, 0] = -(du[:, 0] + du[:, 2] * z)
-        J[:, 0, 1] = -(dv[:, 0] + dv[:, 2] * z)
-        J[:, 1, 0] = -(du[:, 1] + du[:, 3] * z)
-        J[:, 1, 1] = -(dv[:, 1] + dv[:, 3] * z)
-        return r, J
+        p = np.ascontiguousarray(as_points(points))
+        tree, seeds, centre = self._seed_index()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            slopes = (p[:, :2] - centre) / p[:, 2:3]
+        finite = np.isfinite(slopes).all(axis=1) & (p[:, 2] > 0)
+        start = np.full((len(p), 2), np.nan)
+        if finite.any():
+            start[finite] = seeds[tree.query(slopes[finite])[1]]
+        flat, vflat, wp = self._padded()
+        w, h = self.image_size
+        return raxel_kernels.project(flat, vflat, wp, w, h, p, start, iterations, tol_px)
 
     # --- uncertainty ----------------------------------------------------------------------------
 
@@ -399,15 +315,6 @@ class RaxelCamera(CameraModel):
 def _unit(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     d = np.stack([a, b, np.ones_like(a)], axis=-1)
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
-
-
-def _solve2(J: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Solve (N, 2, 2) x = (N, 2) in closed form (NaN where singular)."""
-    det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x0 = (J[:, 1, 1] * r[:, 0] - J[:, 0, 1] * r[:, 1]) / det
-        x1 = (J[:, 0, 0] * r[:, 1] - J[:, 1, 0] * r[:, 0]) / det
-    return np.column_stack([x0, x1])
 
 
 def _nanmedian(x: np.ndarray) -> float | None:

@@ -1,4 +1,4 @@
-"""``raxel info``, ``raxel simulate`` and ``raxel target render``: each command's options beside its body.
+"""``raxel info``, ``raxel simulate``, ``raxel target render`` and ``raxel show-geometry``: each command's options beside its body.
 
 ``register(cli)`` adds them to the command line (see ``cli.CommandLine``); heavy libraries are
 imported inside the bodies so that ``raxel --help`` stays instant.
@@ -12,7 +12,7 @@ __all__ = ["register"]
 
 
 def register(cli) -> None:
-    """Add ``info``, ``simulate`` and ``target render`` to ``cli.commands``."""
+    """Add ``info``, ``simulate``, ``target render`` and ``show-geometry`` to ``cli.commands``."""
     from .rig import DEFAULT_RIG
 
     s = cli.commands.add_parser("info", help="describe a camera model or rig file")
@@ -43,6 +43,23 @@ def register(cli) -> None:
     t.add_argument("--dpi", type=float, default=600.0)
     t.add_argument("--margin", type=float, default=10.0, help="white margin, mm")
     t.set_defaults(func=_cmd_target_render)
+
+    s = cli.commands.add_parser(
+        "show-geometry", help="draw a calibrated rig (camera frusta and axes, robot-held target, points) as PNG + PLY",
+        description="Draw every camera's frustum (the rays of its 4 image corners and its centre, from the model, "
+                    "non-central ones as they are) and axes (x red, y green, z blue), the camera names and the rig "
+                    "frame's axes, in the rig frame; optionally the target corners at every robot pose and "
+                    "triangulated points. Writes OUT.png (two views: from above and oblique, equal scale) and "
+                    "OUT.ply (one triangle mesh with vertex colours: segments as thin prisms, points as small "
+                    "octahedra) for any 3D viewer.")
+    s.add_argument("rig", help="rig TOML with rig_from_camera for every camera")
+    s.add_argument("--points", help="triangulated points (points.json of raxel triangulate, rig frame)")
+    s.add_argument("--target", help="target spec TOML (raxel.target) held by the robot; needs --robot-poses")
+    s.add_argument("--robot-poses", help="robot poses JSON (raxel.robot-poses: ee_from_target, base_from_ee per pose; "
+                                         "base = rig frame); needs --target")
+    s.add_argument("--frustum-mm", type=float, default=80.0, help="frustum length along each ray, mm (default 80)")
+    s.add_argument("-o", "--output", required=True, help="scene.png; scene.ply is written beside it")
+    s.set_defaults(func=_cmd_show_geometry)
 
 
 def _cmd_info(args, cli) -> int:
@@ -97,4 +114,37 @@ def _cmd_target_render(args, cli) -> int:
     w, h = rendered.plane.size_mm
     print(f"{target.type} {target.markers[0]}x{target.markers[1]}: {rendered.plane.resolution[0]}x{rendered.plane.resolution[1]} px "
           f"at {args.dpi:g} dpi = {w:.1f} x {h:.1f} mm -> {args.output}")
+    return 0
+
+
+def _cmd_show_geometry(args, cli) -> int:
+    from . import load_rig
+    from .scene import build_scene, read_points, read_robot_poses
+    from .scene_plots import save_scene
+
+    png = Path(args.output)
+    if png.suffix.lower() != ".png":
+        raise ValueError(f"{png}: -o must name a .png file (the .ply is written beside it)")
+    if (args.target is None) != (args.robot_poses is None):
+        raise ValueError("--target and --robot-poses go together (the target corners at every robot pose)")
+    if not args.frustum_mm > 0:
+        raise ValueError(f"--frustum-mm must be > 0, got {args.frustum_mm:g}")
+    rig = load_rig(args.rig)
+    target_points = poses = points = None
+    if args.target is not None:
+        from .target import load_target
+
+        target = load_target(args.target)
+        poses = read_robot_poses(args.robot_poses)
+        target_points = target.features()[1]
+    if args.points is not None:
+        points = read_points(args.points)[1]
+    scene = build_scene(rig, args.frustum_mm, target_points, poses, points, title=str(args.rig))
+    png, ply = save_scene(scene, png)
+    extra = []
+    if poses is not None:
+        extra.append(f"{len(target_points)} target corners x {len(poses.indices)} robot poses")
+    if points is not None:
+        extra.append(f"{len(points)} points")
+    print(f"{len(rig.names)} cameras ({', '.join(rig.names)})" + "".join(f", {e}" for e in extra) + f" -> {png}, {ply}")
     return 0

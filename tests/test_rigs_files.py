@@ -96,3 +96,16 @@ def test_rig_scaled_keeps_poses_and_scales_every_model():
         np.testing.assert_array_equal(small.rig_from_camera(n), full.rig_from_camera(n))
         assert small[n].model.image_size == full[n].model.scaled(0.25).image_size == (1014, 760)
         assert small[n].model_path is None
+
+
+def test_atomic_writes_get_the_usual_permissions(tmp_path):
+    import os
+
+    from rigs.fileio import write_json
+
+    umask = os.umask(0o022)
+    try:
+        write_json(tmp_path / "a.json", {"x": 1})
+    finally:
+        os.umask(umask)
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644

@@ -10,7 +10,9 @@ from .pupil_shift import PupilShiftCamera
 from .raxel_camera import RaxelCamera
 from .rig import DEFAULT_RIG, Rig, RigCamera, load_rig, save_rig
 from .screens import Plane, load_screen, screen_names
-from .target import Target, load_target, render_target, save_target
+from .detection import DetectionOptions, TargetDetection, detect_target
+from .pnp import solve_pnp
+from .target import Target, load_target, parse_target, render_target, save_target
 from .transforms import (
     invert,
     look_at,
@@ -29,5 +31,6 @@ __all__ = [
     "PupilShiftCamera", "RaxelCamera", "Rig", "RigCamera", "load_rig", "save_rig", "DEFAULT_RIG", "Plane",
     "load_screen", "screen_names", "invert", "look_at", "make_transform", "matrix_to_rotvec",
     "rotate_vectors", "rotvec_to_matrix", "split_transform", "transform_from_rotvec",
-    "transform_points", "transform_to_rotvec", "Target", "load_target", "render_target", "save_target",
+    "transform_points", "transform_to_rotvec", "Target", "load_target", "parse_target", "render_target", "save_target",
+    "DetectionOptions", "TargetDetection", "detect_target", "solve_pnp",
 ]

@@ -1,23 +1,35 @@
-"""Printed calibration/validation targets: the ``raxel.target`` spec file, object points, rendering.
+"""Printed calibration/validation targets - the one target model of raxel: chessboards, ChArUco
+boards and ArUco grids, from spec strings or ``raxel.target`` / ``raxel.board`` files; object
+points; rendering.
 
-A target file (TOML) describes an ArUco grid board or a ChArUco board::
+A target file (TOML) describes an ArUco grid, a ChArUco board or a chessboard::
 
     format = "raxel.target"
     version = 1
-    type = "aruco-grid"            # or "charuco"
-    dictionary = "DICT_4X4_50"     # any cv2.aruco.DICT_* name
+    type = "aruco-grid"            # or "charuco", "chessboard"
+    dictionary = "DICT_4X4_50"     # any cv2.aruco.DICT_* name (not for chessboards)
     markers = [4, 3]               # aruco-grid: marker columns, rows
-    marker_mm = 40.0               # side of the black marker square, mm
+    marker_mm = 40.0               # side of the black marker square, mm (not for chessboards)
     separation_mm = 10.0           # aruco-grid: gap between markers, mm
     first_id = 0                   # id of the first marker (row-major from the top left)
-    # charuco only:
+    # charuco and chessboard:
     # squares = [5, 4]             # chessboard squares: columns, rows
     # square_mm = 50.0             # chessboard square side, mm
+    # legacy_pattern = false       # charuco: boards of OpenCV < 4.6 (or calib.io) with an even row count
+
+Spec strings (:func:`parse_target`; lengths take ``mm`` (default), ``cm``, ``m`` or ``in``)::
+
+    chessboard:COLSxROWS:SQUARE                     inner corners, e.g. chessboard:9x6:30mm
+    charuco:SQUARESXxSQUARESY:SQUARE:MARKER:DICT    e.g. charuco:5x7:40mm:20mm:DICT_6X6_250
+    aruco:MARKERSXxMARKERSY:MARKER:SEPARATION:DICT  ArUco grid, e.g. aruco:5x7:40mm:10mm:DICT_6X6_250
+
+and the path of a ``raxel.target`` or ``raxel.board`` TOML file construct the same :class:`Target`.
 
 Target frame: exactly OpenCV's board frame (``cv2.aruco.GridBoard`` / ``cv2.aruco.CharucoBoard``
 object points): origin at the top-left corner of the board, x right, y down, z into the board
 (away from a viewer), mm. Marker corners are ordered as OpenCV detects them: top-left, top-right,
-bottom-right, bottom-left.
+bottom-right, bottom-left. A chessboard's origin is its first inner corner (OpenCV's chessboard
+convention); its top-left square is black.
 
 :func:`render_target` draws the board at a print resolution with exact area coverage (the edge of
 every cell is anti-aliased by the fraction of the texture pixel it covers) and returns the texture
@@ -26,6 +38,7 @@ with a :class:`~rigs.screens.Plane` (gamma 1, ink black 0.05) so the simulator c
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,33 +48,38 @@ from .fileio import atomic_path, check_format, read_toml
 from .screens import Plane
 from .transforms import make_transform
 
-__all__ = ["Target", "RenderedTarget", "load_target", "save_target", "render_target", "write_print_png", "black_rectangles"]
+__all__ = ["Target", "RenderedTarget", "TARGET_TYPES", "parse_target", "load_target", "save_target", "render_target",
+           "write_print_png", "black_rectangles"]
 
-TARGET_TYPES = ("aruco-grid", "charuco")
+TARGET_TYPES = ("aruco-grid", "charuco", "chessboard")
 INK_BLACK = 0.05
+_UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
 
 
 @dataclass(frozen=True, kw_only=True)
 class Target:
-    """A printed ArUco grid or ChArUco board (see the module docstring for the file format).
+    """A printed ArUco grid, ChArUco board or chessboard (see the module docstring for the files).
 
-    type : "aruco-grid" or "charuco"
-    dictionary : cv2.aruco dictionary name, e.g. "DICT_4X4_50"
-    markers : (columns, rows) of markers (aruco-grid); for charuco the (columns, rows) of squares
-    marker_mm : marker side, mm
+    type : "aruco-grid", "charuco" or "chessboard"
+    dictionary : cv2.aruco dictionary name, e.g. "DICT_4X4_50" ("" for a chessboard)
+    markers : (columns, rows) of markers (aruco-grid); for charuco and chessboard the (columns,
+        rows) of squares (a chessboard of 10 x 7 squares has 9 x 6 inner corners)
+    marker_mm : marker side, mm (0 for a chessboard)
     separation_mm : gap between markers, mm (aruco-grid only)
-    square_mm : chessboard square side, mm (charuco only)
+    square_mm : chessboard square side, mm (charuco and chessboard)
     first_id : id of the first marker
+    legacy_pattern : ChArUco boards made by OpenCV < 4.6 (or calib.io) with an even row count
     name : label for messages and the simulator plane
     """
 
     type: str
-    dictionary: str
+    dictionary: str = ""
     markers: tuple[int, int]
-    marker_mm: float
+    marker_mm: float = 0.0
     separation_mm: float = 0.0
     square_mm: float = 0.0
     first_id: int = 0
+    legacy_pattern: bool = False
     name: str = "target"
 
     def __post_init__(self):
@@ -69,10 +87,16 @@ class Target:
 
         if self.type not in TARGET_TYPES:
             raise ValueError(f"target type must be one of {TARGET_TYPES}, got {self.type!r}")
-        if not (self.dictionary.startswith("DICT_") and hasattr(cv2.aruco, self.dictionary)):
-            raise ValueError(f"unknown ArUco dictionary {self.dictionary!r} (use a cv2.aruco.DICT_* name, e.g. 'DICT_4X4_50')")
         cols, rows = (int(v) for v in self.markers)
         object.__setattr__(self, "markers", (cols, rows))
+        if self.type == "chessboard":
+            if cols < 3 or rows < 3:
+                raise ValueError(f"a chessboard needs at least 2x2 inner corners (3x3 squares), got {cols}x{rows} squares")
+            if not self.square_mm > 0:
+                raise ValueError(f"square_mm must be > 0, got {self.square_mm}")
+            return
+        if not (self.dictionary.startswith("DICT_") and hasattr(cv2.aruco, self.dictionary)):
+            raise ValueError(f"unknown ArUco dictionary {self.dictionary!r} (use a cv2.aruco.DICT_* name, e.g. 'DICT_4X4_50')")
         if cols < 1 or rows < 1 or (self.type == "charuco" and (cols < 2 or rows < 2)):
             raise ValueError(f"markers/squares must be [columns, rows] >= 1 (charuco >= 2), got {list(self.markers)}")
         if not self.marker_mm > 0:
@@ -80,7 +104,8 @@ class Target:
         if self.type == "aruco-grid" and not self.separation_mm >= 0:
             raise ValueError(f"separation_mm must be >= 0, got {self.separation_mm}")
         if self.type == "charuco" and not self.square_mm > self.marker_mm:
-            raise ValueError(f"charuco square_mm must be > marker_mm ({self.marker_mm}), got {self.square_mm}")
+            raise ValueError(f"charuco square_mm must be > marker_mm: the marker ({self.marker_mm:g} mm) must be "
+                             f"smaller than the square ({self.square_mm:g} mm)")
         if self.first_id < 0 or self.first_id + self.n_markers > self.cv_dictionary().bytesList.shape[0]:
             raise ValueError(
                 f"ids {self.first_id}..{self.first_id + self.n_markers - 1} do not fit in {self.dictionary} "
@@ -90,43 +115,84 @@ class Target:
     @property
     def n_markers(self) -> int:
         cols, rows = self.markers
+        if self.type == "chessboard":
+            return 0
         return cols * rows if self.type == "aruco-grid" else (cols * rows) // 2
 
     @property
     def size_mm(self) -> tuple[float, float]:
         """(width, height) of the board's printed area, mm."""
         cols, rows = self.markers
-        if self.type == "charuco":
+        if self.type != "aruco-grid":
             return cols * self.square_mm, rows * self.square_mm
         return cols * self.marker_mm + (cols - 1) * self.separation_mm, rows * self.marker_mm + (rows - 1) * self.separation_mm
+
+    @property
+    def extent_mm(self) -> tuple[float, float, float, float]:
+        """(x0, y0, x1, y1) of the printed area in the target frame, mm (a chessboard's origin is
+        its first inner corner, one square into the board)."""
+        w, h = self.size_mm
+        x0 = -self.square_mm if self.type == "chessboard" else 0.0
+        return x0, x0, x0 + w, x0 + h
+
+    @property
+    def inner_corners(self) -> tuple[int, int]:
+        """(columns, rows) of inner chessboard corners (chessboard, charuco; (0, 0) for a grid)."""
+        if self.type == "aruco-grid":
+            return 0, 0
+        return self.markers[0] - 1, self.markers[1] - 1
+
+    @property
+    def spec(self) -> str:
+        """The target as a spec string (``first_id``, ``legacy_pattern`` and ``name`` are not part of it)."""
+        cols, rows = self.markers
+        if self.type == "chessboard":
+            return f"chessboard:{cols - 1}x{rows - 1}:{self.square_mm:g}mm"
+        if self.type == "charuco":
+            return f"charuco:{cols}x{rows}:{self.square_mm:g}mm:{self.marker_mm:g}mm:{self.dictionary}"
+        return f"aruco:{cols}x{rows}:{self.marker_mm:g}mm:{self.separation_mm:g}mm:{self.dictionary}"
 
     def cv_dictionary(self):
         import cv2
 
+        if self.type == "chessboard":
+            raise ValueError(f"target {self.name!r}: a chessboard has no ArUco dictionary")
         return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
 
     def cv_board(self):
         """The OpenCV board (``cv2.aruco.GridBoard`` or ``cv2.aruco.CharucoBoard``), ids from ``first_id``."""
         import cv2
 
+        if self.type == "chessboard":
+            raise ValueError(f"target {self.name!r}: a chessboard has no ArUco board object")
         ids = np.arange(self.first_id, self.first_id + self.n_markers, dtype=np.int32)
         if self.type == "charuco":
-            return cv2.aruco.CharucoBoard(self.markers, self.square_mm, self.marker_mm, self.cv_dictionary(), ids)
+            board = cv2.aruco.CharucoBoard(self.markers, self.square_mm, self.marker_mm, self.cv_dictionary(), ids)
+            board.setLegacyPattern(bool(self.legacy_pattern))
+            return board
         return cv2.aruco.GridBoard(self.markers, self.marker_mm, self.separation_mm, self.cv_dictionary(), ids)
 
     @property
     def marker_ids(self) -> np.ndarray:
-        """(M,) int ids of the markers, in the board's order."""
+        """(M,) int ids of the markers, in the board's order (empty for a chessboard)."""
+        if self.type == "chessboard":
+            return np.zeros(0, dtype=int)
         return np.asarray(self.cv_board().getIds(), dtype=int).ravel()
 
     @property
     def marker_corners(self) -> np.ndarray:
         """(M, 4, 3) float, mm, target frame: the board's object points (TL, TR, BR, BL per marker)."""
+        if self.type == "chessboard":
+            return np.zeros((0, 4, 3))
         return np.asarray(self.cv_board().getObjPoints(), dtype=float).reshape(-1, 4, 3)
 
     @property
     def chessboard_corners(self) -> np.ndarray:
-        """(K, 3) float, mm: ChArUco inner chessboard corners (empty for an aruco grid)."""
+        """(K, 3) float, mm: inner chessboard corners, row-major (empty for an aruco grid)."""
+        if self.type == "chessboard":
+            cols, rows = self.inner_corners
+            c, r = np.meshgrid(np.arange(cols), np.arange(rows))
+            return np.column_stack([c.ravel(), r.ravel(), np.zeros(c.size)]) * np.array([self.square_mm, self.square_mm, 1.0])
         if self.type != "charuco":
             return np.zeros((0, 3))
         return np.asarray(self.cv_board().getChessboardCorners(), dtype=float).reshape(-1, 3)
@@ -135,9 +201,10 @@ class Target:
         """Measurable points of the target: ``(ids (K,) int, points (K, 3) mm, target frame)``.
 
         aruco-grid: the 4 corners of every marker, id = 4 * marker_id + corner (0 TL, 1 TR, 2 BR,
-        3 BL); charuco: the inner chessboard corners, id = OpenCV's ChArUco corner id.
+        3 BL); charuco: the inner chessboard corners, id = OpenCV's ChArUco corner id; chessboard:
+        the inner corners, id = col + row * (inner columns), as ``findChessboardCorners`` orders them.
         """
-        if self.type == "charuco":
+        if self.type != "aruco-grid":
             pts = self.chessboard_corners
             return np.arange(len(pts)), pts
         ids = (4 * self.marker_ids[:, None] + np.arange(4)).ravel()
@@ -147,10 +214,10 @@ class Target:
         """Pairs of feature ids with a nominal distance: ``(pairs (E, 2) int, length_mm (E,))``.
 
         aruco-grid: the 4 sides of every marker (TL-TR, TR-BR, BR-BL, BL-TL), ``marker_mm`` each;
-        charuco: horizontally and vertically adjacent chessboard corners, ``square_mm`` each.
+        charuco and chessboard: horizontally and vertically adjacent inner corners, ``square_mm`` each.
         """
-        if self.type == "charuco":
-            cols, rows = self.markers[0] - 1, self.markers[1] - 1
+        if self.type != "aruco-grid":
+            cols, rows = self.inner_corners
             grid = np.arange(cols * rows).reshape(rows, cols)
             pairs = np.concatenate([np.column_stack([grid[:, :-1].ravel(), grid[:, 1:].ravel()]),
                                     np.column_stack([grid[:-1].ravel(), grid[1:].ravel()])])
@@ -160,32 +227,122 @@ class Target:
         return pairs, np.full(len(pairs), self.marker_mm)
 
     def to_toml(self) -> str:
-        lines = ['format = "raxel.target"', "version = 1", f'type = "{self.type}"', f'dictionary = "{self.dictionary}"']
+        lines = ['format = "raxel.target"', "version = 1", f'type = "{self.type}"']
+        if self.type == "chessboard":
+            lines += [f"squares = [{self.markers[0]}, {self.markers[1]}]", f"square_mm = {self.square_mm!r}"]
+            return "\n".join(lines) + "\n"
+        lines.append(f'dictionary = "{self.dictionary}"')
         key = "squares" if self.type == "charuco" else "markers"
         lines.append(f"{key} = [{self.markers[0]}, {self.markers[1]}]")
         lines.append(f"marker_mm = {self.marker_mm!r}")
         if self.type == "charuco":
             lines.append(f"square_mm = {self.square_mm!r}")
+            if self.legacy_pattern:
+                lines.append("legacy_pattern = true")
         else:
             lines.append(f"separation_mm = {self.separation_mm!r}")
         lines.append(f"first_id = {self.first_id}")
         return "\n".join(lines) + "\n"
 
 
+def _length(text: str, spec: str) -> float:
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:[eE][-+]?\d+)?)\s*(mm|cm|m|in)?\s*", text)
+    if not m:
+        raise ValueError(f"board {spec!r}: {text!r} is not a length (e.g. 30mm, 4cm, 0.04m)")
+    value = float(m.group(1)) * _UNITS[m.group(2) or "mm"]
+    if value <= 0:
+        raise ValueError(f"board {spec!r}: length {text!r} must be > 0")
+    return value
+
+
+def _grid(text: str, spec: str) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not m:
+        raise ValueError(f"board {spec!r}: {text!r} is not COLSxROWS")
+    return int(m.group(1)), int(m.group(2))
+
+
+def parse_target(spec) -> Target:
+    """A target from a spec string (see the module docstring) or the path of a ``raxel.target`` /
+    ``raxel.board`` TOML file. Errors name the spec and the field."""
+    spec = str(spec).strip()
+    if spec.endswith(".toml"):
+        return load_target(spec)
+    parts = spec.split(":")
+    kind = parts[0].lower()
+    expected = {"chessboard": 3, "charuco": 5, "aruco": 5}
+    if kind not in expected:
+        raise ValueError(
+            f"unknown board spec {spec!r}: expected chessboard:COLSxROWS:SQUARE, "
+            "charuco:SXxSY:SQUARE:MARKER:DICT, aruco:MXxMY:MARKER:GAP:DICT or a board .toml file"
+        )
+    if len(parts) != expected[kind]:
+        raise ValueError(f"board {spec!r}: a {kind} spec has {expected[kind]} ':'-separated fields, got {len(parts)}")
+    cols, rows = _grid(parts[1], spec)
+    size = _length(parts[2], spec)
+    low = 1 if kind == "aruco" else 2
+    if cols < low or rows < low:
+        raise ValueError(f"board {spec!r}: a {kind} board needs at least {low}x{low}, got {cols}x{rows}")
+    try:
+        if kind == "chessboard":
+            return Target(type="chessboard", markers=(cols + 1, rows + 1), square_mm=size, name=spec)
+        second, dictionary = _length(parts[3], spec), parts[4].strip()
+        if kind == "charuco":
+            if not second < size:
+                raise ValueError(f"ChArUco marker ({second:g} mm) must be smaller than the square ({size:g} mm)")
+            return Target(type="charuco", dictionary=dictionary, markers=(cols, rows), square_mm=size, marker_mm=second,
+                          name=spec)
+        return Target(type="aruco-grid", dictionary=dictionary, markers=(cols, rows), marker_mm=size, separation_mm=second,
+                      name=spec)
+    except ValueError as err:
+        raise ValueError(f"board {spec!r}: {err}") from None
+
+
+def _from_board_file(path: Path, data: dict) -> Target:
+    """A ``raxel.board`` v1 file (``kind``, ``cols``, ``rows``, ``square_mm``, ``marker_mm``,
+    ``dictionary``, ``legacy_pattern``; ArUco grid: ``square_mm`` = marker, ``marker_mm`` = gap)."""
+    check_format(data, path, "raxel.board", (1,))
+    try:
+        kind, cols, rows = str(data["kind"]), int(data["cols"]), int(data["rows"])
+        square, second = float(data["square_mm"]), float(data.get("marker_mm", 0.0))
+        dictionary = str(data.get("dictionary", "DICT_6X6_250"))
+        if kind == "chessboard":
+            if cols < 2 or rows < 2:
+                raise ValueError(f"a chessboard needs at least 2x2, got {cols}x{rows}")
+            return Target(type="chessboard", markers=(cols + 1, rows + 1), square_mm=square, name=path.stem)
+        if kind == "charuco":
+            return Target(type="charuco", dictionary=dictionary, markers=(cols, rows), square_mm=square, marker_mm=second,
+                          legacy_pattern=bool(data.get("legacy_pattern", False)), name=path.stem)
+        if kind == "aruco":
+            return Target(type="aruco-grid", dictionary=dictionary, markers=(cols, rows), marker_mm=square,
+                          separation_mm=second, name=path.stem)
+        raise ValueError(f"unknown board kind {kind!r} (known: chessboard, charuco, aruco)")
+    except KeyError as err:
+        raise ValueError(f"{path}: missing key {err.args[0]!r}") from None
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{path}: {err}") from None
+
+
 def load_target(path) -> Target:
-    """Read a target spec TOML (format ``raxel.target`` version 1); errors name the file and the field."""
+    """Read a target TOML: format ``raxel.target`` version 1, or the pinhole calibration's
+    ``raxel.board`` version 1; errors name the file and the field."""
     path = Path(path)
     data = read_toml(path, "target file")
+    if data.get("format") == "raxel.board":
+        return _from_board_file(path, data)
     check_format(data, path, "raxel.target", (1,))
     kind = data.get("type")
     if kind not in TARGET_TYPES:
         raise ValueError(f"{path}: type must be one of {list(TARGET_TYPES)}, got {kind!r}")
-    grid_key = "squares" if kind == "charuco" else "markers"
-    required = ["dictionary", grid_key, "marker_mm"] + (["square_mm"] if kind == "charuco" else ["separation_mm"])
+    grid_key = "markers" if kind == "aruco-grid" else "squares"
+    required = {"aruco-grid": ["dictionary", grid_key, "marker_mm", "separation_mm"],
+                "charuco": ["dictionary", grid_key, "marker_mm", "square_mm"],
+                "chessboard": [grid_key, "square_mm"]}[kind]
     missing = [k for k in required if k not in data]
     if missing:
         raise ValueError(f"{path}: {kind} target needs {', '.join(missing)}")
-    known = {"format", "version", "type", "first_id", "description", *required}
+    optional = {"first_id"} if kind == "aruco-grid" else {"first_id", "legacy_pattern"} if kind == "charuco" else set()
+    known = {"format", "version", "type", "description", *optional, *required}
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValueError(f"{path}: unknown field(s) {', '.join(unknown)} for a {kind} target")
@@ -195,12 +352,13 @@ def load_target(path) -> Target:
     try:
         return Target(
             type=kind,
-            dictionary=str(data["dictionary"]),
+            dictionary=str(data.get("dictionary", "")),
             markers=(grid[0], grid[1]),
-            marker_mm=float(data["marker_mm"]),
+            marker_mm=float(data.get("marker_mm", 0.0)),
             separation_mm=float(data.get("separation_mm", 0.0)),
             square_mm=float(data.get("square_mm", 0.0)),
             first_id=int(data.get("first_id", 0)),
+            legacy_pattern=bool(data.get("legacy_pattern", False)),
             name=path.stem,
         )
     except (TypeError, ValueError) as err:
@@ -244,6 +402,11 @@ def black_rectangles(target: Target) -> list[tuple[float, float, float, float, n
     """Black areas as ``(x0, y0, x1, y1, cells)`` in target mm; ``cells`` (n, n) 1 = ink."""
     import cv2
 
+    if target.type == "chessboard":
+        s = target.square_mm
+        cols, rows = target.markers
+        return [((i - 1) * s, (j - 1) * s, i * s, j * s, np.ones((1, 1)))
+                for j in range(rows) for i in range(cols) if (i + j) % 2 == 0]
     d = target.cv_dictionary()
     n = d.markerSize + 2
     rects = []
@@ -267,8 +430,8 @@ def black_rectangles(target: Target) -> list[tuple[float, float, float, float, n
 def render_target(target: Target, dpi: float = 600.0, margin_mm: float = 10.0) -> RenderedTarget:
     """Draw ``target`` at ``dpi`` with a white margin, by exact area coverage of every texture pixel.
 
-    The board's origin sits on a texture-pixel edge ``round(margin_mm / pitch)`` pixels from the
-    sheet's top-left edge; pitch = 25.4 / dpi mm.
+    The board's top-left corner sits on a texture-pixel edge ``round(margin_mm / pitch)`` pixels
+    from the sheet's top-left edge; pitch = 25.4 / dpi mm.
     """
     if not dpi > 0:
         raise ValueError(f"dpi must be > 0, got {dpi}")
@@ -282,7 +445,7 @@ def render_target(target: Target, dpi: float = 600.0, margin_mm: float = 10.0) -
     if w * h > 400e6:
         raise ValueError(f"target at {dpi} dpi would be {w}x{h} pixels; use a lower dpi")
     ink = np.zeros((h, w), dtype=np.float64)
-    origin = margin_px - 0.5  # board origin in texture-pixel coordinates
+    origin = margin_px - 0.5 - target.extent_mm[0] / pitch  # board origin in texture-pixel coordinates
     for x0, y0, x1, y1, cells in black_rectangles(target):
         ny, nx = cells.shape
         ex = origin + np.linspace(x0, x1, nx + 1) / pitch

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from rigs.target import Target, black_rectangles, load_target, render_target, save_target, write_print_png
+from rigs.target import Target, black_rectangles, load_target, parse_target, render_target, save_target, write_print_png
 
 GRID = """format = "raxel.target"
 version = 1
@@ -62,7 +62,7 @@ def test_charuco_corners_and_round_trip(tmp_path):
 @pytest.mark.parametrize("text, message", [
     (GRID.replace('"raxel.target"', '"raxel.rig"'), "format is 'raxel.rig'"),
     (GRID.replace("version = 1", "version = 7"), "version 7 is not supported"),
-    (GRID.replace('"aruco-grid"', '"chessboard"'), "type must be one of"),
+    (GRID.replace('"aruco-grid"', '"checkerboard"'), "type must be one of"),
     (GRID.replace("DICT_4X4_50", "DICT_9X9_5"), "unknown ArUco dictionary"),
     (GRID.replace("separation_mm = 10.0\n", ""), "needs separation_mm"),
     (GRID.replace("[4, 3]", "[4]"), r"markers must be \[columns, rows\]"),
@@ -123,3 +123,52 @@ def test_print_png_carries_its_dpi(tmp_path):
     np.testing.assert_array_equal(img, r.to_uint8())
     with pytest.raises(ValueError, match="dpi must be > 0"):
         render_target(t, 0)
+
+
+@pytest.mark.parametrize("spec, expected", [
+    ("chessboard:9x6:30mm", dict(type="chessboard", markers=(10, 7), square_mm=30.0)),
+    ("charuco:5x7:40mm:20mm:DICT_6X6_250", dict(type="charuco", markers=(5, 7), square_mm=40.0, marker_mm=20.0)),
+    ("aruco:5x7:40mm:10mm:DICT_6X6_250", dict(type="aruco-grid", markers=(5, 7), marker_mm=40.0, separation_mm=10.0)),
+])
+def test_spec_strings_construct_the_target(spec, expected, tmp_path):
+    t = parse_target(spec)
+    for key, value in expected.items():
+        assert getattr(t, key) == value
+    assert t.spec == spec and parse_target(t.spec) == t
+    save_target(t, tmp_path / "t.toml")
+    assert load_target(tmp_path / "t.toml") == Target(**{**t.__dict__, "name": "t"})
+
+
+def test_chessboard_target_features_edges_and_print(tmp_path):
+    t = parse_target("chessboard:4x3:10mm")
+    ids, pts = t.features()
+    assert ids.tolist() == list(range(12)) and np.allclose(pts[5], [10, 10, 0])
+    pairs, nominal = t.edges()
+    assert len(pairs) == 3 * 3 + 2 * 4 and (nominal == 10).all()
+    assert t.extent_mm == (-10.0, -10.0, 40.0, 30.0)
+    r = render_target(t, 25.4 * 10, margin_mm=10.0)  # 10 texels per square
+    img = r.to_uint8()
+    # the top-left square is black, the board origin sits one square in
+    origin = r.plane_from_target[:2, 3] / r.plane.pitch_mm
+    assert img[int(origin[1] - 5), int(origin[0] - 5)] < 20 and img[int(origin[1] - 5), int(origin[0] + 5)] > 235
+    ok, corners = cv2.findChessboardCornersSB(img, (4, 3))
+    assert ok
+
+
+def test_board_file_is_a_target(tmp_path):
+    p = write(tmp_path, 'format = "raxel.board"\nversion = 1\nkind = "aruco"\ncols = 4\nrows = 3\n'
+                        'square_mm = 40.0\nmarker_mm = 10.0\ndictionary = "DICT_4X4_50"\n', "b.toml")
+    t = load_target(p)
+    assert (t.type, t.markers, t.marker_mm, t.separation_mm) == ("aruco-grid", (4, 3), 40.0, 10.0)
+    assert parse_target(str(p)) == t
+
+
+@pytest.mark.parametrize("spec, match", [
+    ("checkerboard:9x6:30mm", "unknown board spec"),
+    ("chessboard:1x6:30mm", "at least 2x2"),
+    ("charuco:5x7:40mm:50mm:DICT_6X6_250", "must be smaller than the square"),
+    ("aruco:5x7:40mm:10mm:DICT_NOPE", "unknown ArUco dictionary"),
+])
+def test_bad_spec_strings(spec, match):
+    with pytest.raises(ValueError, match=match):
+        parse_target(spec)

@@ -16,7 +16,7 @@ from typing import Mapping
 import numpy as np
 
 from rigs import Rig, transform_points
-from rigs.images import to_uint8
+from rigs.detection import DetectionOptions, TargetDetection, detect_target, refine_quad_edges
 from rigs.fileio import atomic_path, write_json
 from rigs.target import Target
 
@@ -29,153 +29,32 @@ __all__ = ["DetectionOptions", "detect_features", "refine_quad_edges", "detect_s
 Detections = Mapping[str, Mapping[str, Mapping[int, np.ndarray]]]
 
 
-@dataclass(frozen=True, kw_only=True)
-class DetectionOptions:
-    """ArUco detection settings.
-
-    refine : corner refinement: "edges" (default: straight-line fit of each marker side to its
-        sub-pixel edge points, corners = intersections of adjacent sides; unbiased for the convex
-        corners of a marker, where corner detectors are pulled inwards), or OpenCV's "subpix",
-        "contour", "none" ("apriltag" is not offered: it uses a pixel-corner origin)
-    win_size : half window of OpenCV's sub-pixel refinement, pixels
-    min_perimeter_rate : smallest marker perimeter as a fraction of the image's larger side
-    """
-
-    refine: str = "edges"
-    win_size: int = 3
-    min_perimeter_rate: float = 0.01
-
-    def parameters(self):
-        import cv2
-
-        methods = {"edges": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
-                   "contour": cv2.aruco.CORNER_REFINE_CONTOUR, "none": cv2.aruco.CORNER_REFINE_NONE}
-        if self.refine not in methods:
-            raise ValueError(f"refine must be one of {list(methods)}, got {self.refine!r}")
-        p = cv2.aruco.DetectorParameters()
-        p.cornerRefinementMethod = methods[self.refine]
-        p.cornerRefinementWinSize = int(self.win_size)
-        p.cornerRefinementMinAccuracy = 0.01
-        p.minMarkerPerimeterRate = float(self.min_perimeter_rate)
-        return p
-
-
-def detect_features(image: np.ndarray, target: Target, options: DetectionOptions = DetectionOptions()) -> dict[int, np.ndarray]:
-    """Target features found in one image: ``{feature_id: uv (2,) pixels}`` (see ``Target.features``).
-
-    Markers whose id is not on the target are ignored.
-    """
-    import cv2
-
-    grey = to_uint8(image)
-    if target.type == "charuco":
-        charuco_params = cv2.aruco.CharucoParameters()
-        det = cv2.aruco.CharucoDetector(target.cv_board(), charuco_params, options.parameters())
-        corners, ids, _, _ = det.detectBoard(grey)
-        if ids is None or len(ids) == 0:
-            return {}
-        return {int(i): c for i, c in zip(np.ravel(ids), np.asarray(corners, dtype=float).reshape(-1, 2))}
-    det = cv2.aruco.ArucoDetector(target.cv_dictionary(), options.parameters())
-    corners, ids, _ = det.detectMarkers(grey)
-    if ids is None:
-        return {}
-    valid = set(target.marker_ids.tolist())
-    img = np.asarray(grey, dtype=np.float32)
-    out = {}
-    for mid, c in zip(np.ravel(ids), corners):
-        if int(mid) in valid:
-            quad = np.asarray(c, dtype=float).reshape(4, 2)
-            if options.refine == "edges":
-                quad = refine_quad_edges(img, quad)
-                if quad is None:
-                    continue
-            for k, uv in enumerate(quad):
-                out[4 * int(mid) + k] = uv
-    return out
-
-
-def refine_quad_edges(image: np.ndarray, quad: np.ndarray, iterations: int = 3) -> np.ndarray | None:
-    """Sub-pixel corners of a dark quadrilateral on a bright surround, from its four straight sides.
-
-    Along each side, intensity profiles across the edge (bilinear samples, pixel centres at
-    integers) give the positions where the intensity crosses half way between the dark inside and
-    the bright outside; a line is fitted to them and the corners are the intersections of adjacent
-    lines. Returns (4, 2) pixels, or None when a side has too little contrast.
-
-    Parameters
-    ----------
-    image : (H, W) float grey image
-    quad : (4, 2) initial corners (within about a pixel), pixels, in order around the quad
-    """
-    from scipy.ndimage import map_coordinates
-
-    quad = np.asarray(quad, dtype=float)
-    centre = quad.mean(axis=0)
-    side = np.mean(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1))
-    reach = float(np.clip(0.08 * side, 1.5, 4.0))  # +- pixels across the edge; inside the black border
-    offsets = np.linspace(-reach, reach, int(np.ceil(reach * 8)) + 1)
-    fractions = np.linspace(0.15, 0.85, int(np.clip(side / 1.5, 6, 40)))
-    for _ in range(iterations):
-        lines = []
-        for k in range(4):
-            a, b = quad[k], quad[(k + 1) % 4]
-            t = (b - a) / np.linalg.norm(b - a)
-            n = np.array([t[1], -t[0]])
-            if np.dot(n, (a + b) / 2 - centre) < 0:
-                n = -n  # outward normal
-            base = a + fractions[:, None] * (b - a)
-            pts = base[:, None, :] + offsets[None, :, None] * n
-            prof = map_coordinates(image, [pts[..., 1].ravel(), pts[..., 0].ravel()], order=1, mode="nearest")
-            prof = prof.reshape(pts.shape[:2])
-            q = max(2, len(offsets) // 5)
-            dark = prof[:, :q].mean(axis=1)
-            bright = prof[:, -q:].mean(axis=1)
-            ok = bright - dark > 0.1 * max(float(np.max(bright)), 1e-6)
-            level = (dark + bright) / 2
-            above = prof >= level[:, None]
-            first = np.argmax(above, axis=1)  # first sample at or above half level
-            ok &= above.any(axis=1) & (first > 0)
-            i = np.clip(first, 1, len(offsets) - 1)
-            rows = np.arange(len(prof))
-            p0, p1 = prof[rows, i - 1], prof[rows, i]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                frac = np.clip((level - p0) / (p1 - p0), 0, 1)
-            s = offsets[i - 1] + frac * (offsets[i] - offsets[i - 1])
-            if ok.sum() < 3:
-                return None
-            edge = base[ok] + s[ok, None] * n
-            mean = edge.mean(axis=0)
-            _, _, vt = np.linalg.svd(edge - mean)
-            lines.append((mean, vt[0]))
-        new = np.empty_like(quad)
-        for k in range(4):
-            (p, u), (q0, v) = lines[k - 1], lines[k]
-            A = np.column_stack([u, -v])
-            if abs(np.linalg.det(A)) < 1e-9:
-                return None
-            s_, _ = np.linalg.solve(A, q0 - p)
-            new[k] = p + s_ * u
-        if np.max(np.linalg.norm(new - quad, axis=1)) > 3.0:
-            return None
-        quad = new
-    return quad
+def detect_features(image: np.ndarray, target: Target, options: DetectionOptions = DetectionOptions(),
+                    model=None) -> dict[int, np.ndarray]:
+    """Target features found in one image: ``{feature_id: uv (2,) pixels}`` (see ``Target.features``);
+    :func:`rigs.detection.detect_target` without the uncertainties. Markers whose id is not on the
+    target are ignored."""
+    return detect_target(image, target, model, options).as_dict()
 
 
 def detect_shots(capdir, cameras, target: Target, options: DetectionOptions = DetectionOptions(),
-                 progress=None) -> dict[str, dict[str, dict[int, np.ndarray]]]:
+                 progress=None, models=None) -> dict[str, dict[str, TargetDetection]]:
     """Detect ``target`` in every image of a validation capture folder (layout: :mod:`triangulate.shots`).
 
-    Returns {shot: {camera: {feature_id: uv (2,)}}}; ``progress(1)`` is called per image.
+    Returns {shot: {camera: TargetDetection}} (each reads as ``{feature_id: uv (2,)}`` and carries
+    the corners' sigma and the rejected corners); ``models`` optional {camera: CameraModel} for the
+    detector; ``progress(1)`` is called per image.
     """
     from rigs.images import read_grey
 
     from .shots import shot_paths
 
-    out: dict[str, dict[str, dict[int, np.ndarray]]] = {}
+    models = models or {}
+    out: dict[str, dict[str, TargetDetection]] = {}
     for shot, per_cam in shot_paths(capdir, list(cameras)).items():
         out[shot] = {}
         for cam, path in per_cam.items():
-            out[shot][cam] = detect_features(read_grey(path), target, options)
+            out[shot][cam] = detect_target(read_grey(path), target, models.get(cam), options)
             if progress:
                 progress(1)
     return out

@@ -68,7 +68,7 @@ def _add_calib_options(s) -> None:
     from rigs import DISTORTION_MODELS
 
     s.add_argument("--board", required=True, help="board spec (chessboard:9x6:30mm, charuco:5x7:40mm:20mm:DICT_6X6_250, "
-                   "aruco:5x7:40mm:10mm:DICT_6X6_250) or a board .toml")
+                   "aruco:5x7:40mm:10mm:DICT_6X6_250) or a raxel.board / raxel.target .toml")
     s.add_argument("--model", default="opencv5", choices=list(DISTORTION_MODELS), help="distortion variant (default opencv5)")
     s.add_argument("--zero-tangent", action="store_true", help="fix p1 = p2 = 0")
     s.add_argument("--fix-aspect", action="store_true", help="keep fx / fy fixed")

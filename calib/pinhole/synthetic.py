@@ -58,11 +58,7 @@ def _texels_per_square(board: Board, footprint_mm: float) -> int:
     if board.kind != "chessboard":
         marker = board.marker_mm if board.kind == "charuco" else board.square_mm
         need = max(need, 5 * board.marker_bits * board.square_mm / marker)
-    pps = int(np.clip(np.ceil(need), 8, 600))
-    if board.kind == "aruco":  # the gap between markers must be whole texels
-        while abs(pps * board.marker_mm / board.square_mm - round(pps * board.marker_mm / board.square_mm)) > 1e-9 and pps < 2400:
-            pps += 1
-    return pps
+    return int(np.clip(np.ceil(need), 8, 600))
 
 
 def render_boards(camera: CameraModel, board: Board, poses, *, sensor: Sensor = Sensor(blur_sigma_px=0.7),
@@ -90,7 +86,7 @@ def render_boards(camera: CameraModel, board: Board, poses, *, sensor: Sensor = 
         if sigma > 0.3:
             import cv2
 
-            texture = cv2.GaussianBlur(texture.astype(np.float32) / 255.0, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+            texture = cv2.GaussianBlur(np.asarray(texture, np.float32), (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
         view = view_plane(rays, T @ invert(plane_from_board), plane)
         images.append(render(view, texture, sensor, rng, background=0.02))
     return images

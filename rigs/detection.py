@@ -1,0 +1,387 @@
+"""The one target detector of raxel: chessboards, ChArUco boards and ArUco grids (:class:`rigs.target.Target`)
+in a grey image, with a predicted uncertainty for every corner and the corners it does not trust.
+
+Used by pinhole calibration (``calib.pinhole``), validation (``triangulate.validation``) and
+extrinsics (``calib.extrinsic_icp``)::
+
+    det = detect_target(image, target)               # TargetDetection
+    det.ids, det.uv, det.sigma_px, det.rejected      # (N,), (N, 2), (N,), {feature_id: reason}
+
+Feature ids are those of :meth:`Target.features`. ArUco grid corners are refined by fitting a
+straight line to the sub-pixel edge points of each marker side and intersecting adjacent sides
+(:func:`refine_quad_edges`); with a camera model the sides are straightened through the model
+first (marker sides are straight in space, not in a distorted image).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .images import to_uint8
+from .target import Target
+
+__all__ = ["DetectionOptions", "TargetDetection", "detect_target", "refine_quad_edges", "REFINE_METHODS"]
+
+REFINE_METHODS = ("edges", "subpix", "contour", "none")
+
+
+@dataclass(frozen=True, kw_only=True)
+class DetectionOptions:
+    """Detection settings.
+
+    refine : ArUco corner refinement: "edges" (default: straight-line fit of each marker side to its
+        sub-pixel edge points, corners = intersections of adjacent sides; unbiased for the convex
+        corners of a marker, where corner detectors are pulled inwards), or OpenCV's "subpix",
+        "contour", "none" ("apriltag" is not offered: it uses a pixel-corner origin)
+    win_size : half window of OpenCV's sub-pixel refinement of markers, pixels
+    chessboard_window : half window of ``cornerSubPix`` for chessboard and ChArUco corners, pixels
+    min_perimeter_rate : smallest marker perimeter as a fraction of the image's larger side
+    max_sigma_px : corners whose predicted 1-sigma uncertainty exceeds this are rejected
+    """
+
+    refine: str = "edges"
+    win_size: int = 3
+    chessboard_window: int = 5
+    min_perimeter_rate: float = 0.01
+    max_sigma_px: float = 0.1
+
+    def parameters(self):
+        """``cv2.aruco.DetectorParameters`` for these options."""
+        import cv2
+
+        methods = {"edges": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
+                   "contour": cv2.aruco.CORNER_REFINE_CONTOUR, "none": cv2.aruco.CORNER_REFINE_NONE}
+        if self.refine not in methods:
+            raise ValueError(f"refine must be one of {list(methods)}, got {self.refine!r}")
+        p = cv2.aruco.DetectorParameters()
+        p.cornerRefinementMethod = methods[self.refine]
+        p.cornerRefinementWinSize = int(self.win_size)
+        p.cornerRefinementMinAccuracy = 0.01
+        p.minMarkerPerimeterRate = float(self.min_perimeter_rate)
+        return p
+
+
+@dataclass(frozen=True, eq=False)
+class TargetDetection:
+    """A target found in one image.
+
+    ids : (N,) int feature ids (``Target.features()`` ids), ascending
+    uv : (N, 2) float pixels
+    sigma_px : (N,) predicted 1-sigma corner uncertainty (per axis), pixels
+    rejected : {feature_id: reason} corners found but not trusted (not in ``ids``)
+    marker_ids, marker_corners : (M,) int and (M, 4, 2) pixels: the target's markers as OpenCV
+        found them (before refinement; empty for chessboards)
+
+    It also reads as a mapping ``{feature_id: uv (2,)}`` (``det[i]``, ``i in det``, ``det.items()``).
+    """
+
+    ids: np.ndarray
+    uv: np.ndarray
+    sigma_px: np.ndarray
+    rejected: dict = field(default_factory=dict)
+    marker_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    marker_corners: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 2)))
+
+    def __post_init__(self):
+        ids = np.asarray(self.ids, dtype=int).reshape(-1)
+        order = np.argsort(ids, kind="stable")
+        object.__setattr__(self, "ids", ids[order])
+        object.__setattr__(self, "uv", np.asarray(self.uv, dtype=float).reshape(-1, 2)[order])
+        object.__setattr__(self, "sigma_px", np.asarray(self.sigma_px, dtype=float).reshape(-1)[order])
+        object.__setattr__(self, "_index", {int(i): k for k, i in enumerate(ids[order])})
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def __iter__(self):
+        return iter(self._index)
+
+    def __contains__(self, fid) -> bool:
+        return int(fid) in self._index if np.ndim(fid) == 0 else False
+
+    def __getitem__(self, fid) -> np.ndarray:
+        return self.uv[self._index[int(fid)]]
+
+    def get(self, fid, default=None):
+        return self[fid] if fid in self else default
+
+    def keys(self):
+        return self._index.keys()
+
+    def items(self):
+        return [(int(i), uv) for i, uv in zip(self.ids, self.uv)]
+
+    def values(self):
+        return list(self.uv)
+
+    def sigma(self, fid) -> float:
+        """Predicted sigma (pixels) of feature ``fid``."""
+        return float(self.sigma_px[self._index[int(fid)]])
+
+    def as_dict(self) -> dict[int, np.ndarray]:
+        """``{feature_id: uv (2,)}``."""
+        return dict(self.items())
+
+    def object_points(self, target: Target) -> np.ndarray:
+        """(N, 3) mm, target frame: the positions of ``ids`` on ``target``."""
+        fid, pts = target.features()
+        index = {int(i): k for k, i in enumerate(fid)}
+        return pts[[index[int(i)] for i in self.ids]].reshape(-1, 3)
+
+    def rejected_counts(self) -> dict[str, int]:
+        """``{reason: count}`` of the rejected corners."""
+        out: dict[str, int] = {}
+        for reason in self.rejected.values():
+            out[reason] = out.get(reason, 0) + 1
+        return out
+
+
+def _empty(rejected=None, marker_ids=None, marker_corners=None) -> TargetDetection:
+    return TargetDetection(np.zeros(0, int), np.zeros((0, 2)), np.zeros(0), dict(rejected or {}),
+                           np.zeros(0, int) if marker_ids is None else marker_ids,
+                           np.zeros((0, 4, 2)) if marker_corners is None else marker_corners)
+
+
+def detect_target(image: np.ndarray, target: Target, model=None, options: DetectionOptions | None = None) -> TargetDetection:
+    """Find ``target`` in a grey (H, W) image (uint8, uint16 or float; colour is converted).
+
+    Parameters
+    ----------
+    image : the image
+    target : what to look for
+    model : optional :class:`rigs.CameraModel` of the camera: marker sides are then fitted as
+        straight lines in space (through the model) rather than in the image
+    options : :class:`DetectionOptions`
+
+    Returns a :class:`TargetDetection` (empty when nothing was found). Markers whose id is not on
+    the target are ignored; corners that cannot be trusted are listed in ``rejected``.
+    """
+    options = options or DetectionOptions()
+    if options.refine not in REFINE_METHODS:
+        raise ValueError(f"refine must be one of {list(REFINE_METHODS)}, got {options.refine!r}")
+    grey = to_uint8(image)
+    if target.type == "chessboard":
+        return _detect_chessboard(grey, target, options)
+    if target.type == "charuco":
+        return _detect_charuco(grey, target, options)
+    return _detect_grid(image, grey, target, model, options)
+
+
+# -- chessboards and ChArUco --------------------------------------------------------------------
+
+
+def _saddle_sigma(grey: np.ndarray, uv: np.ndarray, half: int) -> np.ndarray:
+    """Predicted sigma (pixels) of saddle corners found by ``cornerSubPix``: image noise over the
+    gradient energy of the window (the Cramer-Rao bound of the gradient-orthogonality estimate)."""
+    import cv2
+
+    img = grey.astype(np.float32)
+    gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3) / 8
+    gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3) / 8
+    noise = max(_noise_level(img), 0.5)
+    out = np.empty(len(uv))
+    size = (2 * half + 1, 2 * half + 1)
+    for k, (u, v) in enumerate(uv):
+        ax = cv2.getRectSubPix(gx * gx, size, (float(u), float(v)))
+        ay = cv2.getRectSubPix(gy * gy, size, (float(u), float(v)))
+        axy = cv2.getRectSubPix(gx * gy, size, (float(u), float(v)))
+        M = np.array([[ax.sum(), axy.sum()], [axy.sum(), ay.sum()]], float)
+        ev = np.linalg.eigvalsh(M)
+        out[k] = noise / np.sqrt(max(ev[0], 1e-9)) * np.sqrt(2)
+    return out
+
+
+def _noise_level(img: np.ndarray) -> float:
+    """Robust image noise sigma (grey levels) from the Laplacian of flat regions."""
+    import cv2
+
+    lap = cv2.Laplacian(img.astype(np.float32), cv2.CV_32F, ksize=1)
+    return float(1.4826 * np.median(np.abs(lap)) / np.sqrt(20.0))
+
+
+def _detect_chessboard(grey: np.ndarray, target: Target, options: DetectionOptions) -> TargetDetection:
+    import cv2
+
+    size = target.inner_corners
+    for flags in (0, cv2.CALIB_CB_NORMALIZE_IMAGE):
+        ok, corners = cv2.findChessboardCornersSB(grey, size, flags=flags)
+        if ok:
+            break
+    else:
+        return _empty()
+    w = int(options.chessboard_window)
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.1)
+    uv = cv2.cornerSubPix(grey, corners.astype(np.float32).reshape(-1, 1, 2), (w, w), (-1, -1), crit)
+    uv = _orient_chessboard(grey, uv.reshape(-1, 2).astype(float), size)
+    return TargetDetection(np.arange(len(uv)), uv, _saddle_sigma(grey, uv, w))
+
+
+def _orient_chessboard(grey: np.ndarray, uv: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Resolve the 180-degree ambiguity of detected chessboard corners (P, 2).
+
+    With cols + rows odd the board is not symmetric: the square diagonal to corner 0 (towards
+    the board's inside) is black, its neighbour along x white, as :func:`rigs.target.render_target`
+    prints it - so the same physical board gets the same numbering in every camera. Symmetric
+    boards put corner 0 nearest the image's top left.
+    """
+    import cv2
+
+    cols, rows = size
+
+    def level(p) -> float:
+        return float(cv2.getRectSubPix(grey, (3, 3), (float(p[0]), float(p[1]))).mean())
+
+    if (cols + rows) % 2 == 1:
+        dx = uv[1] - uv[0]
+        dy = uv[cols] - uv[0]
+        flipped = level(uv[0] + 0.5 * (dx + dy)) > level(uv[0] + 0.5 * (dx - dy))
+    else:
+        flipped = uv[0].sum() > uv[-1].sum()
+    return uv[::-1].copy() if flipped else uv
+
+
+def _markers(mc, mi):
+    if mi is None or len(mi) == 0:
+        return np.zeros(0, int), np.zeros((0, 4, 2))
+    return np.asarray(mi, int).ravel(), np.asarray(mc, float).reshape(-1, 4, 2)
+
+
+def _detect_charuco(grey: np.ndarray, target: Target, options: DetectionOptions) -> TargetDetection:
+    import cv2
+
+    charuco_params = cv2.aruco.CharucoParameters()
+    det = cv2.aruco.CharucoDetector(target.cv_board(), charuco_params, options.parameters())
+    corners, ids, mc, mi = det.detectBoard(grey)
+    marker_ids, marker_corners = _markers(mc, mi)
+    if ids is None or len(ids) == 0:
+        return _empty(marker_ids=marker_ids, marker_corners=marker_corners)
+    uv = np.asarray(corners, dtype=float).reshape(-1, 2)
+    sigma = _saddle_sigma(grey, uv, int(options.chessboard_window))
+    return TargetDetection(np.ravel(ids), uv, sigma, {}, marker_ids, marker_corners)
+
+
+# -- ArUco grids --------------------------------------------------------------------------------
+
+
+def _detect_grid(image, grey: np.ndarray, target: Target, model, options: DetectionOptions) -> TargetDetection:
+    import cv2
+
+    det = cv2.aruco.ArucoDetector(target.cv_dictionary(), options.parameters())
+    corners, mids, _ = det.detectMarkers(grey)
+    marker_ids, marker_corners = _markers(corners, mids)
+    valid = set(target.marker_ids.tolist())
+    keep = [k for k, m in enumerate(marker_ids) if int(m) in valid]
+    marker_ids, marker_corners = marker_ids[keep], marker_corners[keep]
+    img = np.asarray(grey, dtype=np.float32)
+    ids, uv, sigma, rejected = [], [], [], {}
+    for mid, quad in zip(marker_ids, marker_corners):
+        fids = 4 * int(mid) + np.arange(4)
+        if options.refine == "edges":
+            refined = _refine_quad(img, quad)
+            if refined is None:
+                rejected.update({int(f): "edge fit failed" for f in fids})
+                continue
+            quad, s = refined
+        else:
+            s = _saddle_sigma(grey, quad, int(options.win_size))
+        ids.extend(fids)
+        uv.extend(quad)
+        sigma.extend(s)
+    if not ids:
+        return _empty(rejected, marker_ids, marker_corners)
+    return TargetDetection(np.array(ids), np.array(uv), np.array(sigma), rejected, marker_ids, marker_corners)
+
+
+def refine_quad_edges(image: np.ndarray, quad: np.ndarray, iterations: int = 3) -> np.ndarray | None:
+    """Sub-pixel corners of a dark quadrilateral on a bright surround, from its four straight sides.
+
+    Along each side, intensity profiles across the edge (bilinear samples, pixel centres at
+    integers) give the positions where the intensity crosses half way between the dark inside and
+    the bright outside; a line is fitted to them and the corners are the intersections of adjacent
+    lines. Returns (4, 2) pixels, or None when a side has too little contrast.
+
+    Parameters
+    ----------
+    image : (H, W) float grey image
+    quad : (4, 2) initial corners (within about a pixel), pixels, in order around the quad
+    """
+    out = _refine_quad(np.asarray(image, dtype=np.float32), quad, iterations)
+    return None if out is None else out[0]
+
+
+def _refine_quad(image: np.ndarray, quad: np.ndarray, iterations: int = 3):
+    """(quad (4, 2), sigma_px (4,)) or None; see :func:`refine_quad_edges`."""
+    from scipy.ndimage import map_coordinates
+
+    quad = np.asarray(quad, dtype=float)
+    centre = quad.mean(axis=0)
+    side = np.mean(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1))
+    reach = float(np.clip(0.08 * side, 1.5, 4.0))  # +- pixels across the edge; inside the black border
+    offsets = np.linspace(-reach, reach, int(np.ceil(reach * 8)) + 1)
+    fractions = np.linspace(0.15, 0.85, int(np.clip(side / 1.5, 6, 40)))
+    for _ in range(iterations):
+        lines = []
+        for k in range(4):
+            a, b = quad[k], quad[(k + 1) % 4]
+            t = (b - a) / np.linalg.norm(b - a)
+            n = np.array([t[1], -t[0]])
+            if np.dot(n, (a + b) / 2 - centre) < 0:
+                n = -n  # outward normal
+            base = a + fractions[:, None] * (b - a)
+            pts = base[:, None, :] + offsets[None, :, None] * n
+            prof = map_coordinates(image, [pts[..., 1].ravel(), pts[..., 0].ravel()], order=1, mode="nearest")
+            prof = prof.reshape(pts.shape[:2])
+            q = max(2, len(offsets) // 5)
+            dark = prof[:, :q].mean(axis=1)
+            bright = prof[:, -q:].mean(axis=1)
+            ok = bright - dark > 0.1 * max(float(np.max(bright)), 1e-6)
+            level = (dark + bright) / 2
+            above = prof >= level[:, None]
+            first = np.argmax(above, axis=1)  # first sample at or above half level
+            ok &= above.any(axis=1) & (first > 0)
+            i = np.clip(first, 1, len(offsets) - 1)
+            rows = np.arange(len(prof))
+            p0, p1 = prof[rows, i - 1], prof[rows, i]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                frac = np.clip((level - p0) / (p1 - p0), 0, 1)
+            s = offsets[i - 1] + frac * (offsets[i] - offsets[i - 1])
+            if ok.sum() < 3:
+                return None
+            edge = base[ok] + s[ok, None] * n
+            mean = edge.mean(axis=0)
+            _, _, vt = np.linalg.svd(edge - mean)
+            resid = (edge - mean) @ np.array([vt[0, 1], -vt[0, 0]])
+            lines.append((mean, vt[0], edge, resid))
+        new = np.empty_like(quad)
+        for k in range(4):
+            (p, u, *_), (q0, v, *_) = lines[k - 1], lines[k]
+            A = np.column_stack([u, -v])
+            if abs(np.linalg.det(A)) < 1e-9:
+                return None
+            s_, _ = np.linalg.solve(A, q0 - p)
+            new[k] = p + s_ * u
+        if np.max(np.linalg.norm(new - quad, axis=1)) > 3.0:
+            return None
+        quad = new
+    return quad, _corner_sigma(quad, lines)
+
+
+def _line_sigma_at(line, point) -> float:
+    """1-sigma lateral uncertainty (pixels) of a fitted line at ``point``."""
+    mean, u, edge, resid = line
+    n = len(resid)
+    r2 = max(float(np.sum(resid**2)) / max(n - 2, 1), 0.01**2)
+    t = (edge - mean) @ u
+    d = float((np.asarray(point) - mean) @ u)
+    return float(np.sqrt(r2 / n + r2 * d * d / max(float(np.sum(t * t)), 1e-9)))
+
+
+def _corner_sigma(quad: np.ndarray, lines) -> np.ndarray:
+    out = np.empty(4)
+    for k in range(4):
+        la, lb = lines[k - 1], lines[k]
+        sin = abs(float(la[1][0] * lb[1][1] - la[1][1] * lb[1][0]))
+        out[k] = np.hypot(_line_sigma_at(la, quad[k]), _line_sigma_at(lb, quad[k])) / max(sin, 1e-3)
+    return out

@@ -24,6 +24,9 @@ class RigCamera:
 
     rig_from_camera : (4, 4) mm, or None before extrinsic calibration.
     model_path : where the model was read from (None if built in memory).
+    calibration : how ``rig_from_camera`` was obtained, flat ``{key: number | string | bool}``
+        (e.g. ``method``, ``rmse_mm``, ``max_mm``), the TOML table ``[cameras.NAME.calibration]``;
+        empty when unknown.
     """
 
     name: str
@@ -31,6 +34,7 @@ class RigCamera:
     rig_from_camera: np.ndarray | None = None
     model_path: Path | None = None
     description: str = ""
+    calibration: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -72,7 +76,7 @@ class Rig:
     def scaled(self, factor: float) -> "Rig":
         """The same rig with every camera's image resampled by ``factor`` (``CameraModel.scaled``);
         poses and descriptions are kept, the models live in memory (no ``model_path``)."""
-        return Rig({n: RigCamera(n, c.model.scaled(factor), c.rig_from_camera, None, c.description)
+        return Rig({n: RigCamera(n, c.model.scaled(factor), c.rig_from_camera, None, c.description, dict(c.calibration))
                     for n, c in self.cameras.items()}, self.description, self.path)
 
     def with_cameras(self, **updates: RigCamera) -> "Rig":
@@ -103,12 +107,31 @@ def load_rig(path=DEFAULT_RIG) -> Rig:
                 T = check_transform(T, f"{path}: [cameras.{name}] rig_from_camera")
             except (TypeError, ValueError) as err:
                 raise ValueError(str(err) if str(path) in str(err) else f"{path}: {err}") from None
-        cameras[name] = RigCamera(name, model, T, model_path, str(table.get("description", "")))
+        calibration = table.get("calibration", {})
+        if not isinstance(calibration, dict):
+            raise ValueError(f"{path}: [cameras.{name}] calibration must be a table")
+        cameras[name] = RigCamera(name, model, T, model_path, str(table.get("description", "")), calibration)
     return Rig(cameras, str(data.get("description", "")), path)
 
 
 def _toml_string(s: str) -> str:
     return '"' + s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+
+
+def _toml_value(value, camera: str, key: str) -> str:
+    if not key.replace("_", "").replace("-", "").isalnum():
+        raise ValueError(f"camera {camera!r}: calibration key {key!r} must be letters, digits, '_' or '-'")
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        if not np.isfinite(value):
+            raise ValueError(f"camera {camera!r}: calibration {key} = {value} is not a finite number")
+        return repr(float(value))
+    if isinstance(value, str):
+        return _toml_string(value)
+    raise ValueError(f"camera {camera!r}: calibration {key} must be a number, string or bool, got {type(value).__name__}")
 
 
 def save_rig(rig: Rig, path) -> None:
@@ -133,5 +156,9 @@ def save_rig(rig: Rig, path) -> None:
         if cam.rig_from_camera is not None:
             rows = ",\n  ".join("[" + ", ".join(f"{0.0 if abs(v) < 1e-12 else v:.12g}" for v in row) + "]" for row in cam.rig_from_camera)
             lines.append(f"rig_from_camera = [\n  {rows},\n]")
+        if cam.calibration:
+            lines += ["", f"[cameras.{name}.calibration]"]
+            for key, value in cam.calibration.items():
+                lines.append(f"{key} = {_toml_value(value, name, key)}")
     with atomic_path(path) as tmp:
         tmp.write_text("\n".join(lines) + "\n")

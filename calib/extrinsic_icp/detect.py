@@ -1,0 +1,178 @@
+"""Target corners in the capture folder: ``CAPDIR/<camera>/NNNN.png`` is camera <camera>'s image at
+robot pose index NNNN (PNG or TIFF, 8 or 16 bit; any number of digits).
+
+Every image is read with ``rigs.images.read_grey`` and searched with
+``rigs.detection.detect_target`` using the camera's model (marker sides straight in space).
+Problems are collected over all cameras and reported in one ``ValueError`` that names every
+camera and image concerned: a missing camera folder, images not named by a pose index, pose
+indices without an image and images without a pose, images in which no target marker is found
+(with a diagnosis: markers of another dictionary, or ids not on the target), and images holding
+one marker id twice.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+__all__ = ["capture_paths", "detect_captures", "diagnose_image"]
+
+_IMAGE = re.compile(r"^(\d+)\.(png|tif|tiff)$", re.IGNORECASE)
+_SUFFIXES = (".png", ".tif", ".tiff")
+#: dictionaries tried when an image shows no marker of the target's dictionary
+_OTHER_DICTIONARIES = ("DICT_4X4_50", "DICT_5X5_100", "DICT_6X6_250", "DICT_7X7_250", "DICT_ARUCO_ORIGINAL",
+                       "DICT_APRILTAG_36h11")
+
+
+def _names(paths, limit: int = 8) -> str:
+    paths = list(paths)
+    text = ", ".join(Path(p).name for p in paths[:limit])
+    return text + (f" and {len(paths) - limit} more" if len(paths) > limit else "")
+
+
+def capture_paths(capdir, cameras: Sequence[str], indices=None) -> dict[str, dict[int, Path]]:
+    """``{camera: {pose index: image path}}`` of ``capdir``.
+
+    Parameters
+    ----------
+    capdir : the capture folder
+    cameras : camera names (each must have a folder)
+    indices : optional robot pose indices: then every camera must have exactly one image per index
+
+    Raises ``FileNotFoundError`` / ``ValueError`` naming the cameras and images at fault.
+    """
+    capdir = Path(capdir)
+    if not capdir.is_dir():
+        raise FileNotFoundError(f"{capdir}: no such capture folder")
+    want = None if indices is None else {int(i) for i in np.asarray(indices).ravel()}
+    problems, out = [], {}
+    for cam in cameras:
+        folder = capdir / cam
+        if not folder.is_dir():
+            problems.append(f"camera {cam!r}: no folder {folder}")
+            continue
+        views: dict[int, Path] = {}
+        bad_names, dup = [], []
+        for p in sorted(folder.iterdir()):
+            if not p.is_file() or p.suffix.lower() not in _SUFFIXES:
+                continue
+            m = _IMAGE.match(p.name)
+            if not m:
+                bad_names.append(p)
+                continue
+            i = int(m.group(1))
+            if i in views:
+                dup.append(p)
+            views[i] = p
+        if bad_names:
+            problems.append(f"camera {cam!r}: image names are not robot pose indices (NNNN.png): {_names(bad_names)}")
+        if dup:
+            problems.append(f"camera {cam!r}: two images for one pose index: {_names(dup)}")
+        if not views and not bad_names:
+            problems.append(f"camera {cam!r}: {folder} holds no .png/.tif images")
+        if want is not None and views:
+            no_image = sorted(want - set(views))
+            no_pose = sorted(set(views) - want)
+            if no_image:
+                problems.append(f"camera {cam!r}: robot pose index {', '.join(map(str, no_image[:12]))}"
+                                f"{' ...' if len(no_image) > 12 else ''} without an image in {folder}")
+            if no_pose:
+                problems.append(f"camera {cam!r}: image(s) without a robot pose: {_names(views[i] for i in no_pose)}")
+        out[cam] = views
+    if problems:
+        raise ValueError(f"{capdir}: " + "; ".join(problems))
+    return out
+
+
+def diagnose_image(image, target) -> str:
+    """Why ``target`` is not found in ``image``: markers with ids not on the target, markers of
+    another dictionary, or none at all (one phrase for messages)."""
+    import cv2
+
+    from rigs.images import to_uint8
+
+    grey = to_uint8(image)
+    _, ids, _ = cv2.aruco.ArucoDetector(target.cv_dictionary()).detectMarkers(grey)
+    if ids is not None and len(ids):
+        on = set(target.marker_ids.tolist())
+        unknown = sorted({int(i) for i in np.ravel(ids)} - on)
+        if unknown:
+            return (f"markers with ids {unknown[:6]} not on the target (its ids are {min(on)}..{max(on)}; "
+                    "wrong target file or first_id?)")
+    for name in _OTHER_DICTIONARIES:
+        if name == target.dictionary:
+            continue
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
+        _, ids, _ = cv2.aruco.ArucoDetector(d).detectMarkers(grey)
+        if ids is not None and len(ids) >= 2:
+            return f"markers of {name} found, the target says {target.dictionary} (wrong dictionary?)"
+    return "no markers"
+
+
+def detect_captures(capdir, rig, target, progress: Callable | None = None, *, indices=None, options=None,
+                    skip_empty: bool = False) -> dict:
+    """Detect the target in every image of ``capdir`` for every camera of ``rig``.
+
+    Parameters
+    ----------
+    capdir : capture folder (``CAPDIR/<camera>/NNNN.png``)
+    rig : the rig (camera names and models; the model straightens the marker sides)
+    target : the robot-held target (``rigs.target.Target``)
+    progress : optional ``progress(total=..., desc=..., unit=...)`` bar factory (``cli.progress``)
+    indices : optional robot pose indices the images must match one to one
+    options : ``rigs.detection.DetectionOptions``
+    skip_empty : leave images without any target corner out instead of failing
+
+    Returns
+    -------
+    ``{camera: {pose index: rigs.detection.TargetDetection}}`` (only images with corners)
+
+    Raises
+    ------
+    ValueError naming every camera and image at fault (see the module docstring)
+    """
+    from rigs.detection import detect_target
+    from rigs.images import read_grey
+
+    paths = capture_paths(capdir, rig.names, indices)
+    total = sum(len(v) for v in paths.values())
+    bar = progress(total=total, desc="detect", unit="image") if progress else None
+    out, problems = {}, []
+    try:
+        for cam, views in paths.items():
+            model = rig[cam].model
+            found, empty, dup = {}, [], []
+            for i, path in views.items():
+                img = read_grey(path)
+                w, h = model.image_size
+                if img.shape[:2] != (h, w):
+                    problems.append(f"camera {cam!r}: {path.name} is {img.shape[1]}x{img.shape[0]}, "
+                                    f"the camera's model is {w}x{h}")
+                    continue
+                det = detect_target(img, target, model)
+                mids = np.asarray(det.marker_ids, dtype=int).ravel()
+                u, c = np.unique(np.asarray(det.ids, dtype=int), return_counts=True)
+                if (c > 1).any() or len(np.unique(mids)) < len(mids):
+                    twice = sorted(set(u[c > 1].tolist()) | {int(m) for m in mids if (mids == m).sum() > 1})
+                    dup.append(f"{path.name} (id {twice[:4]})")
+                elif len(det.ids) == 0:
+                    empty.append((path, img))
+                else:
+                    found[int(i)] = det
+                if bar is not None:
+                    bar.update(1)
+            if dup:
+                problems.append(f"camera {cam!r}: one marker id seen twice in {', '.join(dup[:6])}")
+            if empty and not skip_empty:
+                problems.append(f"camera {cam!r}: no target corners in {_names(p for p, _ in empty)} "
+                                f"({diagnose_image(empty[0][1], target)})")
+            out[cam] = found
+    finally:
+        if bar is not None:
+            bar.close()
+    if problems:
+        raise ValueError(f"{capdir}: " + "; ".join(problems))
+    return out

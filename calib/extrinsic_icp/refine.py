@@ -1,0 +1,181 @@
+"""Joint least-squares refinement of every camera pose (and optionally the target mount) on all
+point-to-ray distances, with a robust loss (jax + optimistix Levenberg-Marquardt, x64).
+
+Residuals: a corner's known point in the target frame ``X``, carried to the base by its robot
+pose and the mount, ``p_base = base_from_ee @ ee_from_target @ X``, then into its camera,
+``p_cam = camera_from_base @ p_base``; its two components perpendicular to the corner's ray
+``(o, d)`` (camera frame; any model, the origins are used as they are), divided by the corner's
+scale in mm. The robust loss (Huber or Cauchy, in those normalised units) is applied by scaling
+each residual pair by ``sqrt(rho(r^2)) / |r|``, so that LM minimises ``sum rho``.
+
+Parameters are small corrections: camera ``camera_from_base = [exp(w / L) | t] @ T0`` (rotation
+about the camera origin, scaled by the working distance L so that every parameter moves points by
+about a mm), mount ``ee_from_target = M0 @ [exp(w_m / L_m) | t_m]`` (about the target origin).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+__all__ = ["RayRows", "Refinement", "refine_poses", "perpendicular_basis", "LOSSES"]
+
+LOSSES = ("huber", "cauchy", "linear")
+
+
+def _jax():
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    return jax, jnp
+
+
+def rotation_from_rotvec(w):
+    """(..., 3, 3) rotations of rotation vectors ``w`` (..., 3) in jax, finite gradients at 0."""
+    _, jnp = _jax()
+    t2 = jnp.sum(w * w, axis=-1)[..., None, None]
+    small = t2 < 1e-12
+    t2s = jnp.where(small, 1.0, t2)
+    t = jnp.sqrt(t2s)
+    A = jnp.where(small, 1.0 - t2 / 6.0, jnp.sin(t) / t)
+    B = jnp.where(small, 0.5 - t2 / 24.0, (1.0 - jnp.cos(t)) / t2s)
+    zero = jnp.zeros_like(w[..., 0])
+    K = jnp.stack([jnp.stack([zero, -w[..., 2], w[..., 1]], -1),
+                   jnp.stack([w[..., 2], zero, -w[..., 0]], -1),
+                   jnp.stack([-w[..., 1], w[..., 0], zero], -1)], -2)
+    return jnp.eye(3) + A * K + B * (K @ K)
+
+
+def perpendicular_basis(directions) -> tuple[np.ndarray, np.ndarray]:
+    """Two (N, 3) unit vectors ``e1, e2`` perpendicular to each unit direction (N, 3) and to each other."""
+    d = np.asarray(directions, dtype=float)
+    helper = np.where(np.abs(d[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = np.cross(d, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    return e1, np.cross(d, e1)
+
+
+@dataclass(frozen=True)
+class RayRows:
+    """Every corner observation of every camera, one row each (M rows).
+
+    camera : (M,) int, index of the corner's camera
+    origins : (M, 3) mm, ray origins in the camera frame
+    directions : (M, 3) unit ray directions in the camera frame
+    target_points : (M, 3) mm, the corner in the target frame
+    base_from_ee : (M, 4, 4) mm, the robot pose of the corner's view
+    scale_mm : (M,) mm, the corner's expected point-to-ray scatter (robust-loss scale)
+    """
+
+    camera: np.ndarray
+    origins: np.ndarray
+    directions: np.ndarray
+    target_points: np.ndarray
+    base_from_ee: np.ndarray
+    scale_mm: np.ndarray
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """camera_from_base (C, 4, 4) mm; ee_from_target (4, 4) mm; steps of LM; converged; cost
+    (sum of the robust loss) before and after."""
+
+    camera_from_base: np.ndarray
+    ee_from_target: np.ndarray
+    steps: int
+    converged: bool
+    initial_cost: float
+    cost: float
+
+
+@lru_cache(maxsize=None)
+def _solver(n_cameras: int, estimate_mount: bool, loss: str, k: float, max_steps: int, scale_mm: float,
+            mount_scale_mm: float):
+    """A jitted solve for one problem layout (compiled once per layout and row count)."""
+    jax, jnp = _jax()
+    import optimistix as optx
+
+    def unpack(y, T0, M0):
+        dR = rotation_from_rotvec(y["w"] / scale_mm)
+        R = dR @ T0[:, :3, :3]
+        t = jnp.einsum("cij,cj->ci", dR, T0[:, :3, 3]) + y["t"]
+        if estimate_mount:
+            Rm = M0[:3, :3] @ rotation_from_rotvec(y["mw"] / mount_scale_mm)
+            tm = M0[:3, :3] @ y["mt"] + M0[:3, 3]
+        else:
+            Rm, tm = M0[:3, :3], M0[:3, 3]
+        return R, t, Rm, tm
+
+    def residuals(y, args):
+        T0, M0, cam, o, e1, e2, X, B, s = args
+        R, t, Rm, tm = unpack(y, T0, M0)
+        p_ee = X @ Rm.T + tm
+        p_b = jnp.einsum("mij,mj->mi", B[:, :3, :3], p_ee) + B[:, :3, 3]
+        p_c = jnp.einsum("mij,mj->mi", R[cam], p_b) + t[cam]
+        rel = p_c - o
+        r = jnp.stack([jnp.sum(rel * e1, -1), jnp.sum(rel * e2, -1)], -1) / s[:, None]
+        if loss == "linear":
+            return r
+        d2 = jnp.sum(r * r, -1)
+        if loss == "huber":
+            big = d2 > k * k
+            d = jnp.sqrt(jnp.where(big, d2, k * k))
+            factor = jnp.where(big, jnp.sqrt(jnp.maximum(2.0 * k * d - k * k, 0.0)) / d, 1.0)
+        else:  # cauchy: rho = k^2 log(1 + d^2 / k^2)
+            small = d2 < 1e-12
+            d2s = jnp.where(small, 1.0, d2)
+            factor = jnp.where(small, 1.0 - d2 / (4 * k * k), jnp.sqrt(k * k * jnp.log1p(d2s / (k * k)) / d2s))
+        return r * factor[:, None]
+
+    solver = optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12)
+
+    @jax.jit
+    def solve(y0, args):
+        sol = optx.least_squares(residuals, solver, y0, args=args, max_steps=max_steps, throw=False)
+        c0 = jnp.sum(residuals(y0, args) ** 2)
+        c1 = jnp.sum(residuals(sol.value, args) ** 2)
+        R, t, Rm, tm = unpack(sol.value, args[0], args[1])
+        return R, t, Rm, tm, sol.stats["num_steps"], sol.result == optx.RESULTS.successful, c0, c1
+
+    return solve
+
+
+def refine_poses(rows: RayRows, camera_from_base0, ee_from_target0, *, estimate_mount: bool = False,
+                 loss: str = "huber", loss_scale: float = 3.0, max_steps: int = 200,
+                 scale_mm: float = 500.0, mount_scale_mm: float = 100.0) -> Refinement:
+    """Minimise the robust sum of normalised point-to-ray distances over all cameras (and the mount).
+
+    Parameters
+    ----------
+    rows : RayRows of all cameras
+    camera_from_base0 : (C, 4, 4) mm start poses (e.g. from ICP)
+    ee_from_target0 : (4, 4) mm mount (start value when ``estimate_mount``)
+    estimate_mount : also estimate ``ee_from_target`` (robot-world hand-eye; needs robot poses
+        that rotate about at least two axes)
+    loss : "huber", "cauchy" or "linear" (plain least squares)
+    loss_scale : k of the loss, in units of ``rows.scale_mm`` (Huber: quadratic below k)
+    """
+    if loss not in LOSSES:
+        raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+    _, jnp = _jax()
+    T0 = np.asarray(camera_from_base0, dtype=float).reshape(-1, 4, 4)
+    C = len(T0)
+    e1, e2 = perpendicular_basis(rows.directions)
+    args = tuple(jnp.asarray(a) for a in (T0, np.asarray(ee_from_target0, dtype=float), np.asarray(rows.camera, dtype=int),
+                                          rows.origins, e1, e2, rows.target_points, rows.base_from_ee, rows.scale_mm))
+    y0 = {"w": jnp.zeros((C, 3)), "t": jnp.zeros((C, 3))}
+    if estimate_mount:
+        y0 |= {"mw": jnp.zeros(3), "mt": jnp.zeros(3)}
+    solve = _solver(C, bool(estimate_mount), loss, float(loss_scale), int(max_steps), float(scale_mm), float(mount_scale_mm))
+    R, t, Rm, tm, steps, ok, c0, c1 = solve(y0, args)
+    T = np.tile(np.eye(4), (C, 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = np.asarray(R), np.asarray(t)
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = np.asarray(Rm), np.asarray(tm)
+    if not (np.isfinite(T).all() and np.isfinite(M).all() and np.isfinite(float(c1))):
+        raise ValueError("the joint refinement diverged (non-finite poses); check the robot poses and the mount")
+    return Refinement(T, M, int(steps), bool(ok), float(c0), float(c1))

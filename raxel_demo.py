@@ -165,7 +165,7 @@ def _demo_generic(ctx: DemoContext) -> None:
     """Stage: the raxel model of every camera from the registrations of the patterns stage (the
     monitor on a linear stage with known positions and axis), against the truth lenses."""
     from calib.intrinsic_generic import GenericOptions, calibrate_generic, ray_errors, read_observations
-    from rigs import RigCamera
+    from rigs import RigCamera, save_rig
 
     screen, distances, poses = ctx.monitor
     # what the user of a stage knows: the positions along the rail and its direction in the screen frame
@@ -204,7 +204,9 @@ def _demo_generic(ctx: DemoContext) -> None:
                         "predicted_rms_um": result.predicted_rms_um, "recommended": result.recommended,
                         "model": str((out / f"{name}.h5").relative_to(ctx.out))}
     ctx.generic_rig = ctx.truth_rig.with_cameras(**cameras)
-    ctx.report["stages"]["generic"] = {"stage_positions_mm": positions.tolist(), "stage_axis": axis.tolist(), "cameras": report}
+    save_rig(ctx.generic_rig, out / "rig.toml")  # the rig file any command takes: models = cam*.h5
+    ctx.report["stages"]["generic"] = {"stage_positions_mm": positions.tolist(), "stage_axis": axis.tolist(),
+                                       "rig": str((out / "rig.toml").relative_to(ctx.out)), "cameras": report}
 
 
 def _demo_validation(ctx: DemoContext) -> None:

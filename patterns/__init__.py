@@ -22,7 +22,7 @@ _EXPORTS = {
     "DecodeOptions": "decode", "PhaseDecoder": "decode", "PoseDecoding": "decode", "decode_frames": "decode",
     "make_sequence": "generate", "render_frame": "generate", "write_sequence": "generate",
     "ShiftDesign": "phase", "fit_group": "phase", "shift_design": "phase",
-    "RegistrationWriter": "registration", "read_registration": "registration",
+    "RegistrationWriter": "registration", "read_registration": "registration", "open_registration": "registration",
     "Frame": "sequence", "PhaseSequence": "sequence", "load_sequence": "sequence",
     "UnwrapResult": "unwrapping", "unwrap": "unwrapping",
 }

@@ -26,7 +26,7 @@ from ._files import atomic_path
 from .decode import PoseDecoding
 from .sequence import PhaseSequence
 
-__all__ = ["RegistrationWriter", "read_registration", "FORMAT", "VERSION"]
+__all__ = ["RegistrationWriter", "read_registration", "open_registration", "FORMAT", "VERSION"]
 
 FORMAT = "raxel.registration"
 VERSION = 1
@@ -82,6 +82,18 @@ def read_registration(path, datasets=None) -> tuple[dict, dict[str, dict[str, np
     ``("screen_xy", "sigma", "valid")`` to save memory; None reads all.
     Raises ValueError naming the file when it is not a raxel.registration v1 file.
     """
+    with open_registration(path) as (attrs, poses):
+        return attrs, {name: read() for name, read in poses(datasets)}
+
+
+@contextlib.contextmanager
+def open_registration(path):
+    """Open a registration file for reading pose by pose (to keep memory at one pose).
+
+    Yields ``(attrs, poses)``; ``poses(datasets=None)`` iterates ``(name, read)`` in file order,
+    where ``read()`` returns ``{dataset: array}`` of that pose. Format errors raise ValueError
+    naming the file.
+    """
     import json
 
     import h5py
@@ -100,11 +112,14 @@ def read_registration(path, datasets=None) -> tuple[dict, dict[str, dict[str, np
             raise ValueError(f"{path}: {FORMAT} version {h5.attrs.get('version')!r} is not supported (this raxel reads [{VERSION}])")
         attrs = {"screen_size": tuple(int(v) for v in h5.attrs["screen_size"]),
                  "sequence": PhaseSequence.from_dict(json.loads(h5.attrs["sequence"]), f"{path}:sequence")}
-        poses = {}
-        required = ("screen_xy", "sigma", "valid", "modulation") if datasets is None else tuple(datasets)
-        for name, g in h5.items():
-            missing = [k for k in required if k not in g]
-            if missing:
-                raise ValueError(f"{path}: pose {name!r} lacks {missing}")
-            poses[name] = {k: g[k][()] for k in (g if datasets is None else required)}
-    return attrs, poses
+
+        def poses(datasets=None):
+            required = ("screen_xy", "sigma", "valid", "modulation") if datasets is None else tuple(datasets)
+            for name, g in h5.items():
+                missing = [k for k in required if k not in g]
+                if missing:
+                    raise ValueError(f"{path}: pose {name!r} lacks {missing}")
+                keys = list(g) if datasets is None else required
+                yield name, (lambda g=g, keys=keys: {k: g[k][()] for k in keys})
+
+        yield attrs, poses

@@ -38,6 +38,8 @@ from .smooth import fit_bspline_field
 
 __all__ = ["GenericOptions", "VariantFit", "GenericCalibration", "calibrate_generic", "VARIANTS"]
 
+_TRIU = np.triu_indices(4)
+
 VARIANTS = ("per-pixel", "central", "smooth")
 
 
@@ -151,55 +153,71 @@ def _chunks(n: int, size: int):
         yield np.arange(start, min(n, start + size))
 
 
+def _fit_chunk(obs: Observations, idx, R, t, scale, outlier_sigma, centre, fixed_lines, masks):
+    """One chunk of :func:`_fit_field`: lines (or residuals of fixed lines) of pixels ``idx``."""
+    S, sig, m = obs.flat(idx)
+    if masks is not None:
+        m &= masks[:, idx]
+    P = screen_points(np.nan_to_num(S), R, t)
+    cov = None
+    if fixed_lines is not None:
+        L = fixed_lines[idx]
+        var = residual_variance(R, sig, L[:, 2:])
+        m &= np.isfinite(L).all(axis=1)[None]
+        _, dist, chi2 = line_residuals(L, P, var, m)
+        ok = np.isfinite(chi2) & (m.sum(axis=0) >= MIN_POSES)
+        dof = 2 * m.sum(axis=0)
+    else:
+        fit = fit_lines(P, residual_variance(R, sig, None), m, centre)
+        for _ in range(4):  # weights from the current slopes; reject outliers; refit until none
+            var = residual_variance(R, sig, fit.lines[:, 2:])
+            fit = fit_lines(P, var, m, centre)
+            with np.errstate(invalid="ignore"):
+                out_obs = (np.abs(fit.normalized) > outlier_sigma * scale).any(axis=2) & m
+            if not out_obs.any():
+                break
+            m &= ~out_obs
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ok = (fit.n_obs >= MIN_POSES) & (fit.chi2 <= (3 * scale) ** 2 * np.maximum(fit.dof, 1))
+        L, dist, chi2, dof = fit.lines, fit.distance_mm, fit.chi2, fit.dof
+        cov = fit.covariance[ok][:, _TRIU[0], _TRIU[1]]
+    m &= ok[None]
+    d2 = np.where(m, dist, 0.0) ** 2
+    nk = m.sum(axis=0)
+    vsum = np.where(m, var.sum(axis=2), 0.0).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.sqrt(d2.sum(axis=0)[ok] / nk[ok])
+    sums = (float(chi2[ok].sum()), float(dof[ok].sum()), float((vsum[ok] * dof[ok] / np.maximum(2 * nk[ok], 1)).sum()),
+            float(nk[ok].sum()))
+    return idx, ok, L[ok], cov, rms, m, sums, d2.sum(axis=1), m.sum(axis=1)
+
+
 def _fit_field(obs: Observations, R, t, *, scale: float, outlier_sigma: float, centre=None, fixed_lines=None,
                masks=None, chunk: int, progress=None) -> _Field:
-    """Per-pixel lines (or residuals of ``fixed_lines`` (H*W, 4)) over the whole image in chunks."""
+    """Per-pixel lines (or residuals of ``fixed_lines`` (H*W, 4)) over the whole image, in chunks
+    on all cores (numpy releases the GIL in the array work)."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
     w, h = obs.image_size
     out = _Field(h, w, obs.n_poses)
-    triu = np.triu_indices(4)
-    for idx in _chunks(h * w, chunk):
-        S, sig, m = obs.flat(idx)
-        if masks is not None:
-            m &= masks[:, idx]
-        P = screen_points(np.nan_to_num(S), R, t)
-        if fixed_lines is not None:
-            L = fixed_lines[idx]
-            var = residual_variance(R, sig, L[:, 2:])
-            m &= np.isfinite(L).all(axis=1)[None]
-            normalized, dist, chi2 = line_residuals(L, P, var, m)
-            ok = np.isfinite(chi2) & (m.sum(axis=0) >= MIN_POSES)
-            dof = 2 * m.sum(axis=0)
-        else:
-            fit = fit_lines(P, residual_variance(R, sig, None), m, centre)
-            for _ in range(3):
-                var = residual_variance(R, sig, fit.lines[:, 2:])
-                fit = fit_lines(P, var, m, centre)
-                with np.errstate(invalid="ignore"):
-                    out_obs = (np.abs(fit.normalized) > outlier_sigma * scale).any(axis=2) & m
-                if not out_obs.any():
-                    break
-                m &= ~out_obs
-            fit = fit_lines(P, var, m, centre)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                ok = (fit.n_obs >= MIN_POSES) & (fit.chi2 <= (3 * scale) ** 2 * np.maximum(fit.dof, 1))
-            L, normalized, dist, chi2, dof = fit.lines, fit.normalized, fit.distance_mm, fit.chi2, fit.dof
-            out.cov[idx[ok]] = fit.covariance[ok][:, triu[0], triu[1]]
-        m &= ok[None]
-        out.lines[idx[ok]] = L[ok]
-        out.used[:, idx] = m
-        d2 = np.where(m, dist, 0.0) ** 2
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out.rms[idx[ok]] = np.sqrt(d2.sum(axis=0)[ok] / m.sum(axis=0)[ok])
-        out.chi2 += float(chi2[ok].sum())
-        out.dof += float(dof[ok].sum())
-        nk = m.sum(axis=0)
-        vsum = np.where(m, var.sum(axis=2), 0.0).sum(axis=0)
-        out.pred += float((vsum[ok] * dof[ok] / np.maximum(2 * nk[ok], 1)).sum())
-        out.n += float(nk[ok].sum())
-        out.pose_sq += d2.sum(axis=1)
-        out.pose_n += m.sum(axis=1)
-        if progress:
-            progress(len(idx))
+    work = lambda idx: _fit_chunk(obs, idx, R, t, scale, outlier_sigma, centre, fixed_lines, masks)  # noqa: E731
+    with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:
+        for idx, ok, L, cov, rms, m, sums, pose_sq, pose_n in pool.map(work, _chunks(h * w, chunk)):
+            good = idx[ok]
+            out.lines[good] = L
+            if cov is not None:
+                out.cov[good] = cov
+            out.rms[good] = rms
+            out.used[:, idx] = m
+            out.chi2 += sums[0]
+            out.dof += sums[1]
+            out.pred += sums[2]
+            out.n += sums[3]
+            out.pose_sq += pose_sq
+            out.pose_n += pose_n
+            if progress:
+                progress(len(idx))
     return out
 
 
@@ -291,13 +309,14 @@ def _smooth(obs, per_pixel: _Field, R, t, scale, opts, meta, progress):
     w, h = obs.image_size
     knots = opts.knot_spacing_px or max(8.0, w / 40.0)
     z = float(np.median(t[:, 2]))
-    C = per_pixel.cov.astype(float)
-    var = (C[:, 0] + 2 * z * C[:, 2] + z * z * C[:, 7]) + (C[:, 4] + 2 * z * C[:, 6] + z * z * C[:, 9])
+    C = per_pixel.cov  # packed float32; only 6 of its columns are needed
+    var = (C[:, 0] + 2 * z * C[:, 2] + z * z * C[:, 7]).astype(float) + (C[:, 4] + 2 * z * C[:, 6] + z * z * C[:, 9])
     good = np.isfinite(per_pixel.lines).all(axis=1) & (var > 0)
     weights = np.where(good, 1.0 / np.where(good, var, 1.0), 0.0)
     spline = fit_bspline_field(per_pixel.lines.reshape(h, w, 4), weights.reshape(h, w), knot_spacing_px=knots)
     seen = (obs.valid.sum(axis=0) >= MIN_POSES).ravel()
-    lines = np.where(seen[:, None], spline.evaluate_grid().reshape(-1, 4), np.nan)
+    lines = spline.evaluate_grid().reshape(-1, 4)
+    lines[~seen] = np.nan
     fld = _fit_field(obs, R, t, scale=scale, outlier_sigma=opts.outlier_sigma, fixed_lines=lines,
                      masks=per_pixel.used | ~good[None], chunk=opts.chunk_pixels, progress=progress)
     return _variant("smooth", fld, obs, dict(meta, knot_spacing_px=knots), False)

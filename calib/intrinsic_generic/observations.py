@@ -55,6 +55,15 @@ class Observations:
         return S, sig, m
 
 
+def _stack_consuming(arrays: list) -> np.ndarray:
+    """``np.stack(arrays)`` that frees each input as it is copied (peak: the result + one input)."""
+    out = np.empty((len(arrays),) + arrays[0].shape, arrays[0].dtype)
+    for i in range(len(arrays)):
+        out[i] = arrays[i]
+        arrays[i] = None
+    return out
+
+
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -69,28 +78,31 @@ def read_observations(path, pitch_mm: float) -> Observations:
     Raises ``ValueError`` naming the file when it is not a registration, its poses differ in
     image size, it has fewer than :data:`MIN_POSES` poses, or no pixel is valid in enough poses.
     """
-    from patterns.registration import read_registration
+    from patterns.registration import open_registration
 
     path = Path(path)
     if not (isinstance(pitch_mm, (int, float)) and np.isfinite(pitch_mm) and pitch_mm > 0):
         raise ValueError(f"the screen pixel pitch must be a positive number of mm, got {pitch_mm!r}")
-    _, poses = read_registration(path, datasets=("screen_xy", "sigma", "valid"))
-    if len(poses) < MIN_POSES:
-        raise ValueError(f"{path}: {len(poses)} pose(s); generic calibration needs at least {MIN_POSES} screen poses")
-    shapes = {name: p["valid"].shape for name, p in poses.items()}
-    if len(set(shapes.values())) != 1:
-        listing = ", ".join(f"{n}: {s[1]}x{s[0]}" for n, s in shapes.items())
-        raise ValueError(f"{path}: poses have different image sizes ({listing})")
-    names = tuple(poses)
-    valid = np.stack([poses[n]["valid"] & np.isfinite(poses[n]["screen_xy"]).all(axis=2)
-                      & (np.isfinite(poses[n]["sigma"]) & (poses[n]["sigma"] > 0)).all(axis=2) for n in names])
+    scale = np.float32(pitch_mm)
+    names, shapes, screen, sigma, valid = [], {}, [], [], []
+    with open_registration(path) as (_, poses):  # pose by pose: memory stays at the result + one pose
+        for name, read in poses(("screen_xy", "sigma", "valid")):
+            p = read()
+            shapes[name] = p["valid"].shape
+            if len(set(shapes.values())) != 1:
+                listing = ", ".join(f"{n}: {s[1]}x{s[0]}" for n, s in shapes.items())
+                raise ValueError(f"{path}: poses have different image sizes ({listing})")
+            ok = p["valid"] & np.isfinite(p["screen_xy"]).all(axis=2) & (np.isfinite(p["sigma"]) & (p["sigma"] > 0)).all(axis=2)
+            names.append(name)
+            valid.append(ok)
+            screen.append(np.where(ok[..., None], p["screen_xy"], np.nan).astype(np.float32) * scale)
+            sigma.append(np.where(ok[..., None], p["sigma"], np.nan).astype(np.float32) * scale)
+            del p
+    if len(names) < MIN_POSES:
+        raise ValueError(f"{path}: {len(names)} pose(s); generic calibration needs at least {MIN_POSES} screen poses")
+    valid = np.stack(valid)
     if not (valid.sum(axis=0) >= MIN_POSES).any():
         raise ValueError(f"{path}: no pixel is valid in {MIN_POSES} or more poses (valid pixels per pose: "
                          + ", ".join(f"{n} {int(v.sum())}" for n, v in zip(names, valid)) + ")")
-    scale = np.float32(pitch_mm)
-    screen = np.stack([np.where(valid[i][..., None], poses[n]["screen_xy"], np.nan).astype(np.float32) * scale
-                       for i, n in enumerate(names)])
-    sigma = np.stack([np.where(valid[i][..., None], poses[n]["sigma"], np.nan).astype(np.float32) * scale
-                      for i, n in enumerate(names)])
-    del poses
+    screen, sigma, names = _stack_consuming(screen), _stack_consuming(sigma), tuple(names)
     return Observations(screen, sigma, valid, names, float(pitch_mm), str(path), _sha256(path))

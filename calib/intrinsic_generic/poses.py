@@ -57,24 +57,45 @@ class PoseSolution:
 
 
 def _eliminated_residuals(jnp, P, w, centre):
-    """Normalized residuals of the closed-form best lines through P (K, n, 3) with weights w (K, n, 2)."""
+    """Normalized residuals of the closed-form best lines through P (K, n, 3) with weights w (K, n, 2).
+
+    Pixels without observations (all weights 0) give exact zeros (guarded denominators)."""
     z = P[..., 2]
     out = []
     for axis in (0, 1):
         wa, x = w[..., axis], P[..., axis]
         if centre is None:
             sw = wa.sum(axis=0)
+            sw = jnp.where(sw > 0, sw, 1.0)
             zbar = (wa * z).sum(axis=0) / sw
             xbar = (wa * x).sum(axis=0) / sw
             zc, xc = z - zbar, x - xbar
-            slope = (wa * zc * xc).sum(axis=0) / (wa * zc * zc).sum(axis=0)
-            r = xc - slope * zc
         else:
             zc, xc = z - centre[2], x - centre[axis]
-            slope = (wa * zc * xc).sum(axis=0) / (wa * zc * zc).sum(axis=0)
-            r = xc - slope * zc
-        out.append(jnp.sqrt(wa) * r)
+        szz = (wa * zc * zc).sum(axis=0)
+        slope = (wa * zc * xc).sum(axis=0) / jnp.where(szz > 0, szz, 1.0)
+        out.append(jnp.sqrt(wa) * (xc - slope * zc))
     return jnp.stack(out).ravel()
+
+
+def _poses(y, R0, t0, free_idx, scale):
+    """Poses (K, 3, 3), (K, 3) from the parameters ``y`` (rotation vectors scaled by ``scale``)."""
+    _, jnp = _jax()
+    R, t = R0, t0
+    if "w" in y:
+        R = R.at[free_idx].set(rotation_from_rotvec(y["w"] / scale) @ R0[free_idx])
+        t = t.at[free_idx].add(y["t"])
+    return R, t
+
+
+def _residuals(y, args):
+    """The line-eliminated residuals; one module-level function, so optimistix compiles it once
+    per problem shape and reuses it for every later solve."""
+    _, jnp = _jax()
+    S, w, R0, t0, free_idx, scale = args
+    R, t = _poses(y, R0, t0, free_idx, scale)
+    P = jnp.einsum("kij,knj->kni", R[:, :, :2], S) + t[:, None, :]
+    return _eliminated_residuals(jnp, P, w, y.get("c"))
 
 
 def refine_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool = False, centre0=None,
@@ -92,7 +113,7 @@ def refine_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool =
     central : fit lines through one centre (starting at ``centre0``, default the origin)
     scale_mm : working distance; rotations are scaled by it so that all parameters move points by mm
     """
-    jax, jnp = _jax()
+    _, jnp = _jax()
     import lineax as lx
     import optimistix as optx
 
@@ -104,41 +125,26 @@ def refine_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool =
     if n_free == 0 and not central:
         raise ValueError("nothing to optimise: every pose is fixed and the model is not central")
     m = np.asarray(mask, bool)
-    keep = m.sum(axis=0) >= 3  # a pixel with fewer observations has no residual (and 0/0 lines)
-    if keep.sum() < 10:
+    m = m & (m.sum(axis=0) >= 3)[None]  # a pixel with fewer observations has no residual
+    if (m.sum(axis=0) >= 3).sum() < 10:
         raise ValueError("fewer than 10 pixels are seen in 3 or more poses: the poses cannot be solved")
-    m, S, var = m[:, keep], np.asarray(S)[:, keep], np.asarray(var)[:, keep]
     w = jnp.asarray(np.where(m[..., None], 1.0 / np.where(m[..., None], var, 1.0), 0.0))
     Sj = jnp.asarray(np.where(m[..., None], S, 0.0))
-    R0j, t0j = jnp.asarray(R0, dtype=float), jnp.asarray(t0, dtype=float)
-    idx = jnp.asarray(np.flatnonzero(free))
-    c0 = jnp.zeros(3) if centre0 is None else jnp.asarray(centre0, dtype=float)
-
-    def unpack(y):
-        R, t = R0j, t0j
-        if n_free:
-            dR = rotation_from_rotvec(y["w"] / scale_mm)
-            R = R.at[idx].set(dR @ R0j[idx])
-            t = t.at[idx].add(y["t"])
-        return R, t, (y["c"] if central else None)
-
-    def residuals(y, _):
-        R, t, c = unpack(y)
-        P = jnp.einsum("kij,knj->kni", R[:, :, :2], Sj) + t[:, None, :]
-        return _eliminated_residuals(jnp, P, w, c)
-
+    args = (Sj, w, jnp.asarray(R0, dtype=float), jnp.asarray(t0, dtype=float), jnp.asarray(np.flatnonzero(free)),
+            jnp.asarray(float(scale_mm)))
     y0 = {}
     if n_free:
         y0["w"] = jnp.zeros((n_free, 3))
         y0["t"] = jnp.zeros((n_free, 3))
     if central:
-        y0["c"] = c0
-    initial = float(jnp.sum(residuals(y0, None) ** 2))
+        y0["c"] = jnp.zeros(3) if centre0 is None else jnp.asarray(centre0, dtype=float)
+    initial = float(jnp.sum(_residuals(y0, args) ** 2))
     # normal equations (J^T J is 6K x 6K) are 3-4x faster than QR of the tall Jacobian, same result
-    solver = optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10, linear_solver=lx.Normal(lx.Cholesky()))
-    sol = optx.least_squares(jax.jit(residuals), solver, y0, max_steps=max_steps, throw=False)
-    R, t, c = unpack(sol.value)
-    cost = float(jnp.sum(residuals(sol.value, None) ** 2))
+    solver = optx.LevenbergMarquardt(rtol=1e-8, atol=1e-8, linear_solver=lx.Normal(lx.Cholesky()))
+    sol = optx.least_squares(_residuals, solver, y0, args=args, max_steps=max_steps, throw=False)
+    R, t = _poses(sol.value, *args[2:])
+    c = sol.value.get("c")
+    cost = float(jnp.sum(_residuals(sol.value, args) ** 2))
     if not np.isfinite(cost):
         raise ValueError("the pose optimisation diverged (non-finite cost); check the registrations and the pitch")
     converged = bool(sol.result == optx.RESULTS.successful)

@@ -1,0 +1,166 @@
+"""raxel calib extrinsic end to end on rendered robot-cell images (1/8-scale non-central Pi HQ rig,
+8 robot poses), the calibrated rig in raxel triangulate and raxel validate aruco, and bad input."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+import cli
+from calib.extrinsic_icp.synthetic import pose_errors, render_captures, robot_cell
+from rigs import Rig, RigCamera, load_rig, save_rig, save_target
+from rigs.capture import write_sensor_image
+from rigs.images import read_grey
+
+
+@pytest.fixture(autouse=True)
+def quiet(monkeypatch):
+    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+
+
+@pytest.fixture(scope="module")
+def cell_files(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cell")
+    cell = robot_cell(scale=0.125, n_poses=8, seed=1)
+    render_captures(cell, root / "cap", np.random.default_rng(2), supersample=1, dpi=150)
+    save_target(cell.target, root / "target.toml")
+    save_rig(Rig({n: RigCamera(n, c.model) for n, c in cell.rig.cameras.items()}), root / "rig.toml")  # no poses
+    return root, cell
+
+
+def _run(root, capdir, out, *extra, target=None):
+    return cli.main(["calib", "extrinsic", "--rig", str(root / "rig.toml"), "--target", str(target or root / "target.toml"),
+                     "--robot-poses", str(root / "cap" / "poses.json"), str(capdir), "-o", str(out), *extra])
+
+
+def test_cli_calibrates_the_rig_and_it_triangulates_and_validates(cell_files, tmp_path, capsys):
+    root, cell = cell_files
+    out = tmp_path / "rig_cal.toml"
+    assert _run(root, root / "cap", out, "--plots", str(tmp_path / "plots")) == 0
+    text = capsys.readouterr().out
+    assert "camera     views corners ICP iter  RMSE mm   max mm" in text
+    rig = load_rig(out)
+    for name in cell.rig.names:
+        dt, dr = pose_errors(cell.rig.rig_from_camera(name), rig.rig_from_camera(name))
+        assert dt < 0.6 and dr < 0.06, (name, dt, dr)  # 1/8 scale, 30 px markers, no supersampling
+        cal = rig[name].calibration
+        assert cal["method"] == "extrinsic-icp" and cal["views"] == 8 and 0 < cal["rmse_mm"] < cal["max_mm"] < 1.0
+        assert f"{name} " in text
+    summary = json.loads((tmp_path / "plots" / "summary.json").read_text())
+    assert set(summary["cameras"]) == set(cell.rig.names)
+    assert (tmp_path / "plots" / "view_residuals.png").stat().st_size > 1000
+
+    # raxel triangulate takes the calibrated rig directly
+    rng = np.random.default_rng(0)
+    X = np.column_stack([rng.uniform(-80, 80, 4), rng.uniform(-60, 60, 4), rng.uniform(0, 100, 4)])
+    cams = {n: {f"p{i}": uv.tolist() for i, uv in enumerate(cell.rig.project(n, X))} for n in cell.rig.names}
+    (tmp_path / "kp.json").write_text(json.dumps({"format": "raxel.keypoints", "version": 1, "cameras": cams}))
+    assert cli.main(["triangulate", "--rig", str(out), str(tmp_path / "kp.json"), "-o", str(tmp_path / "pts.json")]) == 0
+    pts = json.loads((tmp_path / "pts.json").read_text())["points"]
+    assert max(np.linalg.norm(np.array(pts[f"p{i}"]["xyz"]) - X[i]) for i in range(4)) < 0.3
+    # and raxel validate aruco: the robot-held target images are validation shots as well
+    assert cli.main(["validate", "aruco", "--rig", str(out), "--target", str(root / "target.toml"),
+                     str(root / "cap"), "-o", str(tmp_path / "val")]) == 0
+
+
+def _copy(root, tmp_path):
+    cap = tmp_path / "cap"
+    shutil.copytree(root / "cap", cap)
+    return cap
+
+
+def _blank(path):
+    write_sensor_image(path, np.full(read_grey(path).shape, 600, np.uint16), 12)
+
+
+def _fails(capsys, code, *phrases, out=None):
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert code == 2, err
+    assert err.startswith("raxel: error:"), err
+    for p in phrases:
+        assert p in err, (p, err)
+    if out is not None:
+        assert not out.exists() and not out.with_name(out.stem + "-report").exists()
+
+
+def test_cli_bad_captures_name_camera_and_images(cell_files, tmp_path, capsys):
+    root, _ = cell_files
+    out = tmp_path / "o" / "rig.toml"
+    cap = _copy(root, tmp_path)
+    shutil.copy(cap / "cam0" / "0001.png", cap / "cam0" / "0099.png")
+    (cap / "cam1" / "0003.png").unlink()
+    _fails(capsys, _run(root, cap, out), "camera 'cam0': image(s) without a robot pose: 0099.png",
+           "camera 'cam1': robot pose index 3 without an image", out=out)
+    (cap / "cam0" / "0099.png").unlink()
+    shutil.copy(cap / "cam0" / "0003.png", cap / "cam1" / "0003.png")
+    _blank(cap / "cam2" / "0002.png")
+    _blank(cap / "cam2" / "0005.png")
+    _fails(capsys, _run(root, cap, out), "camera 'cam2': no target corners in 0002.png, 0005.png (no markers)", out=out)
+    # with --skip-empty the blank views are left out; too few left is an error naming the camera
+    for i in (0, 1, 3, 4, 6, 7):
+        _blank(cap / "cam2" / f"{i:04d}.png")
+    _fails(capsys, _run(root, cap, out, "--skip-empty"), "camera 'cam2': too few detections", out=out)
+
+
+def test_cli_wrong_target_files_are_diagnosed(cell_files, tmp_path, capsys):
+    root, cell = cell_files
+    out = tmp_path / "rig.toml"
+    text = (root / "target.toml").read_text()
+    (tmp_path / "dict.toml").write_text(text.replace("DICT_4X4_50", "DICT_5X5_100"))
+    _fails(capsys, _run(root, root / "cap", out, target=tmp_path / "dict.toml"),
+           "camera 'cam0': no target corners in 0000.png", "markers of DICT_4X4_50 found, the target says DICT_5X5_100",
+           out=out)
+    (tmp_path / "ids.toml").write_text(text.replace("first_id = 0", "first_id = 20"))
+    _fails(capsys, _run(root, root / "cap", out, target=tmp_path / "ids.toml"), "not on the target", out=out)
+
+
+def test_cli_duplicate_marker_is_an_error(cell_files, tmp_path, capsys):
+    from rigs.detection import detect_target
+
+    root, cell = cell_files
+    cap = _copy(root, tmp_path)
+    path = cap / "cam0" / "0004.png"
+    img = read_grey(path)
+    det = detect_target(img, cell.target)
+    quad = det.marker_corners[0]
+    (x0, y0), (x1, y1) = np.floor(quad.min(0) - 6).astype(int), np.ceil(quad.max(0) + 6).astype(int)
+    patch = img[y0:y1, x0:x1].copy()
+    h, w = img.shape
+    board = np.concatenate(det.marker_corners)
+    for y, x in ((4, 4), (4, w - patch.shape[1] - 4), (h - patch.shape[0] - 4, 4), (h - patch.shape[0] - 4, w - patch.shape[1] - 4)):
+        inside = (board[:, 0] > x - 20) & (board[:, 0] < x + patch.shape[1] + 20) & (board[:, 1] > y - 20) & (board[:, 1] < y + patch.shape[0] + 20)
+        if not inside.any():
+            img[y:y + patch.shape[0], x:x + patch.shape[1]] = patch
+            break
+    write_sensor_image(path, img >> 4, 12)
+    out = tmp_path / "rig.toml"
+    _fails(capsys, _run(root, cap, out), "camera 'cam0': one marker id seen twice in 0004.png", out=out)
+
+
+def test_cli_bad_option_files(cell_files, tmp_path, capsys):
+    root, _ = cell_files
+    out = tmp_path / "rig.toml"
+    _fails(capsys, _run(root, tmp_path / "nope", out), "no such capture folder", out=out)
+    _fails(capsys, _run(root, root / "cap", tmp_path / "rig.json"), "give -o NAME.toml")
+    csv = tmp_path / "poses.csv"
+    csv.write_text("index,x,y,z,qw,qx,qy,qz\n0,0,0,0,1,0,0,0\n")
+    code = cli.main(["calib", "extrinsic", "--rig", str(root / "rig.toml"), "--target", str(root / "target.toml"),
+                     "--robot-poses", str(csv), str(root / "cap"), "-o", str(out)])
+    _fails(capsys, code, "poses.csv: a CSV of robot poses has no mount", out=out)
+
+
+@pytest.mark.slow
+def test_quarter_scale_images_meet_the_accuracy_goal(tmp_path, capsys):
+    """1/4 scale (1014x760, 60 px markers), 14 poses, 2x2 supersampled renders: within 0.3 mm and 0.02 deg."""
+    cell = robot_cell(scale=0.25, n_poses=14, seed=0)
+    render_captures(cell, tmp_path / "cap", np.random.default_rng(0))
+    save_target(cell.target, tmp_path / "target.toml")
+    save_rig(Rig({n: RigCamera(n, c.model) for n, c in cell.rig.cameras.items()}), tmp_path / "rig.toml")
+    assert cli.main(["calib", "extrinsic", "--rig", str(tmp_path / "rig.toml"), "--target", str(tmp_path / "target.toml"),
+                     "--robot-poses", str(tmp_path / "cap" / "poses.json"), str(tmp_path / "cap"),
+                     "-o", str(tmp_path / "out.toml")]) == 0
+    rig = load_rig(tmp_path / "out.toml")
+    for name in cell.rig.names:
+        dt, dr = pose_errors(cell.rig.rig_from_camera(name), rig.rig_from_camera(name))
+        assert dt < 0.3 and dr < 0.02, (name, dt, dr)

@@ -23,6 +23,7 @@ _EXPORTS = {
     "rigid_fit": "icp", "point_to_line_icp": "icp", "point_to_ray_distances": "icp",
     "detect_captures": "detect", "capture_paths": "detect",
     "pnp_seed": "seed", "refine_poses": "refine",
+    "ExtrinsicStudy": "study", "extrinsic_study": "study",
 }
 
 __all__ = list(_EXPORTS)

@@ -37,8 +37,9 @@ class ExtrinsicStudy:
         return out
 
 
-def extrinsic_study(out_dir, truth_rig: Rig, *, calibration_rig: Rig | None = None, n_poses: int = 14, seed: int = 0,
-                    supersample: int = 2, estimate_mount: bool = False, progress=None) -> ExtrinsicStudy:
+def extrinsic_study(out_dir, truth_rig: Rig, *, calibration_rig: Rig | None = None, reference_rig: Rig | None = None,
+                    n_poses: int = 14, seed: int = 0, supersample: int = 2, estimate_mount: bool = False,
+                    progress=None) -> ExtrinsicStudy:
     """Render, detect and calibrate a robot cell whose cameras are ``truth_rig`` (models and poses).
 
     Parameters
@@ -49,6 +50,8 @@ def extrinsic_study(out_dir, truth_rig: Rig, *, calibration_rig: Rig | None = No
         same camera names and image sizes); default the true models
     n_poses, seed : robot poses drawn over the bin (default target: 4 x 3 x 40 mm markers)
     supersample : rendering rays per pixel side
+    reference_rig : where the cameras truly are in the frames of the calibration models (a
+        calibrated model's camera frame is its own, e.g. a raxel model's gauge); default ``truth_rig``
     estimate_mount : also estimate ``ee_from_target``
     progress : optional progress-bar factory for the detection
     """
@@ -66,7 +69,7 @@ def extrinsic_study(out_dir, truth_rig: Rig, *, calibration_rig: Rig | None = No
     save_rig(rig, out_dir / "rig.toml")
     rows = []
     for name, c in result.cameras.items():
-        dt, dr = pose_errors(truth_rig.rig_from_camera(name), c.base_from_camera)
+        dt, dr = pose_errors((reference_rig or truth_rig).rig_from_camera(name), c.base_from_camera)
         rows.append({"camera": name, "views": c.n_views, "corners": c.n_corners, "icp_iterations": c.icp_iterations,
                      "rmse_mm": c.rmse_mm, "max_mm": c.max_mm, "outlier_views": len(c.outliers),
                      "position_error_mm": dt, "rotation_error_deg": dr})

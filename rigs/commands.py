@@ -119,7 +119,8 @@ def _cmd_target_render(args, cli) -> int:
 
 def _cmd_show_geometry(args, cli) -> int:
     from . import load_rig
-    from .scene import build_scene, read_points, read_robot_poses
+    from .robot_poses import read_robot_poses
+    from .scene import build_scene, read_points
     from .scene_plots import save_scene
 
     png = Path(args.output)

@@ -3,8 +3,8 @@
 Pure numpy: :func:`camera_frustum` (the rays of a model's 4 image corners and its centre, any
 :class:`~rigs.camera.CameraModel`, central or not - every ray keeps its own origin),
 :func:`axes_segments`, :func:`target_corners` (a robot-held target's corners for every robot
-pose), the small readers of the files the command draws (:func:`read_robot_poses`,
-:func:`read_points`) and :func:`build_scene`, which assembles a :class:`Scene` of named line
+pose), the reader of triangulated points (:func:`read_points`; robot poses:
+:mod:`rigs.robot_poses`) and :func:`build_scene`, which assembles a :class:`Scene` of named line
 and point groups. Drawing and writing are in ``rigs/scene_plots.py``.
 
 Frustum of a camera (``length_mm`` L): each of the 5 rays (corners TL, TR, BR, BL at the image
@@ -25,10 +25,11 @@ import numpy as np
 
 from .camera import CameraModel, as_points
 from .fileio import check_format, read_json
+from .robot_poses import RobotPoses
 from .transforms import check_transform, rotate_vectors, transform_points
 
-__all__ = ["Frustum", "Lines", "Points", "Label", "Scene", "RobotPoses", "AXIS_COLORS", "frustum_pixels",
-           "camera_frustum", "axes_segments", "target_corners", "read_robot_poses", "read_points", "build_scene"]
+__all__ = ["Frustum", "Lines", "Points", "Label", "Scene", "AXIS_COLORS", "frustum_pixels",
+           "camera_frustum", "axes_segments", "target_corners", "read_points", "build_scene"]
 
 #: x red, y green, z blue.
 AXIS_COLORS = np.array([[0.85, 0.1, 0.1], [0.1, 0.65, 0.1], [0.1, 0.2, 0.9]])
@@ -178,55 +179,6 @@ def target_corners(target_points, ee_from_target, base_from_ee) -> np.ndarray:
     ``base_from_ee`` (P, 4, 4): ``base_from_ee[p] @ ee_from_target @ point``."""
     pts = as_points(target_points, "target points")
     return np.stack([transform_points(T @ np.asarray(ee_from_target, float), pts) for T in np.asarray(base_from_ee, float)])
-
-
-@dataclass(frozen=True)
-class RobotPoses:
-    """A robot-poses file: ``ee_from_target`` (4, 4), pose ``indices`` (P,), ``base_from_ee`` (P, 4, 4)."""
-
-    ee_from_target: np.ndarray
-    indices: np.ndarray
-    base_from_ee: np.ndarray
-
-
-def read_robot_poses(path) -> RobotPoses:
-    """Read a robot-poses JSON (format ``raxel.robot-poses`` version 1) for drawing::
-
-        {"format": "raxel.robot-poses", "version": 1, "ee_from_target": [[4x4]],
-         "poses": [{"index": 0, "base_from_ee": [[4x4]]}, ...]}
-
-    (mm; base = rig frame). A minimal reader: the extrinsic calibration owns the format
-    (``calib/extrinsic_icp/robot_poses.py``), which ``rigs`` may not import. Errors name the file.
-    """
-    path = Path(path)
-    data = read_json(path, "robot-poses file")
-    check_format(data, path, "raxel.robot-poses", (1,))
-    if "ee_from_target" not in data:
-        raise ValueError(f"{path}: missing field 'ee_from_target' (4x4)")
-    ee_from_target = _transform(data["ee_from_target"], f"{path}: ee_from_target")
-    poses = data.get("poses")
-    if not isinstance(poses, list) or not poses:
-        raise ValueError(f"{path}: 'poses' must be a non-empty list of {{\"index\": i, \"base_from_ee\": [[4x4]]}}")
-    indices, transforms = [], []
-    for k, pose in enumerate(poses):
-        if not isinstance(pose, dict) or "base_from_ee" not in pose:
-            raise ValueError(f"{path}: poses[{k}] must be an object with 'base_from_ee' (4x4)")
-        index = pose.get("index", k)
-        if isinstance(index, bool) or not isinstance(index, int):
-            raise ValueError(f"{path}: poses[{k}].index must be an integer, got {index!r}")
-        if index in indices:
-            raise ValueError(f"{path}: pose index {index} appears twice")
-        indices.append(index)
-        transforms.append(_transform(pose["base_from_ee"], f"{path}: poses[{k}].base_from_ee"))
-    return RobotPoses(ee_from_target, np.array(indices), np.stack(transforms))
-
-
-def _transform(value, name: str) -> np.ndarray:
-    try:
-        return check_transform(value, name)
-    except (TypeError, ValueError) as err:
-        message = str(err)
-        raise ValueError(message if message.startswith(name) else f"{name}: {message}") from None
 
 
 def read_points(path) -> tuple[list[str], np.ndarray]:

@@ -10,7 +10,8 @@ import cli
 from rigs import PinholeCamera, load_rig, load_target, make_transform, rotvec_to_matrix, save_rig
 from rigs.camera import CameraModel
 from rigs.rig import DEFAULT_RIG, Rig, RigCamera
-from rigs.scene import axes_segments, build_scene, camera_frustum, read_points, read_robot_poses, target_corners
+from rigs.robot_poses import read_robot_poses
+from rigs.scene import axes_segments, build_scene, camera_frustum, read_points, target_corners
 from rigs.scene_plots import MARKER_TRIANGLES, MARKER_VERTICES, PRISM_TRIANGLES, PRISM_VERTICES, scene_mesh_arrays
 
 W, H, FX, FY, CX, CY = 640, 480, 500.0, 520.0, 330.0, 236.0
@@ -234,7 +235,7 @@ def test_bad_input(tmp_path, capsys):
     data = json.loads((tmp_path / "poses.json").read_text())
     data["poses"][2]["base_from_ee"] = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
     bad_poses.write_text(json.dumps(data))
-    _assert_fails(tmp_path, capsys, [rig, "--target", target, "--robot-poses", str(bad_poses)], str(bad_poses), "poses[2].base_from_ee", "4x4")
+    _assert_fails(tmp_path, capsys, [rig, "--target", target, "--robot-poses", str(bad_poses)], str(bad_poses), "base_from_ee", "4x4")
     del data["ee_from_target"]
     bad_poses.write_text(json.dumps(data))
     _assert_fails(tmp_path, capsys, [rig, "--target", target, "--robot-poses", str(bad_poses)], str(bad_poses), "ee_from_target")

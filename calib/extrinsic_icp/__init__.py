@@ -18,7 +18,7 @@ import importlib
 _EXPORTS = {
     "ExtrinsicOptions": "calibrate", "ExtrinsicResult": "calibrate", "CameraExtrinsics": "calibrate",
     "ViewResidual": "calibrate", "calibrate_extrinsics": "calibrate",
-    "RobotPoses": "robot_poses", "read_robot_poses": "robot_poses", "write_robot_poses": "robot_poses",
+    "RobotPoses": "rigs.robot_poses", "read_robot_poses": "rigs.robot_poses", "write_robot_poses": "rigs.robot_poses",
     "CornerObservation": "observations", "check_observations": "observations",
     "rigid_fit": "icp", "point_to_line_icp": "icp", "point_to_ray_distances": "icp",
     "detect_captures": "detect", "capture_paths": "detect",
@@ -33,6 +33,6 @@ def __getattr__(name: str):
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'calib.extrinsic_icp' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    value = getattr(importlib.import_module(module if "." in module else f".{module}", __name__), name)
     globals()[name] = value
     return value

@@ -33,7 +33,7 @@ from rigs import Rig, RigCamera, Target, invert
 from .icp import point_to_line_icp, point_to_ray_distances
 from .observations import check_observations
 from .refine import RayRows, refine_poses
-from .robot_poses import RobotPoses
+from rigs.robot_poses import RobotPoses
 from .seed import pnp_seed
 
 __all__ = ["ExtrinsicOptions", "ViewResidual", "CameraExtrinsics", "ExtrinsicResult", "calibrate_extrinsics"]

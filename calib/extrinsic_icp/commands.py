@@ -69,7 +69,7 @@ def _cmd_calib_extrinsic(args, cli) -> int:
     from .calibrate import ExtrinsicOptions, calibrate_extrinsics
     from .detect import detect_captures
     from .plots import plot_view_residuals
-    from .robot_poses import read_robot_poses
+    from rigs.robot_poses import read_robot_poses
 
     out = Path(args.output)
     if out.suffix.lower() != ".toml":

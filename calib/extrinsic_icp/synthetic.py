@@ -15,7 +15,7 @@ import numpy as np
 from rigs import Rig, Target, invert, load_rig, make_transform, rotvec_to_matrix
 
 from .observations import CornerObservation
-from .robot_poses import RobotPoses
+from rigs.robot_poses import RobotPoses
 
 __all__ = ["RobotCell", "robot_cell", "default_target", "project_corners", "perturb_poses", "render_captures",
            "pose_errors"]
@@ -129,7 +129,7 @@ def render_captures(cell: RobotCell, out_dir, rng=None, *, sensor=None, supersam
     from rigs.simulate import Sensor, pixel_rays, texture_luminance, view_plane
     from rigs.target import render_target
 
-    from .robot_poses import write_robot_poses
+    from rigs.robot_poses import write_robot_poses
 
     rng = np.random.default_rng(rng)
     sensor = Sensor(blur_sigma_px=0.5) if sensor is None else sensor

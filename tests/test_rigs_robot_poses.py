@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from calib.extrinsic_icp import RobotPoses, read_robot_poses, write_robot_poses
+from rigs.robot_poses import RobotPoses, read_robot_poses, write_robot_poses
 from rigs import make_transform, rotvec_to_matrix
 
 

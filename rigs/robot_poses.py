@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rigs.fileio import atomic_path, check_format, read_json, write_json
-from rigs.transforms import check_transform, make_transform
+from .fileio import atomic_path, check_format, read_json, write_json
+from .transforms import check_transform, make_transform
 
 __all__ = ["RobotPoses", "read_robot_poses", "write_robot_poses", "quaternion_to_matrix", "matrix_to_quaternion"]
 

@@ -39,13 +39,21 @@ class DetectionOptions:
     chessboard_window : half window of ``cornerSubPix`` for chessboard and ChArUco corners, pixels
     min_perimeter_rate : smallest marker perimeter as a fraction of the image's larger side
     max_sigma_px : corners whose predicted 1-sigma uncertainty exceeds this are rejected
+    max_sigma_ratio : ... or exceeds this many times the 10th percentile of the image's corners
+    min_aspect : markers narrower across a side than this fraction of their mean side (seen more
+        than ~60 degrees off axis) are rejected
+    min_border_px : markers whose black border (one cell) is thinner than this across a side, in
+        the image, are rejected: the blur mixes the inner bits into the edge (foreshortening)
     """
 
     refine: str = "edges"
     win_size: int = 3
     chessboard_window: int = 5
     min_perimeter_rate: float = 0.01
-    max_sigma_px: float = 0.1
+    max_sigma_px: float = 0.3
+    max_sigma_ratio: float = 2.5
+    min_aspect: float = 0.5
+    min_border_px: float = 2.0
 
     def parameters(self):
         """``cv2.aruco.DetectorParameters`` for these options."""
@@ -275,15 +283,17 @@ def _detect_grid(image, grey: np.ndarray, target: Target, model, options: Detect
     keep = [k for k, m in enumerate(marker_ids) if int(m) in valid]
     marker_ids, marker_corners = marker_ids[keep], marker_corners[keep]
     img = np.asarray(grey, dtype=np.float32)
+    bits = target.cv_dictionary().markerSize + 2
     ids, uv, sigma, rejected = [], [], [], {}
     for mid, quad in zip(marker_ids, marker_corners):
         fids = 4 * int(mid) + np.arange(4)
         if options.refine == "edges":
-            refined = _refine_quad(img, quad)
-            if refined is None:
-                rejected.update({int(f): "edge fit failed" for f in fids})
+            quad, s = _refine_quad(img, quad, model=model, bits=bits, min_border_px=options.min_border_px,
+                                   min_aspect=options.min_aspect)
+            if quad is None:
+                rejected.update({int(f): s for f in fids})
                 continue
-            quad, s = refined
+
         else:
             s = _saddle_sigma(grey, quad, int(options.win_size))
         ids.extend(fids)
@@ -291,7 +301,16 @@ def _detect_grid(image, grey: np.ndarray, target: Target, model, options: Detect
         sigma.extend(s)
     if not ids:
         return _empty(rejected, marker_ids, marker_corners)
-    return TargetDetection(np.array(ids), np.array(uv), np.array(sigma), rejected, marker_ids, marker_corners)
+    ids, uv, sigma = np.array(ids), np.array(uv), np.array(sigma)
+    if options.refine == "edges":
+        # a corner far less certain than the image's typical corner is biased (blur, foreshortening)
+        # more than its noise says: reject it rather than weight it
+        limit = min(options.max_sigma_px, options.max_sigma_ratio * float(np.percentile(sigma, 10)))
+        bad = sigma > limit
+        for f, sig in zip(ids[bad], sigma[bad]):
+            rejected[int(f)] = f"predicted sigma too large: {sig:.3f} px > {limit:.3f} px"
+        ids, uv, sigma = ids[~bad], uv[~bad], sigma[~bad]
+    return TargetDetection(ids, uv, sigma, rejected, marker_ids, marker_corners)
 
 
 def refine_quad_edges(image: np.ndarray, quad: np.ndarray, iterations: int = 3) -> np.ndarray | None:
@@ -307,36 +326,58 @@ def refine_quad_edges(image: np.ndarray, quad: np.ndarray, iterations: int = 3) 
     image : (H, W) float grey image
     quad : (4, 2) initial corners (within about a pixel), pixels, in order around the quad
     """
-    out = _refine_quad(np.asarray(image, dtype=np.float32), quad, iterations)
-    return None if out is None else out[0]
+    out, _ = _refine_quad(np.asarray(image, dtype=np.float32), quad, iterations)
+    return out
 
 
-def _refine_quad(image: np.ndarray, quad: np.ndarray, iterations: int = 3):
-    """(quad (4, 2), sigma_px (4,)) or None; see :func:`refine_quad_edges`."""
+def _refine_quad(image: np.ndarray, quad: np.ndarray, iterations: int = 3, model=None, bits: int = 8,
+                 min_border_px: float = 1.6, min_aspect: float = 0.0):
+    """(quad (4, 2), sigma_px (4,)) or ``(None, reason)``; see :func:`refine_quad_edges`.
+
+    Each side's profiles reach into the marker no further than 70 % of its black border (the
+    border's width in the image is the distance to the opposite side over ``bits`` cells), so
+    the inner bits never enter the dark level; a side whose border is thinner than
+    ``min_border_px`` (a marker seen near grazing) cannot be measured and the marker is refused.
+    With ``model``, the edge points are straightened through it (the sides are fitted as lines
+    in the ideal pinhole image) and the corners mapped back.
+    """
     from scipy.ndimage import map_coordinates
 
     quad = np.asarray(quad, dtype=float)
-    centre = quad.mean(axis=0)
-    side = np.mean(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1))
-    reach = float(np.clip(0.08 * side, 1.5, 4.0))  # +- pixels across the edge; inside the black border
-    offsets = np.linspace(-reach, reach, int(np.ceil(reach * 8)) + 1)
-    fractions = np.linspace(0.15, 0.85, int(np.clip(side / 1.5, 6, 40)))
     for _ in range(iterations):
-        lines = []
+        centre = quad.mean(axis=0)
+        mean_side = float(np.mean(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1)))
+        lines, straight = [], []
         for k in range(4):
             a, b = quad[k], quad[(k + 1) % 4]
-            t = (b - a) / np.linalg.norm(b - a)
+            length = float(np.linalg.norm(b - a))
+            if length < 6.0:
+                return None, "marker side shorter than 6 px"
+            t = (b - a) / length
             n = np.array([t[1], -t[0]])
             if np.dot(n, (a + b) / 2 - centre) < 0:
                 n = -n  # outward normal
+            opposite = quad[[(k + 2) % 4, (k + 3) % 4]]
+            depth = float(np.min(np.abs((opposite - a) @ n)))  # marker extent across this side
+            border = depth / bits
+            if depth < min_aspect * mean_side:
+                return None, f"foreshortened: marker aspect {depth / mean_side:.2f} (< {min_aspect:g}, seen beyond ~{np.degrees(np.arccos(min_aspect)):.0f} deg)"
+            if border < min_border_px:
+                return None, f"foreshortened: black border {border:.1f} px (< {min_border_px:g} px)"
+            reach_in = min(0.7 * border, 4.0)
+            reach_out = float(np.clip(0.08 * length, max(reach_in, 1.5), 4.0))
+            offsets = np.linspace(-reach_in, reach_out, int(np.ceil((reach_in + reach_out) * 8)) + 1)
+            fractions = np.linspace(0.15, 0.85, int(np.clip(length / 1.5, 6, 40)))
             base = a + fractions[:, None] * (b - a)
             pts = base[:, None, :] + offsets[None, :, None] * n
             prof = map_coordinates(image, [pts[..., 1].ravel(), pts[..., 0].ravel()], order=1, mode="nearest")
             prof = prof.reshape(pts.shape[:2])
-            q = max(2, len(offsets) // 5)
-            dark = prof[:, :q].mean(axis=1)
-            bright = prof[:, -q:].mean(axis=1)
-            ok = bright - dark > 0.1 * max(float(np.max(bright)), 1e-6)
+            q_in = max(2, int(np.sum(offsets < -0.6 * reach_in)))
+            q_out = max(2, int(np.sum(offsets > 0.6 * reach_out)))
+            dark = prof[:, :q_in].mean(axis=1)
+            bright = prof[:, -q_out:].mean(axis=1)
+            contrast = bright - dark
+            ok = contrast > 0.1 * max(float(np.max(bright)), 1e-6)
             level = (dark + bright) / 2
             above = prof >= level[:, None]
             first = np.argmax(above, axis=1)  # first sample at or above half level
@@ -348,29 +389,57 @@ def _refine_quad(image: np.ndarray, quad: np.ndarray, iterations: int = 3):
                 frac = np.clip((level - p0) / (p1 - p0), 0, 1)
             s = offsets[i - 1] + frac * (offsets[i] - offsets[i - 1])
             if ok.sum() < 3:
-                return None
+                return None, "low contrast"
             edge = base[ok] + s[ok, None] * n
             mean = edge.mean(axis=0)
             _, _, vt = np.linalg.svd(edge - mean)
             resid = (edge - mean) @ np.array([vt[0, 1], -vt[0, 0]])
-            lines.append((mean, vt[0], edge, resid))
-        new = np.empty_like(quad)
-        for k in range(4):
-            (p, u, *_), (q0, v, *_) = lines[k - 1], lines[k]
-            A = np.column_stack([u, -v])
-            if abs(np.linalg.det(A)) < 1e-9:
-                return None
-            s_, _ = np.linalg.solve(A, q0 - p)
-            new[k] = p + s_ * u
+            lines.append((mean, vt[0], edge, resid, float(np.median(contrast[ok]))))
+            if model is not None:
+                straight.append(_ideal(model, edge))
+        new = _intersect(lines)
+        if new is None:
+            return None, "parallel sides"
+        if model is not None:  # sides straight in space: intersect them in the ideal pinhole image
+            ideal = _intersect([_fit_line(e) for e in straight])
+            back = None if ideal is None else np.asarray(model.project(np.column_stack([ideal, np.ones(4)])), dtype=float)
+            # the model is only used where it is consistent with the image fit (central models)
+            if back is not None and np.isfinite(back).all() and np.max(np.linalg.norm(back - new, axis=1)) < 0.5:
+                new = back
         if np.max(np.linalg.norm(new - quad, axis=1)) > 3.0:
-            return None
+            return None, "refinement moved a corner by more than 3 px"
         quad = new
     return quad, _corner_sigma(quad, lines)
 
 
+def _intersect(lines):
+    """(4, 2) intersections of adjacent lines (mean, direction, ...), or None for parallel sides."""
+    out = np.empty((4, 2))
+    for k in range(4):
+        (p, u, *_), (q0, v, *_) = lines[k - 1], lines[k]
+        A = np.column_stack([u, -v])
+        if abs(np.linalg.det(A)) < 1e-9:
+            return None
+        s_, _ = np.linalg.solve(A, q0 - p)
+        out[k] = p + s_ * u
+    return out
+
+
+def _ideal(model, uv: np.ndarray) -> np.ndarray:
+    """(N, 2) ideal pinhole coordinates (x / z, y / z) of the rays of pixels ``uv``."""
+    _, d = model.pixel_to_ray(uv)
+    return d[:, :2] / d[:, 2:3]
+
+
+def _fit_line(points: np.ndarray):
+    mean = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - mean)
+    return mean, vt[0]
+
+
 def _line_sigma_at(line, point) -> float:
     """1-sigma lateral uncertainty (pixels) of a fitted line at ``point``."""
-    mean, u, edge, resid = line
+    mean, u, edge, resid, _ = line
     n = len(resid)
     r2 = max(float(np.sum(resid**2)) / max(n - 2, 1), 0.01**2)
     t = (edge - mean) @ u

@@ -57,3 +57,48 @@ def test_nothing_found_is_an_empty_detection():
 
 def test_flat_quad_cannot_be_refined():
     assert refine_quad_edges(np.zeros((50, 50), np.float32), np.array([[10, 10], [30, 10], [30, 30], [10, 30.0]])) is None
+
+
+# -- accuracy on held-out-style renders (tests/heldout_render.py, independent of rigs.simulate) ---------
+
+
+def _heldout_errors(use_model: bool, n_regular=16, grazing=(62.0, 70.0, 78.0), seed=0, options=None):
+    from heldout_render import HeldoutCamera, Renderer, heldout_views
+
+    cam = HeldoutCamera()
+    rng = np.random.default_rng(seed)
+    poses, angles = heldout_views(rng, n_regular, grazing, cam)
+    renderer = Renderer(cam, "DICT_4X4_50")
+    target = parse_target("aruco:4x3:40mm:10mm:DICT_4X4_50")
+    model = PinholeCamera(cam.size, cam.K, cam.dist) if use_model else None
+    errors, sigma, rejected = [], [], {}
+    for T in poses:
+        det = detect_target(renderer.render(T, rng), target, model, options)
+        errors.append(np.linalg.norm(det.uv - renderer.truth(T)[det.ids], axis=1))
+        sigma.append(det.sigma_px)
+        for reason in det.rejected.values():
+            rejected[reason.split(":")[0]] = rejected.get(reason.split(":")[0], 0) + 1
+    return np.concatenate(errors), np.concatenate(sigma), rejected, len(poses)
+
+
+def test_heldout_corners_are_accurate_or_rejected():
+    """Views up to 55 degrees off axis and grazing ones at 62-78: with the camera model every
+    returned corner is within 0.3 px (0.15 px and p99 < 0.1 px with a 0.04 px sigma limit); grazing markers are
+    rejected with the reason, not returned wrong; the predicted sigma is honest on the rest."""
+    e, s, rejected, views = _heldout_errors(True)
+    assert len(e) > 0.8 * 48 * views
+    assert np.percentile(e, 99) < 0.13 and e.max() < 0.3, (np.percentile(e, 99), e.max())
+    # with an absolute sigma limit (for images whose markers are large enough) the tail goes too
+    strict, *_ = _heldout_errors(True, options=DetectionOptions(max_sigma_px=0.04, min_border_px=3.0))
+    assert len(strict) > 0.8 * 48 * views
+    assert np.percentile(strict, 99) < 0.1 and strict.max() < 0.15, (np.percentile(strict, 99), strict.max())
+    assert rejected.get("foreshortened", 0) >= 16  # the 78-degree view
+    assert set(rejected) <= {"foreshortened", "predicted sigma too large", "marker side shorter than 6 px", "low contrast",
+                             "refinement moved a corner by more than 3 px"}
+    # sigma is per axis: |e|^2 has mean 2 sigma^2 for unbiased corners
+    assert 0.5 < np.sqrt(np.mean(e**2 / (2 * s**2))) < 2.5
+
+
+def test_heldout_corners_without_the_model():
+    e, _, _, _ = _heldout_errors(False)
+    assert e.max() < 0.3 and np.percentile(e, 99) < 0.2

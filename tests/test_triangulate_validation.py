@@ -203,3 +203,43 @@ def test_charuco_target_validates_adjacent_corner_distances(scene, tmp_path):
     assert len(result.xyz) == 2 * 12 and (result.nominal_mm == 40.0).all()
     e = result.length_error_mm
     assert abs(e.mean()) < 0.05 and e.std() < 0.15 and np.sqrt(np.mean(result.error_mm**2)) < 0.2
+
+
+def test_validation_on_heldout_renders_with_the_true_rig():
+    """Three distorted cameras (OpenCV k1 = -0.2) around a board tilted up to 30 degrees at
+    ~650 mm, rendered outside raxel's simulator (tests/heldout_render.py), one shot grazing for a
+    camera: marker sides within +-0.03 mm mean and 0.06 mm std with the true rig; the grazing
+    corners are rejected and counted."""
+    from heldout_render import HeldoutCamera, Renderer
+    from rigs import PinholeCamera, Rig, RigCamera, invert, look_at, make_transform, rotvec_to_matrix
+    from rigs.detection import detect_target
+    from rigs.target import parse_target
+
+    hc = HeldoutCamera()
+    renderer = Renderer(hc, "DICT_4X4_50")
+    target = parse_target("aruco:4x3:40mm:10mm:DICT_4X4_50")
+    model = PinholeCamera(hc.size, hc.K, hc.dist)
+    eyes = {"a": (0.0, 0.0, 650.0), "b": (380.0, 0.0, 530.0), "c": (-190.0, 330.0, 530.0)}
+    rig = Rig({n: RigCamera(n, model, look_at(np.array(e), np.zeros(3), up=(0, 1, 0))) for n, e in eyes.items()})
+    rng = np.random.default_rng(5)
+    centre = np.array([95.0, 70.0, 0.0])
+    detections, truth = {}, {}
+    tilts = [(0, 0), (0.35, 0), (0, 0.45), (-0.4, 0.2), (0.2, -0.5), (0.0, 1.2)]  # the last: grazing for camera b
+    for k, (ax, ay) in enumerate(tilts):
+        R = rotvec_to_matrix([ax, ay, rng.uniform(-np.pi, np.pi)]) @ np.diag([1.0, -1.0, -1.0])
+        T = make_transform(R, rng.uniform(-20, 20, 3) - R @ centre)
+        shot = f"s{k}"
+        truth[shot] = T
+        detections[shot] = {}
+        for n in rig.names:
+            cam_from_board = invert(rig.rig_from_camera(n)) @ T
+            uv = renderer.truth(cam_from_board)
+            if not ((uv > 5).all() and (uv < np.array(hc.size) - 6).all()):
+                continue
+            detections[shot][n] = detect_target(renderer.render(cam_from_board, rng), target, model)
+    result = validate_target(rig, target, detections, truth=truth)
+    e = result.length_error_mm
+    assert len(e) > 150
+    assert abs(e.mean()) < 0.03 and e.std(ddof=1) < 0.06, (e.mean(), e.std(ddof=1), np.abs(e).max())
+    s = result.summary()
+    assert s["rejected_corners"]["total"] == sum(result.rejected.values())

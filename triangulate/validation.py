@@ -69,6 +69,7 @@ class ValidationResult:
         error_mm (P,) distance to the true position (NaN without ground truth)
     edges: one row per (shot, edge) with both ends triangulated -
         edge_shot (E,) str, edge (E, 2) int feature ids, length_mm (E,), nominal_mm (E,)
+    rejected: {reason: count} of the corners the detector found but did not trust (all shots, cameras)
     """
 
     target: Target
@@ -83,6 +84,7 @@ class ValidationResult:
     length_mm: np.ndarray
     nominal_mm: np.ndarray
     cameras: list[str] = field(default_factory=list)
+    rejected: dict = field(default_factory=dict)
 
     @property
     def length_error_mm(self) -> np.ndarray:
@@ -96,6 +98,7 @@ class ValidationResult:
             "points": int(len(self.xyz)),
             "edges": int(len(e)),
             "shots": int(len(set(self.shot.tolist()))),
+            "rejected_corners": {"total": int(sum(self.rejected.values())), **{k: int(v) for k, v in self.rejected.items()}},
             "rmse_mm": {"median": _f(np.median(self.rmse_mm)), "p95": _f(np.percentile(self.rmse_mm, 95)),
                         "max": _f(np.max(self.rmse_mm))} if len(self.rmse_mm) else {},
             "length_error_mm": {"mean": _f(e.mean()), "std": _f(e.std(ddof=1) if len(e) > 1 else 0.0),
@@ -125,7 +128,9 @@ def validate_target(
     ----------
     rig : calibrated rig
     target : the target spec
-    detections : {shot: {camera: {feature_id: uv (2,) pixels}}} (e.g. from :func:`detect_features`)
+    detections : {shot: {camera: TargetDetection}} from :func:`detect_shots` (or plain
+        {feature_id: uv (2,) pixels} mappings); rays are weighted by 1 / sigma^2 of the detector's
+        predicted corner sigma turned into mm at the point (equal weights without sigma)
     truth : optional {shot: rig_from_target (4, 4) mm} (simulation) for per-point errors
     max_rmse_mm : robust triangulation threshold (see :func:`triangulate.closest_point`)
     """
@@ -135,7 +140,13 @@ def validate_target(
     cams = [n for n in rig.names if any(n in per_cam for per_cam in detections.values())]
     rows: list[tuple[str, int]] = []
     kp = {n: [] for n in cams}
+    sig = {n: [] for n in cams}
+    rejected: dict[str, int] = {}
     for shot in sorted(detections):
+        for det in detections[shot].values():
+            for reason in getattr(det, "rejected", {}).values():
+                key = reason.split(":")[0]
+                rejected[key] = rejected.get(key, 0) + 1
         per_cam = detections[shot]
         unknown = set(per_cam) - set(rig.names)
         if unknown:
@@ -145,11 +156,17 @@ def validate_target(
                 continue
             rows.append((shot, int(fid)))
             for n in cams:
-                kp[n].append(per_cam.get(n, {}).get(fid, (np.nan, np.nan)))
+                det = per_cam.get(n, {})
+                kp[n].append(det.get(fid, (np.nan, np.nan)))
+                sig[n].append(det.sigma(fid) if fid in det and hasattr(det, "sigma") else 1.0)
     if not rows:
         raise ValueError("no target feature was detected by 2 or more cameras in any shot")
     keypoints = {n: np.asarray(v, dtype=float).reshape(-1, 2) for n, v in kp.items()}
-    xyz, rmse, info = from_pixels(rig, keypoints, return_info=True, max_rmse_mm=max_rmse_mm)
+    # rays weighted by 1 / sigma^2 of the corner, sigma in mm at the point (pixels times mm per pixel there)
+    sigma_px = np.column_stack([np.asarray(sig[n], dtype=float) for n in cams])
+    xyz0, _ = from_pixels(rig, keypoints, max_rmse_mm=max_rmse_mm)
+    weights = 1.0 / np.maximum(sigma_px * _mm_per_px(rig, keypoints, xyz0), 1e-9) ** 2
+    xyz, rmse, info = from_pixels(rig, keypoints, weights, return_info=True, max_rmse_mm=max_rmse_mm)
     shot = np.array([r[0] for r in rows])
     feature = np.array([r[1] for r in rows])
     keep = np.isfinite(xyz).all(axis=1)
@@ -172,7 +189,21 @@ def validate_target(
                 e_nom.append(nom)
     return ValidationResult(target, shot, feature, xyz, rmse, n_cam, error, np.array(e_shot, dtype=str),
                             np.array(e_pair, dtype=int).reshape(-1, 2), np.array(e_len, dtype=float),
-                            np.array(e_nom, dtype=float), cams)
+                            np.array(e_nom, dtype=float), cams, rejected)
+
+
+def _mm_per_px(rig: Rig, keypoints, points) -> np.ndarray:
+    """(N, C) mm that one pixel of each keypoint spans at its triangulated point (1 where unknown)."""
+    from .pixels import pixel_ray_sigma
+
+    out = np.ones((len(points), len(keypoints)))
+    for c, (name, uv) in enumerate(keypoints.items()):
+        ok = np.isfinite(uv).all(axis=1) & np.isfinite(points).all(axis=1)
+        if ok.any():
+            rad, mm = pixel_ray_sigma(rig[name].model, uv[ok], 1.0)
+            centre = rig.rig_from_camera(name)[:3, 3]
+            out[ok, c] = rad * np.linalg.norm(points[ok] - centre, axis=1) + mm
+    return np.where(np.isfinite(out) & (out > 0), out, 1.0)
 
 
 def _write_csv(path: Path, header: list[str], rows) -> None:

@@ -165,7 +165,7 @@ def _demo_generic(ctx: DemoContext) -> None:
     """Stage: the raxel model of every camera from the registrations of the patterns stage (the
     monitor on a linear stage with known positions and axis), against the truth lenses."""
     from calib.intrinsic_generic import GenericOptions, calibrate_generic, ray_errors, read_observations
-    from rigs import RigCamera, save_rig
+    from rigs import Rig, RigCamera, save_rig
 
     screen, distances, poses = ctx.monitor
     # what the user of a stage knows: the positions along the rail and its direction in the screen frame
@@ -203,10 +203,31 @@ def _demo_generic(ctx: DemoContext) -> None:
         report[name] = {"models": rows, "per_pose_rms_um": result.variants["per-pixel"].per_pose_rms_um.tolist(),
                         "predicted_rms_um": result.predicted_rms_um, "recommended": result.recommended,
                         "model": str((out / f"{name}.h5").relative_to(ctx.out))}
-    ctx.generic_rig = ctx.truth_rig.with_cameras(**cameras)
+    ctx.generic_rig = Rig(cameras, "The demo's Pi HQ rig with the raxel models of its generic stage (extrinsics: the simulator's "
+                               "truth, expressed in each model's own camera frame)")
     save_rig(ctx.generic_rig, out / "rig.toml")  # the rig file any command takes: models = cam*.h5
     ctx.report["stages"]["generic"] = {"stage_positions_mm": positions.tolist(), "stage_axis": axis.tolist(),
                                        "rig": str((out / "rig.toml").relative_to(ctx.out)), "cameras": report}
+
+
+def _demo_extrinsic(ctx: DemoContext) -> None:
+    """Stage: extrinsics (harness paper Table 1) - a robot holds a 4x3 grid of 40 mm ArUco markers
+    at 14 poses over the bin; every camera is placed in the robot base frame by a PnP seed,
+    point-to-line ICP and a joint robust refinement, with its own calibrated model (the generic
+    stage's raxel model when it ran, else the truth), against the truth."""
+    from calib.extrinsic_icp import extrinsic_study
+
+    models = getattr(ctx, "generic_rig", None)
+    study = extrinsic_study(ctx.out / "extrinsic", ctx.truth_rig, calibration_rig=models, reference_rig=models,
+                            n_poses=14, seed=int(ctx.rng.integers(1 << 30)), supersample=1)
+    kind = "raxel models of the generic stage" if models is not None else "true models"
+    ctx.log(f"{len(study.result.cameras)} cameras x 14 robot poses, {kind}; errors against the true camera poses "
+            "(in each model's own camera frame)")
+    for line in study.table():
+        ctx.log("  " + line)
+    ctx.calibrated_rig = study.rig
+    ctx.report["stages"]["extrinsic"] = {"cameras": study.rows, "rig": str((ctx.out / "extrinsic" / "rig.toml").relative_to(ctx.out)),
+                                         "models": kind}
 
 
 def _demo_validation(ctx: DemoContext) -> None:
@@ -241,7 +262,9 @@ def _demo_validation(ctx: DemoContext) -> None:
         "datasheet pinhole": rig.with_cameras(**{n: RigCamera(n, seed, c.rig_from_camera) for n, c in rig.cameras.items()}),
     }
     if hasattr(ctx, "generic_rig"):
-        variants["generic (raxel model)"] = ctx.generic_rig
+        variants["generic (true poses)"] = ctx.generic_rig
+    if hasattr(ctx, "calibrated_rig"):
+        variants["raxel (generic + ICP)" if hasattr(ctx, "generic_rig") else "ICP extrinsics"] = ctx.calibrated_rig
     ctx.log("  rig                        points  RMSE med  RMSE p95  side-40 mean   std  max|e|  |p - truth| rms (mm)")
     report = {}
     for name, variant in variants.items():
@@ -258,4 +281,4 @@ def _demo_validation(ctx: DemoContext) -> None:
 
 #: ``raxel demo`` runs these in order (``--only NAME`` picks some); append a capability's stage here.
 DEMO_STAGES = [("scene", _demo_scene), ("pinhole", _demo_pinhole), ("patterns", _demo_patterns), ("generic", _demo_generic),
-               ("validation", _demo_validation)]
+               ("extrinsic", _demo_extrinsic), ("validation", _demo_validation)]

@@ -41,7 +41,9 @@ class DetectionOptions:
     max_sigma_px : corners whose predicted 1-sigma uncertainty exceeds this are rejected
     max_sigma_ratio : ... or exceeds this many times the 10th percentile of the image's corners
     min_aspect : markers narrower across a side than this fraction of their mean side (seen more
-        than ~60 degrees off axis) are rejected
+        than ~57 degrees off axis) are rejected: there the edge fit is biased by up to 0.2 px
+        while its residual stays small (bench/bench_corners.py: 0.55 gives p99 0.074 px, max
+        0.13 px on held-out renders with views to 78 deg; 0.5 gives p99 0.12 px, max 0.24 px)
     min_border_px : markers whose black border (one cell) is thinner than this across a side, in
         the image, are rejected: the blur mixes the inner bits into the edge (foreshortening)
     """
@@ -52,7 +54,7 @@ class DetectionOptions:
     min_perimeter_rate: float = 0.01
     max_sigma_px: float = 0.3
     max_sigma_ratio: float = 2.5
-    min_aspect: float = 0.5
+    min_aspect: float = 0.55
     min_border_px: float = 2.0
 
     def parameters(self):

@@ -82,12 +82,13 @@ def _heldout_errors(use_model: bool, n_regular=16, grazing=(62.0, 70.0, 78.0), s
 
 
 def test_heldout_corners_are_accurate_or_rejected():
-    """Views up to 55 degrees off axis and grazing ones at 62-78: with the camera model every
-    returned corner is within 0.3 px (0.15 px and p99 < 0.1 px with a 0.04 px sigma limit); grazing markers are
-    rejected with the reason, not returned wrong; the predicted sigma is honest on the rest."""
+    """Views up to 55 degrees off axis and grazing ones at 62-78: with the camera model p99 < 0.1 px
+    and every returned corner within 0.3 px (0.15 px with a 0.04 px sigma limit); every corner of
+    the views up to 55 degrees is kept; grazing markers are rejected with the reason, not returned
+    wrong; the predicted sigma is honest on the rest."""
     e, s, rejected, views = _heldout_errors(True)
-    assert len(e) > 0.8 * 48 * views
-    assert np.percentile(e, 99) < 0.13 and e.max() < 0.3, (np.percentile(e, 99), e.max())
+    assert len(e) >= 48 * (views - 3)  # all but the three grazing views' corners survive
+    assert np.percentile(e, 99) < 0.1 and e.max() < 0.3, (np.percentile(e, 99), e.max())
     # with an absolute sigma limit (for images whose markers are large enough) the tail goes too
     strict, *_ = _heldout_errors(True, options=DetectionOptions(max_sigma_px=0.04, min_border_px=3.0))
     assert len(strict) > 0.8 * 48 * views

@@ -22,7 +22,7 @@ _EXPORTS = {
     "CornerObservation": "observations", "check_observations": "observations",
     "rigid_fit": "icp", "point_to_line_icp": "icp", "point_to_ray_distances": "icp",
     "detect_captures": "detect", "capture_paths": "detect",
-    "pnp_seed": "seed", "refine_poses": "refine",
+    "refine_poses": "refine",
     "ExtrinsicStudy": "study", "extrinsic_study": "study",
 }
 

@@ -5,7 +5,8 @@ Steps (per camera, then jointly):
 1. **Known points**: corner ``X`` (target frame) of the view at robot pose ``i`` is at
    ``base_from_ee[i] @ ee_from_target @ X`` in the base frame; its ray ``(o, d)`` comes from the
    camera's model (camera frame; central or not - the origins are used as they are).
-2. **Seed**: PnP over all views' corners together (``seed.pnp_seed``) gives ``camera_from_base``.
+2. **Seed**: PnP over all views' corners together (``rigs.pnp.pose_from_rays``: the corners of all
+   robot poses form one non-planar point set in the base frame) gives ``camera_from_base``.
 3. **Point-to-line ICP** (``icp.point_to_line_icp``, the paper's method) from the seed, weighted
    by ``1 / scale^2``, until the pose changes by less than ``icp_tolerance`` or ``icp_iterations``.
 4. **Joint robust refinement** (``refine.refine_poses``) of all cameras (and with
@@ -29,12 +30,12 @@ from typing import Mapping
 import numpy as np
 
 from rigs import Rig, RigCamera, Target, invert
+from rigs.pnp import pose_from_rays
+from rigs.robot_poses import RobotPoses
 
 from .icp import point_to_line_icp, point_to_ray_distances
 from .observations import check_observations
 from .refine import RayRows, refine_poses
-from rigs.robot_poses import RobotPoses
-from .seed import pnp_seed
 
 __all__ = ["ExtrinsicOptions", "ViewResidual", "CameraExtrinsics", "ExtrinsicResult", "calibrate_extrinsics"]
 
@@ -266,7 +267,7 @@ def calibrate_extrinsics(rig: Rig, target: Target, robot_poses: RobotPoses,
     for cam in cams:
         p = _points_base(cam, robot_poses, mount)
         try:
-            seed, _ = pnp_seed(cam.d, p)
+            seed, _ = pose_from_rays(cam.d, p)
         except ValueError as err:
             raise ValueError(f"camera {cam.name!r}: {err}") from None
         dist = np.linalg.norm(p @ seed[:3, :3].T + seed[:3, 3] - cam.o, axis=1)

@@ -6,7 +6,7 @@ import pytest
 
 from calib.extrinsic_icp import CornerObservation, ExtrinsicOptions, calibrate_extrinsics
 from calib.extrinsic_icp.synthetic import perturb_poses, pose_errors, project_corners, robot_cell
-from rigs import invert, make_transform, rotvec_to_matrix
+from rigs import make_transform, rotvec_to_matrix
 
 
 @pytest.fixture(scope="module")

@@ -3,14 +3,13 @@
 import contextlib
 import io
 import json
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
 import cli
 from calib.intrinsic_generic.synthetic import registration_arrays, stage_scene_poses, tilted_poses, wavy_pupil_lens, write_registration
-from patterns import make_sequence
+from patterns import PoseDecoding, make_sequence
 from patterns.registration import RegistrationWriter
 from rigs import RaxelCamera, load_camera, load_screen
 
@@ -113,22 +112,13 @@ def test_stage_central_variant_with_screen(files, tmp_path):
     assert np.allclose(np.diff(depths), 40.0, rtol=0.05)  # the screen moves away by the stage steps
 
 
-@dataclass(frozen=True)
-class _Decoded:
-    screen_xy: np.ndarray
-    sigma: np.ndarray
-    valid: np.ndarray
-    modulation: np.ndarray
-    posterior: np.ndarray
-    noise: np.ndarray
-
 
 def _write(path, arrays):
     """A registration file of poses given as (screen_xy, sigma, valid)."""
     with RegistrationWriter(path, make_sequence(PLANE.resolution)) as out:
         for k, (xy, sigma, valid) in enumerate(arrays):
             z = np.zeros(valid.shape, np.float32)
-            out.add(f"pose_{k:02d}", _Decoded(xy, sigma, valid, z + 1, np.ones(xy.shape, np.float32), z))
+            out.add(f"pose_{k:02d}", PoseDecoding(xy, sigma, valid, z + 1, np.ones(xy.shape, np.float32), z))
 
 
 @pytest.fixture(scope="module")

@@ -163,14 +163,12 @@ def test_bad_stage_positions_are_refused(stage, positions, message):
 
 
 def _write_poses(path, arrays):
-    from patterns import make_sequence
-    from patterns.registration import RegistrationWriter
-    from calib.intrinsic_generic.synthetic import _Decoded
+    from patterns import PoseDecoding, RegistrationWriter, make_sequence
 
     with RegistrationWriter(path, make_sequence(PLANE.resolution)) as out:
         for k, (xy, valid) in enumerate(arrays):
             z = np.zeros(valid.shape, np.float32)
-            out.add(f"pose_{k:02d}", _Decoded(xy, np.full(xy.shape, 0.02, np.float32), valid, z, z[..., None].repeat(2, 2), z))
+            out.add(f"pose_{k:02d}", PoseDecoding(xy, np.full(xy.shape, 0.02, np.float32), valid, z, z[..., None].repeat(2, 2), z))
 
 
 def test_unusable_registrations_are_refused(tmp_path):

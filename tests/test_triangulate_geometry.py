@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rigs import PinholeCamera, load_rig, rotvec_to_matrix, transform_from_rotvec, transform_points
+from rigs import load_rig, rotvec_to_matrix
 from triangulate import (
     curve_from_keypoints, curve_through, end_tangent, grasp_pose, rotation_between, solve_pnp, tangent_angles,
     wire_end_frame,

@@ -20,34 +20,12 @@ from functools import lru_cache
 
 import numpy as np
 
+from rigs.transforms_jax import jax_x64 as _jax
+from rigs.transforms_jax import rotation_from_rotvec
+
 __all__ = ["RayRows", "Refinement", "refine_poses", "perpendicular_basis", "LOSSES"]
 
 LOSSES = ("huber", "cauchy", "linear")
-
-
-def _jax():
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-    import jax.numpy as jnp
-
-    return jax, jnp
-
-
-def rotation_from_rotvec(w):
-    """(..., 3, 3) rotations of rotation vectors ``w`` (..., 3) in jax, finite gradients at 0."""
-    _, jnp = _jax()
-    t2 = jnp.sum(w * w, axis=-1)[..., None, None]
-    small = t2 < 1e-12
-    t2s = jnp.where(small, 1.0, t2)
-    t = jnp.sqrt(t2s)
-    A = jnp.where(small, 1.0 - t2 / 6.0, jnp.sin(t) / t)
-    B = jnp.where(small, 0.5 - t2 / 24.0, (1.0 - jnp.cos(t)) / t2s)
-    zero = jnp.zeros_like(w[..., 0])
-    K = jnp.stack([jnp.stack([zero, -w[..., 2], w[..., 1]], -1),
-                   jnp.stack([w[..., 2], zero, -w[..., 0]], -1),
-                   jnp.stack([-w[..., 1], w[..., 0], zero], -1)], -2)
-    return jnp.eye(3) + A * K + B * (K @ K)
 
 
 def perpendicular_basis(directions) -> tuple[np.ndarray, np.ndarray]:

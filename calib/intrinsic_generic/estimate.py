@@ -26,7 +26,6 @@ from typing import Callable
 
 import numpy as np
 
-from rigs import PinholeCamera
 from rigs.raxel_camera import RaxelCamera
 
 from .gauge import canonical_from_working, transform_covariance, transform_lines

@@ -116,8 +116,7 @@ def registration_arrays(camera: CameraModel, plane: Plane, camera_from_screen, s
 
 def write_registration(path, camera: CameraModel, plane: Plane, poses, sigma_px: float = 0.02, seed: int = 0) -> None:
     """Write a ``raxel.registration`` file of ``camera`` seeing ``plane`` at ``poses`` (camera_from_screen)."""
-    from patterns import make_sequence
-    from patterns.registration import RegistrationWriter
+    from patterns import PoseDecoding, RegistrationWriter, make_sequence
 
     rng = np.random.default_rng(seed)
     seq = make_sequence(plane.resolution)
@@ -125,14 +124,5 @@ def write_registration(path, camera: CameraModel, plane: Plane, poses, sigma_px:
         for k, T in enumerate(poses):
             xy, sigma, valid = registration_arrays(camera, plane, T, sigma_px, rng)
             zeros = np.zeros(valid.shape, np.float32)
-            out.add(f"pose_{k:02d}", _Decoded(xy, sigma, valid, zeros + 1, np.ones(xy.shape, np.float32), zeros))
+            out.add(f"pose_{k:02d}", PoseDecoding(xy, sigma, valid, zeros + 1, np.ones(xy.shape, np.float32), zeros))
 
-
-@dataclass(frozen=True)
-class _Decoded:
-    screen_xy: np.ndarray
-    sigma: np.ndarray
-    valid: np.ndarray
-    modulation: np.ndarray
-    posterior: np.ndarray
-    noise: np.ndarray

@@ -1,0 +1,38 @@
+"""Rotations in jax, for the solvers that differentiate through poses (generic intrinsics, extrinsics).
+
+jax is imported on first use, in 64-bit mode (calibration needs double precision).
+"""
+
+from __future__ import annotations
+
+__all__ = ["jax_x64", "rotation_from_rotvec"]
+
+
+def jax_x64():
+    """``(jax, jax.numpy)`` with 64-bit floats enabled."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    return jax, jnp
+
+
+def rotation_from_rotvec(w):
+    """(..., 3, 3) rotation matrices of rotation vectors ``w`` (..., 3) (radians), in jax.
+
+    Rodrigues' formula with its Taylor series below 1e-6 rad, so gradients are finite at ``w = 0``
+    (written with ``norm(w)`` they are NaN there, and a least-squares solver then fails).
+    """
+    _, jnp = jax_x64()
+    t2 = jnp.sum(w * w, axis=-1)[..., None, None]
+    small = t2 < 1e-12
+    t2s = jnp.where(small, 1.0, t2)
+    t = jnp.sqrt(t2s)
+    A = jnp.where(small, 1.0 - t2 / 6.0, jnp.sin(t) / t)
+    B = jnp.where(small, 0.5 - t2 / 24.0, (1.0 - jnp.cos(t)) / t2s)
+    zero = jnp.zeros_like(w[..., 0])
+    K = jnp.stack([jnp.stack([zero, -w[..., 2], w[..., 1]], -1),
+                   jnp.stack([w[..., 2], zero, -w[..., 0]], -1),
+                   jnp.stack([-w[..., 1], w[..., 0], zero], -1)], -2)
+    return jnp.eye(3) + A * K + B * (K @ K)

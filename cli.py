@@ -4,14 +4,18 @@ Every package brings its commands in a ``commands`` module whose ``register(cli)
 (each command's options beside its body); this module holds the entry point, the error policy,
 the progress bar and the demo's orchestration. Heavy libraries are imported inside the commands
 so that ``--help`` is instant. A user error (bad file, bad option) prints one line naming the
-file or option and exits with status 2 (``--debug`` shows the traceback).
+file or option and exits with status 2 (``--debug`` shows the traceback). Ctrl-C (SIGINT) and
+SIGTERM unwind the same way - every atomic writer removes its temporary ``.NAME.part`` - and exit
+with 130 and 143; only SIGKILL, which no process can catch, can leave a ``.part`` behind.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -62,6 +66,33 @@ class CommandLine:
         self.calib = calib
 
 
+def _no_default(action) -> bool:
+    return action.default is None or action.default is False or action.default is argparse.SUPPRESS
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's help ends with its default (none for flags and options without one)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text.lower() or _no_default(action) or action.nargs == 0:
+            return text
+        if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
+            return f"{text} (default: %(default)s)".lstrip()
+        return text
+
+
+def _show_defaults(parser: argparse.ArgumentParser) -> None:
+    """Give every parser the defaults-showing formatter; options without help get one for their default."""
+    parser.formatter_class = HelpFormatter
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                _show_defaults(sub)
+        elif action.help is None and action.option_strings and action.nargs != 0 and not _no_default(action):
+            action.help = "(default: %(default)s)"
+
+
 def build_parser() -> tuple[argparse.ArgumentParser, CommandLine]:
     p = argparse.ArgumentParser(prog="raxel", description="Camera calibration and 3D metrology with per-pixel ray models.")
     p.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
@@ -71,6 +102,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, CommandLine]:
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(cli)
     _add_demo(sub)
+    _show_defaults(p)
     return p, cli
 
 
@@ -82,7 +114,7 @@ def _add_demo(commands) -> None:
     s = commands.add_parser("demo", help="run the whole pipeline on the built-in simulated Pi HQ rig")
     s.add_argument("-o", "--output", default="raxel-demo", help="report folder")
     s.add_argument("--scale", type=float, default=0.125, help="camera resolution factor")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=int, default=0, help="random seed of the simulated scene and noise")
     s.add_argument("--only", action="append", metavar="STAGE", help="run only this stage (repeatable; later stages may need earlier ones)")
     s.set_defaults(func=_cmd_demo)
 
@@ -93,11 +125,23 @@ def _cmd_demo(args, cli) -> int:
     from raxel_demo import DEMO_STAGES, DemoContext
     from rigs.fileio import write_json
 
+    import math
+
+    # every option is checked before anything is created
     known = [name for name, _ in DEMO_STAGES]
     unknown = set(args.only or []) - set(known)
     if unknown:
         raise ValueError(f"--only: unknown stage {sorted(unknown)[0]!r} (stages: {', '.join(known)})")
+    if not (math.isfinite(args.scale) and 0.02 <= args.scale <= 1):
+        raise ValueError(f"--scale: expected a camera resolution factor in [0.02, 1], got {args.scale}")
     out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"-o/--output: {out} exists and is not a folder")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"-o/--output: {parent} is a file, not a folder")
+            break
     out.mkdir(parents=True, exist_ok=True)
     ctx = DemoContext(out, args.scale, args.seed)
     t_all = time.perf_counter()
@@ -117,11 +161,25 @@ def _cmd_demo(args, cli) -> int:
 # ----------------------------------------------------------------------------------------------
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the process is (like Ctrl-C), so that every ``finally`` cleans up."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def main(argv=None) -> int:
     parser, cli = build_parser()
     args = parser.parse_args(argv)
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return int(args.func(args, cli) or 0)
+    except Terminated:
+        print("raxel: terminated", file=sys.stderr)
+        return 143
     except USER_ERRORS as err:
         if args.debug:
             raise
@@ -131,6 +189,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("raxel: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -151,6 +151,12 @@ def test_parallel_poses_need_stage_positions(stage, tmp_path):
         calibrate_generic(obs)
 
 
+def test_stage_positions_with_tilted_poses_are_refused(free):
+    _, obs, _, _ = free
+    with pytest.raises(ValueError, match="not parallel"):
+        calibrate_generic(obs, GenericOptions(stage_positions_mm=POSITIONS))
+
+
 @pytest.mark.parametrize("positions, message", [
     (POSITIONS[:-1], "9 stage positions for 10 poses"),
     (POSITIONS[::-1], "reversed"),

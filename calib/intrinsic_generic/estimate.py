@@ -253,9 +253,14 @@ def _check_stage(obs: Observations, positions, seed: PinholeSeed) -> float:
 
     With parallel views the seed's depths are known only up to one common scale (focal length
     and distance trade off), but their changes must still be proportional to the position
-    changes, with a positive factor. Returns the relative misfit; raises when the positions are
-    reversed or do not follow the poses (misfit > 15 %).
+    changes, with a positive factor. Returns the relative misfit; raises when the poses are not
+    parallel (> 2 deg), or the positions are reversed or do not follow the poses (misfit > 15 %).
     """
+    tilt = max_relative_tilt_deg(seed.planar_R)
+    if tilt > 2.0:
+        raise ValueError(f"{obs.source}: stage positions were given but the screen poses are not parallel (they differ "
+                         f"by up to {tilt:.1f} deg): a linear stage keeps the screen's orientation; leave out the "
+                         "positions to calibrate from tilted poses")
     s = np.asarray(positions, dtype=float)
     n = seed.R[0][:, 2]  # the first screen's normal (away from the viewer) in the camera frame
     dz = (seed.planar_t - seed.planar_t[0]) @ n

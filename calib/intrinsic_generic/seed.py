@@ -21,14 +21,15 @@ __all__ = ["PinholeSeed", "pinhole_seed", "max_relative_tilt_deg", "stage_offset
 class PinholeSeed:
     """camera : fitted OpenCV model; R (K, 3, 3), t (K, 3) mm: camera_from_screen of every pose
     (for a stage: of the first pose, the others follow from the positions); rms_px : reprojection RMS;
-    planar_t (K, 3) mm: with a stage, the translations of the independent planar-view fit (a check
-    of the stage positions)."""
+    planar_t (K, 3) mm, planar_R (K, 3, 3): with a stage, the poses of the independent planar-view
+    fit (a check of the stage positions and of the poses being parallel)."""
 
     camera: PinholeCamera
     R: np.ndarray
     t: np.ndarray
     rms_px: float
     planar_t: np.ndarray | None = None
+    planar_R: np.ndarray | None = None
 
 
 def _sample(obs: Observations, k: int, n: int, rng) -> np.ndarray:
@@ -73,8 +74,10 @@ def pinhole_seed(obs: Observations, *, stage_offsets_mm=None, points_per_pose: i
         obj3 = np.concatenate([o + off[k].astype(np.float32) for k, o in enumerate(obj)])
         img3 = np.concatenate(img)
         planar_t = np.full((obs.n_poses, 3), np.nan)
-        for i, tv in zip(usable, tvecs):
+        planar_R = np.full((obs.n_poses, 3, 3), np.nan)
+        for i, rv, tv in zip(usable, rvecs, tvecs):
             planar_t[i] = np.asarray(tv, float).ravel()
+            planar_R[i] = rotvec_to_matrix(np.asarray(rv, float).ravel())
         rms, K, dist, rvecs, tvecs = cv2.calibrateCamera([obj3], [img3], (w, h), K, dist,
                                                          flags=flags | cv2.CALIB_USE_INTRINSIC_GUESS, criteria=crit)
         R0 = rotvec_to_matrix(np.asarray(rvecs[0], float).ravel())
@@ -87,9 +90,9 @@ def pinhole_seed(obs: Observations, *, stage_offsets_mm=None, points_per_pose: i
         for i, rv, tv in zip(usable, rvecs, tvecs):
             R[i] = rotvec_to_matrix(np.asarray(rv, float).ravel())
             t[i] = np.asarray(tv, float).ravel()
-        planar_t = None
+        planar_t = planar_R = None
     camera = PinholeCamera((w, h), np.asarray(K, float), np.asarray(dist, float).ravel()[:12])
-    return PinholeSeed(camera, R, t, float(rms), planar_t)
+    return PinholeSeed(camera, R, t, float(rms), planar_t, planar_R)
 
 
 def max_relative_tilt_deg(R: np.ndarray) -> float:

@@ -37,6 +37,10 @@ def register(cli) -> None:
     s.add_argument("--threads", type=int, default=2)
     s.add_argument("-o", "--output", required=True, help="registration.h5 to write")
     s.add_argument("--plots", help="folder for one PNG per pose (screen x, y, sigma, modulation per camera pixel)")
+    s.add_argument("--allow-mirrored", action="store_true",
+                   help="accept decoded coordinates that are mirrored against the image (a camera that sees the "
+                        "screen through a mirror, or flipped images); without it they stop the decode as a sign "
+                        "of captures whose axes are swapped against the sequence")
     s.set_defaults(func=_cmd_decode)
 
 
@@ -82,10 +86,42 @@ def _cmd_decode(args, cli) -> int:
         for pose in poses:
             bar.set_postfix_str(pose.name)
             dec = decode_pose_folder(pose, seq, options, progress=bar.update)
+            _check_pose(dec, pose, seq, args)
             out.add(pose.name, dec, source=str(pose))
             if args.plots:
                 plot_pose(dec, Path(args.plots) / f"{pose.name}.png", title=str(pose))
-            sx, sy = (np.nanmedian(dec.sigma[..., a]) if dec.valid.any() else float("nan") for a in (0, 1))
-            bar.write(f"{pose.name}: {100 * dec.valid.mean():5.1f} % valid, median sigma {sx:.3f} / {sy:.3f} screen px")
+            sigmas = " / ".join(f"{np.nanmedian(dec.sigma[..., 'xy'.index(a)][dec.valid]):.3f}" for a in seq.axes)
+            bar.write(f"{pose.name}: {100 * dec.valid.mean():5.1f} % valid, median sigma {sigmas} screen px ({'/'.join(seq.axes)})")
     print(f"{len(poses)} poses -> {args.output}")
     return 0
+
+
+#: a pose needs this fraction of valid pixels (an honest partial view of the screen has far more)
+MIN_VALID = 0.01
+#: below this fraction of agreeing frequencies (0.99 predicted by the noise; measured >= 0.93 on
+#: honest low-modulation, blurred, partial and gamma-distorted decodes, <= 0.014 with other
+#: periods) the captures are not those of the sequence
+MIN_AGREEMENT = 0.5
+#: below this fraction of cells with the image's handedness (honest >= 0.9997, swapped axes 0)
+MIN_ORIENTATION = 0.5
+
+
+def _check_pose(dec, pose, seq, args) -> None:
+    """Stop (ValueError naming the pose folder and the sequence file) when a pose cannot be trusted."""
+    import math
+
+    periods = ",".join(f"{p:g}" for p in sorted({k[1] for k in seq.groups()}))
+    described = f"{args.sequence} ({len(seq.frames)} frames, axes {','.join(seq.axes)}, periods {periods}, screen {seq.screen_size[0]}x{seq.screen_size[1]})"
+    if math.isfinite(dec.agreement) and dec.agreement < MIN_AGREEMENT:
+        raise ValueError(f"{pose}: the captures do not match the sequence {described}: the frequencies agree at only "
+                         f"{100 * dec.agreement:.1f} % of the modulated pixels where the noise predicts 99 % "
+                         f"(captured with other periods, shifts or screen size, or in another order?)")
+    if dec.valid.mean() < MIN_VALID:
+        hint = (f"--saturation {args.saturation:g} marks pixels at or above it clipped" if args.saturation is not None
+                else "the screen is out of view, too dark or clipped")
+        raise ValueError(f"{pose}: only {100 * dec.valid.mean():.2f} % of the pixels decoded valid (at least "
+                         f"{100 * MIN_VALID:g} % needed): {hint}, or the captures do not match the sequence {described}")
+    if math.isfinite(dec.orientation) and dec.orientation < MIN_ORIENTATION and not args.allow_mirrored:
+        raise ValueError(f"{pose}: the captures do not match the sequence {described}: the decoded screen coordinates "
+                         f"are mirrored against the image in {100 * (1 - dec.orientation):.0f} % of it (captured with "
+                         f"the axes swapped?); if the camera sees the screen mirrored, pass --allow-mirrored")

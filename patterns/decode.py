@@ -21,6 +21,12 @@ Validity (each test physically motivated, none tuned to a simulator):
 * consistency: the frequencies' coordinates agree (chi-square with F - 1 dof below the
   ``consistency_p`` quantile) - catches mixed pixels at the screen edge, moire and motion;
 * extent: the coordinate lies on the screen (within 3 sigma of [-0.5, size - 0.5]).
+
+Per pose, :class:`PoseDecoding` also reports whether the captures are those of the sequence:
+``agreement`` (the fraction of modulated pixels whose frequencies pass the consistency test at
+its 99 % quantile - 0.99 by the noise model, ~1 % when the periods differ) and ``orientation``
+(the fraction of the image where the decoded coordinates keep its handedness - 0 when the axes
+are swapped). ``raxel decode`` stops on either.
 """
 
 from __future__ import annotations
@@ -89,6 +95,15 @@ class PoseDecoding:
     modulation : (H, W) float32, mean fringe amplitude B over the groups, intensity units
     posterior : (H, W, 2) float32, probability of the chosen fringe orders per axis (NaN: axis absent)
     noise : (H, W) float32, intensity noise standard deviation used, intensity units
+    agreement : fraction of the well-modulated pixels whose frequencies agree (chi-square below its
+        99 % quantile), the lowest over the axes: 0.99 when the frames are those of the sequence
+        (the noise predicts it), about 1 % when the captures show other periods; NaN when it
+        cannot be measured (one frequency per axis, fewer than 100 modulated pixels)
+    orientation : fraction of the valid pixel triples (a pixel and its neighbours 1/32 of the
+        image to the right and below) where the decoded screen coordinates keep the image's
+        handedness (det d(x, y)/d(u, v) > 0): 1 for a camera facing the screen, 0 when the
+        captures are mirrored or the sequence's axes are swapped against them; NaN with one axis
+        or fewer than 100 triples
     """
 
     screen_xy: np.ndarray
@@ -97,6 +112,8 @@ class PoseDecoding:
     modulation: np.ndarray
     posterior: np.ndarray
     noise: np.ndarray
+    agreement: float = math.nan
+    orientation: float = math.nan
 
 
 class PhaseDecoder:
@@ -243,6 +260,7 @@ class PhaseDecoder:
         xy = np.empty((h, w, 2), np.float32)
         sig = np.empty((h, w, 2), np.float32)
         post = np.full((h, w, 2), np.nan, np.float32)
+        chi2 = np.full((h, w, 2), np.nan, np.float32)
         xy[..., len(seq.axes):] = sig[..., len(seq.axes):] = np.nan
         axis_ok = np.ones((h, w), bool)
         for a, axis in enumerate(seq.axes):
@@ -256,13 +274,14 @@ class PhaseDecoder:
                 _decode_axis(self._theta, self._factor, var_i, np.array([self._group_slot[k] for k in keys]),
                              length / periods, float(seq.sign), float(seq.phase_offset), opts.max_phase_sigma,
                              float(lo), float(hi), float(length), opts.method == "hierarchical", periodic,
-                             opts.min_posterior, float(chi2_max), float(origin), a, xy, sig, post, axis_ok)
+                             opts.min_posterior, float(chi2_max), float(origin), a, xy, sig, post, axis_ok, chi2)
         valid = axis_ok
         modulation = np.empty((h, w), np.float32)
         noise = np.empty((h, w), np.float32)
         with _kernel_threads(opts.threads):
             _finish(xy, sig, valid, self.saturated(), self._bsum, max(1, len(self._groups)), var_i, modulation, noise)
-        return PoseDecoding(xy, sig, valid, modulation, post, noise)
+        agreement = _agreement(chi2[..., :len(seq.axes)], len(self._groups) // max(1, len(seq.axes)))
+        return PoseDecoding(xy, sig, valid, modulation, post, noise, agreement=agreement, orientation=_orientation(xy, valid))
 
 
 class _kernel_threads:
@@ -281,7 +300,7 @@ class _kernel_threads:
 
 @numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)
 def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi, length, hierarchical, periodic,
-                 min_posterior, chi2_max, origin, a, xy, sig, post, axis_ok):
+                 min_posterior, chi2_max, origin, a, xy, sig, post, axis_ok, chi2_out):
     """Per image row: the axis's phases and their sigmas, unwrapping, fusion and the validity tests."""
     n_f = groups.shape[0]
     h, w = var_i.shape
@@ -309,6 +328,44 @@ def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi
             sig[r, c, a] = s[c]
             post[r, c, a] = p[c]
             axis_ok[r, c] &= ok
+            chi2_out[r, c, a] = c2[c] if good[c] and n_f > 1 else np.nan
+
+
+MIN_MEASURED = 100  # pixels (or pixel triples) below which agreement / orientation are not measured
+
+
+def _agreement(chi2: np.ndarray, n_freq: int) -> float:
+    """Lowest over the axes of the fraction of modulated pixels whose chi-square is below its
+    99 % quantile (chi2: (H, W, axes), NaN where a frequency had too little modulation)."""
+    from scipy.special import chdtri
+
+    if n_freq < 2:
+        return math.nan
+    q99 = chdtri(n_freq - 1, 0.01)
+    fractions = []
+    for a in range(chi2.shape[-1]):
+        c = chi2[..., a]
+        measured = np.isfinite(c)
+        if np.count_nonzero(measured) >= MIN_MEASURED:
+            fractions.append(float(np.count_nonzero(c[measured] <= q99) / np.count_nonzero(measured)))
+    return min(fractions) if fractions else math.nan
+
+
+def _orientation(xy: np.ndarray, valid: np.ndarray) -> float:
+    """Fraction of valid pixel triples (r, c), (r, c + k), (r + k, c) whose decoded screen
+    coordinates keep the image's handedness (det of d(x, y)/d(u, v) > 0); the step k, 1/32 of
+    the image's smaller side, puts the coordinate change well above the decoding noise."""
+    h, w = valid.shape
+    k = max(1, round(min(h, w) / 32))
+    if not np.isfinite(xy[..., 1]).any() or min(h, w) <= k:
+        return math.nan
+    cell = valid[:-k, :-k] & valid[:-k, k:] & valid[k:, :-k]
+    if np.count_nonzero(cell) < MIN_MEASURED:
+        return math.nan
+    x, y = xy[..., 0], xy[..., 1]
+    xu, yu = (x[:-k, k:] - x[:-k, :-k])[cell], (y[:-k, k:] - y[:-k, :-k])[cell]
+    xv, yv = (x[k:, :-k] - x[:-k, :-k])[cell], (y[k:, :-k] - y[:-k, :-k])[cell]
+    return float(np.count_nonzero(xu * yv - xv * yu > 0) / np.count_nonzero(cell))
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)

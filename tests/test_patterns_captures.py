@@ -197,3 +197,81 @@ def test_demo_patterns_stage(tmp_path, capsys):
         attrs, poses = read_registration(tmp_path / "demo" / row["registration"])
         assert len(poses) == row["poses"] and attrs["screen_size"] == (960, 540)
     assert "coverage" in capsys.readouterr().out
+
+
+def _decode_cli(cap, sequence, out, *extra):
+    return cli.main(["decode", str(cap), "--sequence", str(sequence), "-o", str(out), *extra])
+
+
+@pytest.mark.parametrize("options", [dict(periods=(1, 2, 8)), dict(axes=("y", "x"))])
+def test_cli_decode_refuses_captures_of_another_sequence(captures, tmp_path, capsys, monkeypatch, options):
+    """Captured with periods 1,4,16 on x then y; decoded with periods 1,2,8 or the axes swapped:
+    the frequencies disagree (periods) or the coordinates come out mirrored (axes)."""
+    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+    root, seq = captures
+    kwargs = dict(periods=(1, 4, 16), shifts=6, gamma=2.2) | options
+    wrong = make_sequence(seq.screen_size, **kwargs)
+    wrong.save(tmp_path / "wrong" / "sequence.json")
+    out = tmp_path / "registration.h5"
+    assert _decode_cli(root / "cap" / "cam0", tmp_path / "wrong" / "sequence.json", out) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("raxel: error:") and len(err.strip().splitlines()) == 1, err
+    assert "pose_00: the captures do not match the sequence" in err and str(tmp_path / "wrong" / "sequence.json") in err
+    assert not out.exists() and not list(tmp_path.glob(".registration.h5*"))
+    if "axes" in options:   # a camera that really sees the screen mirrored can say so
+        assert _decode_cli(root / "cap" / "cam0", tmp_path / "wrong" / "sequence.json", out, "--allow-mirrored") == 0
+
+
+def test_decoding_reports_agreement_and_orientation(captures):
+    """The statistics behind the check: honest ~0.99 / 1, other periods ~0.01, swapped axes 0."""
+    from patterns import decode_pose_folder
+
+    root, seq = captures
+    pose = root / "cap" / "cam0" / "pose_00"
+    honest = decode_pose_folder(pose, seq)
+    assert honest.agreement > 0.97 and honest.orientation > 0.99
+    other = decode_pose_folder(pose, make_sequence(seq.screen_size, periods=(1, 2, 8), shifts=6, gamma=2.2))
+    assert other.agreement < 0.05
+    swapped = decode_pose_folder(pose, make_sequence(seq.screen_size, periods=(1, 4, 16), shifts=6, gamma=2.2, axes=("y", "x")))
+    assert swapped.agreement > 0.97 and swapped.orientation < 0.01
+
+
+@pytest.mark.parametrize("case", ["saturation", "dark"])
+def test_cli_decode_refuses_a_pose_without_valid_pixels(captures, tmp_path, capsys, monkeypatch, case):
+    """--saturation 0 (every pixel clipped) or a pose whose frames show nothing: exit 2 naming the
+    pose, nothing written (it used to write '0.0 % valid, median sigma nan / nan' and exit 0)."""
+    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+    root, _ = captures
+    cap = _copy_captures(root / "cap" / "cam0", tmp_path / "cam0")
+    extra = []
+    if case == "saturation":
+        extra = ["--saturation", "0"]
+    else:
+        for p in (cap / "pose_01").glob("*.png"):
+            cv2.imwrite(str(p), np.full((190, 254), 7, np.uint16))
+    out = tmp_path / "registration.h5"
+    assert _decode_cli(cap, root / "frames" / "sequence.json", out, *extra) == 2
+    captured = capsys.readouterr()
+    assert "nan" not in captured.out + captured.err
+    err = captured.err
+    assert err.startswith("raxel: error:") and len(err.strip().splitlines()) == 1, err
+    assert f"{'pose_00' if case == 'saturation' else 'pose_01'}: only 0.00 % of the pixels decoded valid" in err
+    assert ("--saturation 0" in err) == (case == "saturation")
+    assert not out.exists() and not list(tmp_path.glob(".registration.h5*"))
+
+
+def test_cli_decode_summary_of_one_axis(captures, tmp_path, capsys, monkeypatch):
+    """An x-only sequence: the summary names the decoded axis and prints no NaN for the other."""
+    import shutil
+
+    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+    root, seq = captures
+    x_only = make_sequence(seq.screen_size, periods=(1, 4, 16), shifts=6, gamma=2.2, axes=("x",))
+    x_only.save(tmp_path / "x" / "sequence.json")
+    for pose in ("pose_00", "pose_01"):
+        (tmp_path / "cap" / pose).mkdir(parents=True)
+        for f in x_only.frames:
+            shutil.copy(root / "cap" / "cam0" / pose / f"{f.index:04d}.png", tmp_path / "cap" / pose)
+    assert _decode_cli(tmp_path / "cap", tmp_path / "x" / "sequence.json", tmp_path / "r.h5") == 0
+    text = capsys.readouterr().out
+    assert "nan" not in text and "median sigma 0.0" in text and "screen px (x)" in text, text

@@ -189,6 +189,7 @@ def test_simulated_accuracy_and_validity(border_scene, method):
     dec = decode_frames(seq, frames, DecodeOptions(method=method, saturation=sensor.max_dn))
     hit = view.hit
     assert 0.3 < hit.mean() < 0.9  # borders and background in view
+    assert dec.agreement > 0.95 and dec.orientation > 0.99            # the captures match the sequence
     ok = dec.valid & hit
     assert ok.sum() / hit.sum() > 0.98                               # coverage of the visible screen
     assert (dec.valid & ~hit).sum() < 1e-3 * (~hit).sum()             # background marked valid
@@ -229,6 +230,7 @@ def test_uncompensated_gamma_and_blur(rng):
         frames.append((f.index, sensor.capture(lum * (0.6 + 0.4 * xx / w) + 0.08 + 1.5 * hot, rng)))
     dec = decode_frames(seq, frames)   # clipping level detected from the data (12-bit, right-aligned)
     assert not dec.valid[hot > 0].any()
+    assert dec.agreement > 0.95 and dec.orientation > 0.99
     ok = dec.valid & view.hit
     assert ok.sum() > 0.85 * (view.hit & (hot == 0)).sum()
     err = np.abs(dec.screen_xy[ok] - view.screen_xy[ok])
@@ -259,7 +261,7 @@ def test_other_generator_convention(rng):
         val = 0.5 + 0.4 * np.sin(-2 * np.pi * p * (c + 0.5) / L[axis] - d)
         images[int(i)] = np.clip(np.rint(val * 4000 + rng.normal(0, 4, c.shape)), 0, 65535).astype(np.uint16)
     dec = decode_frames(seq, [(int(i), images[int(i)]) for i in rng.permutation(order)])
-    assert dec.valid.mean() > 0.99
+    assert dec.valid.mean() > 0.99 and dec.agreement > 0.95 and dec.orientation > 0.99
     np.testing.assert_allclose(dec.screen_xy[dec.valid], truth[dec.valid], atol=0.05)
 
 

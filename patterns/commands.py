@@ -21,9 +21,15 @@ def register(cli) -> None:
     t.add_argument("--shifts", type=int, default=12, help="phase shifts per frequency")
     t.add_argument("--axes", default="x,y", help="x, y or x,y")
     t.add_argument("--white-black", action="store_true", help="append a white and a black frame")
-    t.add_argument("--gamma", type=float, help="pre-compensate this display gamma (e.g. 2.2)")
+    t.add_argument("--gamma", type=float, default=2.2,
+                   help="display gamma the frames pre-compensate (values v ** (1 / gamma), so that a standard "
+                        "monitor shows sinusoidal luminance; default 2.2, the sRGB standard); 1 for a linear display "
+                        "(it is recorded in sequence.json)")
     t.add_argument("--bit-depth", type=int, choices=(8, 16), default=8)
-    t.add_argument("-o", "--output", required=True, help="output folder")
+    t.add_argument("-o", "--output", required=True,
+                   help="output folder: new, empty, or one raxel wrote (its previous frames are replaced)")
+    t.add_argument("--overwrite", action="store_true",
+                   help="write into a non-empty folder raxel did not create (only the files raxel writes are replaced)")
     t.set_defaults(func=_cmd_patterns_generate)
 
     s = cli.commands.add_parser("decode", help="decode captures of a phase-shift sequence into registration.h5")
@@ -46,26 +52,36 @@ def register(cli) -> None:
 
 def _screen_size(text: str, cli) -> tuple[int, int]:
     """WIDTHxHEIGHT or a shipped screen name."""
+    import argparse
+
     if "x" in text.lower() and text.lower().replace("x", "").isdigit():
-        return cli.parse_size(text)
+        try:   # cli.parse_size is an argparse type: its error is no user error outside argparse
+            return cli.parse_size(text)
+        except argparse.ArgumentTypeError:
+            raise ValueError(f"--screen: expected WIDTHxHEIGHT pixels (e.g. 3840x2160) or a shipped screen name, "
+                             f"got {text!r}") from None
     from rigs import load_screen
 
     return load_screen(text).resolution
 
 
 def _cmd_patterns_generate(args, cli) -> int:
+    import math
+
     from . import make_sequence, write_sequence
 
     try:
         periods = [float(v) for v in args.periods.split(",")]
     except ValueError:
         raise ValueError(f"--periods: expected comma-separated numbers, got {args.periods!r}") from None
+    if not (math.isfinite(args.gamma) and args.gamma > 0):
+        raise ValueError(f"--gamma: expected a display gamma > 0 (1: linear), got {args.gamma}")
     seq = make_sequence(_screen_size(args.screen, cli), periods=periods, shifts=args.shifts, axes=tuple(args.axes.split(",")),
                         white_black=args.white_black, gamma=args.gamma, bit_depth=args.bit_depth)
     with cli.progress(total=len(seq.frames), desc="frames", unit="frame") as bar:
-        path = write_sequence(seq, args.output, progress=bar.update)
+        path = write_sequence(seq, args.output, progress=bar.update, overwrite=args.overwrite)
     w, h = seq.screen_size
-    print(f"{len(seq.frames)} frames {w}x{h} ({len(seq.groups())} groups) -> {path}")
+    print(f"{len(seq.frames)} frames {w}x{h} ({len(seq.groups())} groups, gamma {seq.gamma:g}) -> {path}")
     return 0
 
 

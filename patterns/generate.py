@@ -68,9 +68,14 @@ def render_frame(sequence: PhaseSequence, frame: Frame) -> np.ndarray:
     return np.broadcast_to(profile[:, None], (h, w)).copy()
 
 
-def write_sequence(sequence: PhaseSequence, folder, progress=None) -> Path:
+def write_sequence(sequence: PhaseSequence, folder, progress=None, *, overwrite: bool = False) -> Path:
     """Write ``folder/sequence.json`` and one PNG per frame, ``folder/NNNN.png`` (NNNN = index).
 
+    Never deletes what raxel did not write. A folder holding a raxel ``sequence.json`` is raxel's:
+    the frames that file lists are replaced (those the new sequence does not have are removed, so
+    no stale frame remains), after checking that each still holds the image raxel rendered for it;
+    other files are left alone. Any other non-empty folder is refused unless ``overwrite``, which
+    writes the frames and ``sequence.json`` into it and removes nothing.
     Returns the path of ``sequence.json``, written last so that a complete folder has one.
     """
     import cv2
@@ -78,7 +83,14 @@ def write_sequence(sequence: PhaseSequence, folder, progress=None) -> Path:
     from ._files import atomic_path
 
     folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"{folder}: exists and is not a folder")
+    stale = _previous_frames(folder, overwrite)
+    keep = {f"{frame.index:04d}.png" for frame in sequence.frames}
     folder.mkdir(parents=True, exist_ok=True)
+    for path in stale:
+        if path.name not in keep:
+            path.unlink()
     for frame in sequence.frames:
         path = folder / f"{frame.index:04d}.png"
         ok, buf = cv2.imencode(".png", render_frame(sequence, frame), [cv2.IMWRITE_PNG_COMPRESSION, 3])
@@ -90,3 +102,33 @@ def write_sequence(sequence: PhaseSequence, folder, progress=None) -> Path:
             progress(1)
     sequence.save(folder / "sequence.json")
     return folder / "sequence.json"
+
+
+def _previous_frames(folder: Path, overwrite: bool) -> list[Path]:
+    """The frame files of the raxel sequence already in ``folder`` (checked to be raxel's renders);
+    ValueError for a non-empty folder that is not raxel's unless ``overwrite``."""
+    import cv2
+
+    from .sequence import load_sequence
+
+    if not folder.is_dir() or not any(folder.iterdir()):
+        return []
+    try:
+        previous = load_sequence(folder / "sequence.json")
+    except (OSError, ValueError):
+        if overwrite:
+            return []
+        raise ValueError(f"{folder}: the folder is not empty and holds no raxel sequence.json, so raxel did not "
+                         f"create it; choose a new or empty folder, or pass --overwrite to write the frames into it "
+                         f"(nothing else in it is touched)") from None
+    frames = []
+    for frame in previous.frames:
+        path = folder / f"{frame.index:04d}.png"
+        if not path.exists():
+            continue
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if image is None or not np.array_equal(image, render_frame(previous, frame)):
+            raise ValueError(f"{path}: listed by {folder / 'sequence.json'} but not the frame raxel rendered for it, "
+                             f"so it is not raxel's to replace; move it away or choose another folder")
+        frames.append(path)
+    return frames

@@ -105,8 +105,8 @@ class PhaseSequence:
             raise ValueError(f"bit_depth must be 8 or 16, got {self.bit_depth!r}")
         if not (0 <= self.mean - self.amplitude and self.mean + self.amplitude <= 1 and self.amplitude > 0):
             raise ValueError(f"mean +- amplitude must lie in [0, 1] with amplitude > 0, got {self.mean} +- {self.amplitude}")
-        if self.gamma is not None and not self.gamma > 0:
-            raise ValueError(f"gamma must be > 0 or None, got {self.gamma!r}")
+        if self.gamma is not None and not (self.gamma > 0 and math.isfinite(self.gamma)):
+            raise ValueError(f"gamma must be a finite number > 0 or None, got {self.gamma!r}")
         extent = dict(zip(AXES, (w, h)))
         origin = {a: float(self.origin.get(a, 0.0)) for a in AXES}
         length = {a: float(self.length.get(a, extent[a])) for a in AXES}

@@ -287,3 +287,32 @@ def test_decoder_input_errors():
         d3.result()
     with pytest.raises(ValueError, match="method must be"):
         DecodeOptions(method="spatial")
+
+
+@pytest.mark.parametrize("shifts", [4, 8])
+def test_default_frames_on_a_standard_monitor(tmp_path, rng, shifts):
+    """`raxel patterns generate` without --gamma, shown on a gamma-2.2 monitor: with 4 or 8 shifts
+    the harmonics of uncompensated frames made the reported sigma ~29x the true error and lost
+    pixels; the default pre-compensation keeps the sigma honest and every pixel."""
+    import cv2
+
+    import cli
+    from patterns import load_sequence
+
+    screen = load_screen("monitor-27in-fhd").scaled(0.25)
+    assert screen.gamma == 2.2
+    assert cli.main(["patterns", "generate", "--screen", f"{screen.resolution[0]}x{screen.resolution[1]}",
+                     "--periods", "1,4,16", "--shifts", str(shifts), "-o", str(tmp_path)]) == 0
+    seq = load_sequence(tmp_path)
+    cam = load_rig()["cam1"].model.scaled(0.0625)
+    view = view_plane(cam, stage_poses(screen, [150.0])[0], screen)
+    sensor = Sensor()
+    frames = [(f.index, sensor.capture(view.sample(texture_luminance(cv2.imread(str(tmp_path / f"{f.index:04d}.png"),
+                                                                                 cv2.IMREAD_UNCHANGED), screen), 0.02), rng))
+              for f in seq.frames]
+    dec = decode_frames(seq, frames, DecodeOptions(saturation=sensor.max_dn))
+    ok = dec.valid & view.hit
+    assert view.hit.mean() > 0.9 and ok.sum() > 0.98 * view.hit.sum()
+    for a in range(2):
+        ratio = np.median(np.abs(dec.screen_xy[ok, a] - view.screen_xy[ok, a]) / dec.sigma[ok, a]) / 0.6745
+        assert 0.7 < ratio < 1.4, (a, ratio)

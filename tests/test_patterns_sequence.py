@@ -81,3 +81,68 @@ def test_cli_generate_errors(tmp_path, capsys):
     assert "--periods" in capsys.readouterr().err
     assert cli.main(["patterns", "generate", "--screen", "192x108", "--shifts", "2", "-o", str(tmp_path)]) == 2
     assert "shifts must be >= 3" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("screen", ["640x", "640x360x3", "x360"])
+def test_cli_generate_bad_screen_size(tmp_path, capsys, screen):
+    """These raised argparse.ArgumentTypeError (a traceback) from the WxH parser."""
+    assert cli.main(["patterns", "generate", "--screen", screen, "-o", str(tmp_path / "f")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("raxel: error: --screen: expected WIDTHxHEIGHT") and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "f").exists()
+
+
+@pytest.mark.parametrize("gamma", ["inf", "nan", "0", "-2.2"])
+def test_cli_generate_bad_gamma(tmp_path, capsys, gamma):
+    assert cli.main(["patterns", "generate", "--screen", "64x36", f"--gamma={gamma}", "-o", str(tmp_path / "f")]) == 2
+    assert capsys.readouterr().err.startswith("raxel: error: --gamma:")
+    assert not (tmp_path / "f").exists()
+
+
+def test_cli_generate_precompensates_gamma_by_default(tmp_path):
+    """Frames for a standard (gamma 2.2) monitor unless told otherwise; sequence.json records it."""
+    assert cli.main(["patterns", "generate", "--screen", "64x36", "--periods", "1", "--shifts", "4", "-o", str(tmp_path / "d")]) == 0
+    seq = load_sequence(tmp_path / "d")
+    assert seq.gamma == 2.2
+    img = cv2.imread(str(tmp_path / "d" / "0000.png"), cv2.IMREAD_UNCHANGED)
+    x = np.arange(64)
+    np.testing.assert_array_equal(img[0], np.rint((0.5 + 0.5 * np.cos(2 * np.pi * x / 64)) ** (1 / 2.2) * 255))
+    assert cli.main(["patterns", "generate", "--screen", "64x36", "--periods", "1", "--shifts", "4", "--gamma", "1",
+                     "-o", str(tmp_path / "lin")]) == 0
+    assert load_sequence(tmp_path / "lin").gamma == 1.0
+    img = cv2.imread(str(tmp_path / "lin" / "0000.png"), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(img[0], np.rint((0.5 + 0.5 * np.cos(2 * np.pi * x / 64)) * 255))
+
+
+def _generate(out, *extra):
+    return cli.main(["patterns", "generate", "--screen", "64x36", "--periods", "1,4", *extra, "-o", str(out)])
+
+
+def test_cli_generate_replaces_only_its_own_frames(tmp_path):
+    """8 shifts, then 4 into the same folder: the 16 frames of the first run beyond the second's
+    are removed (they used to stay), the user's file beside them is kept."""
+    out = tmp_path / "stale"
+    assert _generate(out, "--shifts", "8") == 0
+    (out / "notes.txt").write_text("mine")
+    assert _generate(out, "--shifts", "4") == 0
+    assert sorted(p.name for p in out.iterdir()) == [f"{i:04d}.png" for i in range(16)] + ["notes.txt", "sequence.json"]
+    assert len(load_sequence(out).frames) == 16 and (out / "notes.txt").read_text() == "mine"
+    assert _generate(out, "--shifts", "6", "--overwrite") == 0   # --overwrite changes nothing in raxel's own folder
+    assert sorted(p.name for p in out.glob("*.png")) == [f"{i:04d}.png" for i in range(24)]
+
+
+def test_cli_generate_refuses_a_folder_raxel_did_not_create(tmp_path, capsys):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "0020.png").write_bytes(b"my picture")
+    assert _generate(out, "--shifts", "4") == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"raxel: error: {out}: the folder is not empty") and "--overwrite" in err, err
+    assert sorted(p.name for p in out.iterdir()) == ["0020.png"]
+    assert _generate(out, "--shifts", "4", "--overwrite") == 0   # writes its frames, removes nothing
+    assert (out / "0020.png").read_bytes() == b"my picture" and len(list(out.glob("*.png"))) == 17
+    # a frame the sequence lists but the user changed is not raxel's to delete
+    cv2.imwrite(str(out / "0015.png"), np.zeros((36, 64), np.uint8))
+    assert _generate(out, "--shifts", "3") == 2
+    assert "0015.png: listed by" in capsys.readouterr().err
+    assert len(load_sequence(out).frames) == 16 and len(list(out.glob("*.png"))) == 17

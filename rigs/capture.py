@@ -24,20 +24,52 @@ from .images import read_grey
 from .screens import Plane
 from .simulate import Sensor, pixel_rays, render, stage_poses, view_plane
 
-__all__ = ["read_frame_images", "write_image", "write_sensor_image", "simulate_stage_captures", "read_truth"]
+__all__ = ["read_frame_images", "sequence_frame_indices", "write_image", "write_sensor_image", "simulate_stage_captures", "read_truth"]
 
 _FRAME_NAME = re.compile(r"^(\d+)\.(png|tif|tiff)$", re.IGNORECASE)
+
+
+def sequence_frame_indices(folder) -> list[int] | None:
+    """Frame indices listed by ``folder/sequence.json`` (a ``raxel.phase-sequence`` of ``raxel
+    patterns generate``), or None when the folder has no sequence file."""
+    from .fileio import read_json
+
+    path = Path(folder) / "sequence.json"
+    if not path.is_file():
+        return None
+    data = read_json(path, "sequence file")
+    if data.get("format") != "raxel.phase-sequence":
+        raise ValueError(f"{path}: format is {data.get('format')!r}, expected 'raxel.phase-sequence'")
+    try:
+        indices = [int(f["index"]) for f in data["frames"]]
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"{path}: invalid phase sequence (every frame needs an integer 'index')") from None
+    if not indices or len(set(indices)) != len(indices) or min(indices) < 0:
+        raise ValueError(f"{path}: the frame indices must be distinct and >= 0, got {len(indices)} frames")
+    return indices
 
 
 def read_frame_images(folder, plane: Plane | None = None) -> list[tuple[int, np.ndarray]]:
     """Frames ``NNNN.png`` (or .tif) of a folder as ``[(index, image (h, w) uint8/uint16)]`` sorted by index.
 
-    Colour images are converted to grey. With ``plane`` given, every frame must match its resolution.
+    When the folder has a ``sequence.json`` only the frames it lists are read (every one must be
+    there; other image files, e.g. stale frames of an older sequence, are ignored). Colour images
+    are converted to grey. With ``plane`` given, every frame must match its resolution.
     """
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: no such frame folder")
     files = sorted((int(m.group(1)), p) for p in folder.iterdir() if (m := _FRAME_NAME.match(p.name)))
+    wanted = sequence_frame_indices(folder)
+    if wanted is not None:
+        by_index: dict[int, Path] = {}
+        for index, path in files:
+            by_index.setdefault(index, path)
+        missing = [i for i in wanted if i not in by_index]
+        if missing:
+            raise ValueError(f"{folder}: sequence.json lists {len(wanted)} frames but {len(missing)} are missing "
+                             f"(first: {missing[0]:04d}.png)")
+        files = sorted((i, by_index[i]) for i in wanted)
     if not files:
         raise ValueError(f"{folder}: no frames named NNNN.png or NNNN.tif")
     frames = []
@@ -81,16 +113,19 @@ def simulate_stage_captures(
     *,
     poses: Sequence[np.ndarray] | None = None,
     progress: Callable[[int], object] | None = None,
+    overwrite: bool = False,
 ) -> list[np.ndarray]:
     """Render ``camera`` looking at ``screen`` on a linear stage, every frame at every pose.
 
     ``poses`` (camera_from_screen, 4x4 mm each) default to :func:`rigs.simulate.stage_poses` at
-    ``distances_mm``. The folder appears complete or not at all. Returns the poses used.
+    ``distances_mm``. The folder appears complete or not at all; an existing ``out_dir`` must be
+    raxel's own unless ``overwrite``, and only raxel's files in it are replaced
+    (:func:`rigs.fileio.atomic_dir`). Returns the poses used.
     """
     import h5py
 
     poses = list(poses) if poses is not None else stage_poses(screen, distances_mm)
-    with atomic_dir(out_dir) as tmp:
+    with atomic_dir(out_dir, overwrite) as tmp:
         with h5py.File(tmp / "truth.h5", "w") as h5:
             h5.attrs.update(format="raxel.sim-truth", version=1, screen=screen.name,
                             pitch_mm=screen.pitch_mm, bit_depth=sensor.bit_depth,

@@ -19,19 +19,26 @@ def register(cli) -> None:
     s.add_argument("file", help="camera model (.json, .h5) or rig (.toml)")
     s.set_defaults(func=_cmd_info)
 
+    from .screens import screen_names
+
     s = cli.commands.add_parser("simulate", help="render captures of a screen showing a frame sequence, for every camera of a rig")
     s.add_argument("--rig", default=str(DEFAULT_RIG), help="rig TOML (default: the built-in Pi HQ rig)")
-    s.add_argument("--frames", required=True, help="folder of frames to display (0000.png, 0001.png, ... in display order)")
-    s.add_argument("--screen", default="monitor-27in-4k", help="shipped screen name or screens TOML")
+    s.add_argument("--frames", required=True, help="folder of frames to display (0000.png, 0001.png, ... in display order; "
+                                                   "with a sequence.json, exactly the frames it lists)")
+    s.add_argument("--screen", default="monitor-27in-4k",
+                   help=f"shipped screen ({', '.join(screen_names())}), WIDTHxHEIGHT@PITCH_MM (e.g. 1920x1080@0.311) "
+                        "or screens TOML")
     s.add_argument("--camera", action="append", help="only this camera (repeatable)")
-    s.add_argument("--poses", type=int, default=10, help="monitor distances along the linear stage")
+    s.add_argument("--poses", type=int, default=10, help="monitor distances along the linear stage (1-1000)")
     s.add_argument("--near", type=float, default=220.0, help="nearest monitor distance, mm")
-    s.add_argument("--far", type=float, default=420.0, help="farthest monitor distance, mm")
-    s.add_argument("--scale", type=float, default=1.0, help="camera resolution factor (e.g. 0.125)")
+    s.add_argument("--far", type=float, default=420.0, help="farthest monitor distance, mm (>= --near)")
+    s.add_argument("--scale", type=float, default=1.0, help="camera resolution factor in (0, 1] (e.g. 0.125)")
     s.add_argument("--bit-depth", type=int, default=12)
-    s.add_argument("--blur", type=float, default=0.0, help="optical blur sigma, camera pixels")
+    s.add_argument("--blur", type=float, default=0.0, help="optical blur sigma, camera pixels (>= 0)")
     s.add_argument("--no-noise", action="store_true", help="noise-free captures")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--overwrite", action="store_true",
+                   help="write into an output folder raxel did not create (only the files raxel writes are replaced)")
     s.add_argument("-o", "--output", required=True, help="capture folder: OUT/CAMERA/pose_NN/NNNN.png")
     s.set_defaults(func=_cmd_simulate)
 
@@ -79,29 +86,61 @@ def _cmd_info(args, cli) -> int:
     return 0
 
 
+def _check_simulate_options(args) -> None:
+    """Range checks of ``raxel simulate``'s numbers; each message names the option."""
+    import math
+
+    if not 1 <= args.poses <= 1000:
+        raise ValueError(f"--poses must be between 1 and 1000, got {args.poses}")
+    if not (math.isfinite(args.near) and args.near > 0):
+        raise ValueError(f"--near must be a distance in mm > 0 (the monitor in front of the camera), got {args.near:g}")
+    if not (math.isfinite(args.far) and args.far >= args.near):
+        raise ValueError(f"--far must be a distance in mm >= --near ({args.near:g}), got {args.far:g}")
+    if args.poses > 1 and args.far == args.near:
+        raise ValueError(f"--far must be > --near for {args.poses} poses (all would sit at {args.near:g} mm)")
+    if not (math.isfinite(args.scale) and 0 < args.scale <= 1):
+        raise ValueError(f"--scale must be a resolution factor in (0, 1], got {args.scale:g}")
+    if not 1 <= args.bit_depth <= 16:
+        raise ValueError(f"--bit-depth must be between 1 and 16 (16-bit PNG captures), got {args.bit_depth}")
+    if not (math.isfinite(args.blur) and args.blur >= 0):
+        raise ValueError(f"--blur must be a sigma in camera pixels >= 0, got {args.blur:g}")
+
+
 def _cmd_simulate(args, cli) -> int:
     import numpy as np
 
     from . import load_rig, load_screen
     from .capture import read_frame_images, simulate_stage_captures
+    from .fileio import check_output_dir
     from .simulate import Sensor
 
+    _check_simulate_options(args)
     rig = load_rig(args.rig)
-    screen = load_screen(args.screen)
+    try:
+        screen = load_screen(args.screen)
+    except ValueError as err:
+        raise ValueError(f"--screen: {err}") from None
+    names = args.camera or rig.names
+    for name in names:
+        rig[name]  # noqa: B018 - unknown camera names fail before any work
+    out = Path(args.output)
+    for name in names:  # every output folder is checked before any work starts
+        check_output_dir(out / name, args.overwrite)
     frames = read_frame_images(args.frames, screen)
     sensor = Sensor(bit_depth=args.bit_depth, noise=not args.no_noise, blur_sigma_px=args.blur)
     distances = np.linspace(args.near, args.far, args.poses)
-    names = args.camera or rig.names
     rng = np.random.default_rng(args.seed)
     for name in names:
         model = rig[name].model
         if args.scale != 1:
             model = model.scaled(args.scale)
+            if min(model.image_size) < 2:
+                raise ValueError(f"--scale {args.scale:g} leaves camera {name!r} a {model.image_size[0]}x{model.image_size[1]} image")
         with cli.progress(total=len(distances) * len(frames), desc=f"simulate {name}", unit="frame") as bar:
             simulate_stage_captures(
-                model, screen, frames, distances, sensor, Path(args.output) / name, rng, progress=bar.update
+                model, screen, frames, distances, sensor, out / name, rng, progress=bar.update, overwrite=args.overwrite
             )
-        print(f"{name}: {len(distances)} poses x {len(frames)} frames -> {Path(args.output) / name}")
+        print(f"{name}: {len(distances)} poses x {len(frames)} frames -> {out / name}")
     return 0
 
 

@@ -77,14 +77,29 @@ def screen_names() -> list[str]:
 
 
 def load_screen(name_or_path) -> Plane:
-    """A shipped screen by name (see ``screens.toml``), or the first screen of a screens TOML file."""
+    """A shipped screen by name (see ``screens.toml``), ``WIDTHxHEIGHT@PITCH_MM`` (e.g.
+    ``1920x1080@0.311``; gamma 2.2, black 0.002), or the first screen of a screens TOML file."""
+    import re
+
     shipped = _read_screens()
-    if str(name_or_path) in shipped:
-        return shipped[str(name_or_path)]
-    path = Path(name_or_path)
+    text = str(name_or_path).strip()
+    if text in shipped:
+        return shipped[text]
+    if m := re.fullmatch(r"(\d+)\s*[xX]\s*(\d+)(?:\s*@\s*(\S+?)\s*(?:mm)?)?", text):
+        if m.group(3) is None:
+            raise ValueError(f"screen {text!r}: give the pixel pitch too, WIDTHxHEIGHT@PITCH_MM (e.g. {text}@0.311), "
+                             f"or a shipped screen ({', '.join(shipped)})")
+        try:
+            pitch = float(m.group(3))
+        except ValueError:
+            raise ValueError(f"screen {text!r}: pitch {m.group(3)!r} is not a number of mm") from None
+        if not (pitch > 0 and pitch < 1e3):
+            raise ValueError(f"screen {text!r}: pitch must be a finite number of mm > 0, got {m.group(3)}")
+        return Plane(text, (int(m.group(1)), int(m.group(2))), pitch, 2.2, 0.002, f"{text} mm pitch")
+    path = Path(text)
     if path.suffix == ".toml" and path.exists():
         screens = _read_screens(path)
         if not screens:
             raise ValueError(f"{path}: no [screens.NAME] table")
         return next(iter(screens.values()))
-    raise ValueError(f"unknown screen {str(name_or_path)!r} (shipped: {', '.join(shipped)}; or a screens .toml file)")
+    raise ValueError(f"unknown screen {text!r} (shipped: {', '.join(shipped)}; WIDTHxHEIGHT@PITCH_MM; or a screens .toml file)")

@@ -28,7 +28,17 @@ __all__ = [
 
 def check_transform(T, name: str = "transform") -> np.ndarray:
     """Return ``T`` as a float (4, 4) rigid transform or raise ``ValueError`` naming ``name``."""
-    T = np.asarray(T, dtype=float)
+    if isinstance(T, (list, tuple)):  # rows of a file: say which row is wrong before numpy does
+        if len(T) != 4:
+            raise ValueError(f"{name} must be a 4x4 matrix (4 rows of 4 numbers), got {len(T)} rows")
+        for i, row in enumerate(T):
+            if not isinstance(row, (list, tuple, np.ndarray)) or len(row) != 4:
+                got = f"{len(row)} values" if isinstance(row, (list, tuple, np.ndarray)) else repr(row)
+                raise ValueError(f"{name} must be a 4x4 matrix (4 rows of 4 numbers): row {i + 1} has {got}")
+    try:
+        T = np.asarray(T, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a 4x4 matrix of numbers") from None
     if T.shape != (4, 4):
         raise ValueError(f"{name} must be a 4x4 matrix, got shape {T.shape}")
     if not np.all(np.isfinite(T)):

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 import cli
 from rigs.capture import read_truth
@@ -49,3 +50,118 @@ def test_simulate_rejects_wrong_frame_size(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "0000.png: frame is 10x10" in err
     assert not (tmp_path / "cap").exists()
+
+
+def _frames(folder, n=2, size=(1920, 1080)):
+    import cv2
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for i in range(n):
+        cv2.imwrite(str(folder / f"{i:04d}.png"), np.full(size[::-1], 60 * i, np.uint8))
+    return folder
+
+
+SIM = ["--screen", "monitor-27in-fhd", "--camera", "cam1", "--poses", "2", "--scale", "0.05", "--no-noise"]
+
+
+def test_simulate_never_deletes_what_raxel_did_not_write(tmp_path, capsys):
+    frames = _frames(tmp_path / "frames")
+    out = tmp_path / "sim_ow"
+    notes = out / "cam1" / "my_notes" / "IMPORTANT.txt"
+    notes.parent.mkdir(parents=True)
+    notes.write_text("keep me")
+    args = ["simulate", "--frames", str(frames), *SIM, "-o", str(out)]
+    # a non-empty folder raxel did not create is refused before any work, naming it and --overwrite
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert "cam1" in err and "not written by raxel" in err and "--overwrite" in err and err.count("\n") == 1
+    assert sorted(p.name for p in (out / "cam1").iterdir()) == ["my_notes"]
+    # --overwrite writes raxel's files and keeps the user's
+    assert cli.main(args + ["--overwrite"]) == 0
+    assert notes.read_text() == "keep me"
+    assert (out / "cam1" / "truth.h5").is_file() and (out / "cam1" / "pose_01" / "0001.png").is_file()
+    # the folder is raxel's now: a second run (1 pose) replaces raxel's files only, without --overwrite
+    assert cli.main(args[:-2] + ["--poses", "1", "-o", str(out)]) == 0
+    assert notes.read_text() == "keep me"
+    assert not (out / "cam1" / "pose_01").exists() and (out / "cam1" / "pose_00" / "0001.png").is_file()
+    assert read_truth(out / "cam1" / "truth.h5").keys() == {"pose_00"}
+    assert not list(tmp_path.glob("**/*.part"))
+
+
+def test_simulate_renders_the_frames_the_sequence_lists(tmp_path, capsys):
+    frames = _frames(tmp_path / "frames", n=5)  # 5 frames on disk, 2 of them stale
+    (frames / "sequence.json").write_text(json.dumps({
+        "format": "raxel.phase-sequence", "version": 1, "screen_size": [1920, 1080],
+        "frames": [{"index": i, "kind": "phase"} for i in range(3)]}))
+    out = tmp_path / "cap"
+    assert cli.main(["simulate", "--frames", str(frames), *SIM, "-o", str(out)]) == 0
+    assert "2 poses x 3 frames" in capsys.readouterr().out
+    assert sorted(p.name for p in (out / "cam1" / "pose_00").iterdir()) == ["0000.png", "0001.png", "0002.png"]
+    (frames / "0002.png").unlink()
+    assert cli.main(["simulate", "--frames", str(frames), *SIM, "-o", str(tmp_path / "cap2")]) == 2
+    assert "sequence.json lists 3 frames but 1 are missing (first: 0002.png)" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--bit-depth", "40"], "--bit-depth must be between 1 and 16"),
+    (["--bit-depth", "0"], "--bit-depth must be between 1 and 16"),
+    (["--scale", "nan"], "--scale must be a resolution factor in (0, 1], got nan"),
+    (["--scale", "0"], "--scale must be a resolution factor in (0, 1], got 0"),
+    (["--poses", "-2"], "--poses must be between 1 and 1000, got -2"),
+    (["--poses", "0"], "--poses must be between 1 and 1000, got 0"),
+    (["--far", "nan"], "--far must be a distance in mm >= --near"),
+    (["--near", "-100", "--far", "100"], "--near must be a distance in mm > 0"),
+    (["--blur", "-1"], "--blur must be a sigma in camera pixels >= 0"),
+    (["--screen", "1920x1080"], "--screen: screen '1920x1080': give the pixel pitch too, WIDTHxHEIGHT@PITCH_MM"),
+    (["--screen", "nope"], "--screen: unknown screen 'nope' (shipped: monitor-27in-4k, monitor-27in-fhd"),
+])
+def test_simulate_options_are_checked_by_name(tmp_path, capsys, extra, message):
+    frames = _frames(tmp_path / "frames", n=1)
+    out = tmp_path / "cap"
+    assert cli.main(["simulate", "--frames", str(frames), *SIM, *extra, "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("raxel: error: ") and message in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_simulate_screen_by_size_and_pitch_and_help_lists_the_screens(tmp_path, capsys):
+    frames = _frames(tmp_path / "frames", n=1, size=(640, 360))
+    out = tmp_path / "cap"
+    assert cli.main(["simulate", "--frames", str(frames), *SIM, "--screen", "640x360@0.5", "-o", str(out)]) == 0
+    assert read_truth(out / "cam1" / "truth.h5")["pose_00"]["screen_xy"].shape == (152, 203, 2)
+    with pytest.raises(SystemExit):
+        cli.main(["simulate", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert "monitor-27in-4k" in help_text and "monitor-27in-fhd" in help_text and "WIDTHxHEIGHT@PITCH_MM" in help_text
+
+
+def test_outputs_that_cannot_be_written_are_named(tmp_path, capsys):
+    frames = _frames(tmp_path / "frames", n=1)
+    (tmp_path / "afile").write_text("x")
+    assert cli.main(["simulate", "--frames", str(frames), *SIM, "-o", str(tmp_path / "afile" / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "afile/out/cam1: cannot create the output folder" in err and "afile is a file" in err
+    assert "Errno" not in err
+    # an output whose folder cannot be written names the output, not the temporary .part file
+    t = tmp_path / "t.toml"
+    t.write_text('format = "raxel.target"\nversion = 1\ntype = "aruco-grid"\ndictionary = "DICT_4X4_50"\n'
+                 'markers = [1, 1]\nmarker_mm = 40.0\nseparation_mm = 10.0\n')
+    assert cli.main(["target", "render", str(t), "--dpi", "50", "-o", "/proc/raxel-target.png"]) == 2
+    err = capsys.readouterr().err
+    assert "/proc/raxel-target.png: cannot write in /proc" in err and ".part" not in err
+    assert cli.main(["target", "render", str(t), "--dpi", "50", "-o", str(tmp_path / "afile" / "t.png")]) == 2
+    err = capsys.readouterr().err
+    assert "t.png: cannot create its folder" in err and "afile is a file" in err and "Errno" not in err
+
+
+def test_rig_pose_row_with_three_values_is_named(tmp_path, capsys):
+    (tmp_path / "cam.json").write_text(json.dumps({
+        "format": "raxel.camera.pinhole", "version": 1, "image_size": [640, 480],
+        "K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]], "dist": []}))
+    rig = tmp_path / "rig.toml"
+    rig.write_text('format = "raxel.rig"\nversion = 1\n[cameras.a]\nmodel = "cam.json"\n'
+                   "rig_from_camera = [[1, 0, 0, 0], [0, 1, 0], [0, 0, 1, 0], [0, 0, 0, 1]]\n")
+    assert cli.main(["info", str(rig)]) == 2
+    err = capsys.readouterr().err
+    assert str(rig) in err and "rig_from_camera must be a 4x4 matrix" in err and "row 2 has 3 values" in err
+    assert "sequence" not in err

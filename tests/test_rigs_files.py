@@ -109,3 +109,66 @@ def test_atomic_writes_get_the_usual_permissions(tmp_path):
     finally:
         os.umask(umask)
     assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644
+
+
+def test_next_run_removes_stale_parts_it_owns(tmp_path):
+    import os
+    import subprocess
+    import time
+
+    from rigs.fileio import atomic_dir, remove_stale_parts, write_json
+
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    stale = tmp_path / f".out.json.{dead.pid}.abcd1234.part"  # a killed run's temporary file
+    stale.write_text("half")
+    alive = tmp_path / f".out.json.{os.getpid()}.efgh5678.part"  # a run still writing
+    alive.write_text("busy")
+    legacy = tmp_path / ".out.json.ijkl9012.part"  # an older raxel's, without a pid
+    legacy.write_text("old")
+    old = time.time() - 7200
+    os.utime(legacy, (old, old))
+    others = [tmp_path / ".other.json.abcd1234.part", tmp_path / "out.json.part", tmp_path / ".out.json.notes"]
+    for p in others:
+        p.write_text("not raxel's temporary of out.json")
+    write_json(tmp_path / "out.json", {"x": 1})
+    assert not stale.exists() and not legacy.exists() and alive.exists()
+    assert all(p.exists() for p in others)
+    # a killed atomic_dir leaves .NAME.part/: the next run of the same output removes it
+    (tmp_path / ".cam0.part" / "pose_00").mkdir(parents=True)
+    (tmp_path / ".cam0.part" / "pose_00" / "0000.png").write_bytes(b"x")
+    assert remove_stale_parts(tmp_path / "cam1") == []
+    with atomic_dir(tmp_path / "cam0") as tmp:
+        (tmp / "a.txt").write_text("a")
+    assert not (tmp_path / ".cam0.part").exists()
+    assert sorted(p.name for p in (tmp_path / "cam0").iterdir()) == [".raxel-output.json", "a.txt"]
+
+
+def test_atomic_dir_replaces_only_its_own_files(tmp_path):
+    from rigs.fileio import atomic_dir
+
+    out = tmp_path / "out"
+    with atomic_dir(out) as tmp:
+        (tmp / "sub").mkdir()
+        (tmp / "sub" / "a.txt").write_text("1")
+        (tmp / "b.txt").write_text("1")
+    (out / "sub" / "mine.txt").write_text("user")
+    with atomic_dir(out) as tmp:
+        (tmp / "c.txt").write_text("2")
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) == [".raxel-output.json", "c.txt", "sub",
+                                                                              "sub/mine.txt"]
+    with pytest.raises(RuntimeError):  # a failed run leaves the folder as it was
+        with atomic_dir(out) as tmp:
+            (tmp / "d.txt").write_text("3")
+            raise RuntimeError("boom")
+    assert (out / "c.txt").read_text() == "2" and not (out / "d.txt").exists()
+    assert not list(tmp_path.glob(".*.part"))
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "x.txt").write_text("user")
+    with pytest.raises(ValueError, match="not written by raxel"):
+        with atomic_dir(foreign):
+            raise AssertionError("not reached")
+    with atomic_dir(foreign, overwrite=True) as tmp:
+        (tmp / "x2.txt").write_text("raxel")
+    assert (foreign / "x.txt").read_text() == "user" and (foreign / "x2.txt").read_text() == "raxel"

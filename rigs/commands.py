@@ -47,7 +47,8 @@ def register(cli) -> None:
     t = actions.add_parser("render", help="write a printable target image at true scale")
     t.add_argument("target", help="target spec TOML")
     t.add_argument("-o", "--output", required=True, help="PNG (with its print resolution)")
-    t.add_argument("--dpi", type=float, default=600.0)
+    t.add_argument("--dpi", type=float, default=600.0,
+                   help="print resolution (the PNG stores whole pixels per metre; edges are anti-aliased, sizes exact)")
     t.add_argument("--margin", type=float, default=10.0, help="white margin, mm")
     t.set_defaults(func=_cmd_target_render)
 
@@ -151,8 +152,19 @@ def _cmd_target_render(args, cli) -> int:
     rendered = render_target(target, args.dpi, args.margin)
     write_print_png(args.output, rendered)
     w, h = rendered.plane.size_mm
+    pitch = rendered.plane.pitch_mm
+    if target.type == "aruco-grid":
+        feature, size_mm = "marker", target.marker_mm
+    elif target.type == "charuco":
+        feature, size_mm = "square", target.square_mm
+    else:
+        feature, size_mm = "square", target.square_mm
+    px = size_mm / pitch
+    edges = "whole pixels" if abs(px - round(px)) < 1e-6 else "edges anti-aliased to the exact size"
+    extra = f", marker {target.marker_mm:.3f} mm" if target.type == "charuco" else ""
     print(f"{target.type} {target.markers[0]}x{target.markers[1]}: {rendered.plane.resolution[0]}x{rendered.plane.resolution[1]} px "
-          f"at {args.dpi:g} dpi = {w:.1f} x {h:.1f} mm -> {args.output}")
+          f"at {args.dpi:g} dpi (PNG {round(1000 / pitch)} px/m = {pitch * 1000:.4f} um/px) = {w:.3f} x {h:.3f} mm; "
+          f"{feature} {size_mm:.3f} mm = {px:.3f} px ({edges}){extra} -> {args.output}")
     return 0
 
 

@@ -49,7 +49,7 @@ from .screens import Plane
 from .transforms import make_transform
 
 __all__ = ["Target", "RenderedTarget", "TARGET_TYPES", "parse_target", "load_target", "save_target", "render_target",
-           "write_print_png", "black_rectangles"]
+           "write_print_png", "print_pixels_per_metre", "black_rectangles"]
 
 TARGET_TYPES = ("aruco-grid", "charuco", "chessboard")
 INK_BLACK = 0.05
@@ -430,14 +430,20 @@ def black_rectangles(target: Target) -> list[tuple[float, float, float, float, n
 def render_target(target: Target, dpi: float = 600.0, margin_mm: float = 10.0) -> RenderedTarget:
     """Draw ``target`` at ``dpi`` with a white margin, by exact area coverage of every texture pixel.
 
-    The board's top-left corner sits on a texture-pixel edge ``round(margin_mm / pitch)`` pixels
-    from the sheet's top-left edge; pitch = 25.4 / dpi mm.
+    Markers and squares keep their exact size at any dpi: module edges that fall inside a print
+    pixel are anti-aliased by the area they cover (the ink of a row across a 40 mm marker sums to
+    40 mm), not rounded to whole pixels. The pitch is that of the PNG's resolution chunk, which
+    holds whole pixels per metre: pitch = 1000 / round(dpi / 0.0254) mm (the returned ``dpi`` is
+    that exact value, within 0.01 % of the one asked for). The board's top-left corner sits on a
+    texture-pixel edge ``round(margin_mm / pitch)`` pixels from the sheet's top-left edge.
     """
-    if not dpi > 0:
+    if not (np.isfinite(dpi) and dpi > 0):
         raise ValueError(f"dpi must be > 0, got {dpi}")
-    if not margin_mm >= 0:
+    if not (np.isfinite(margin_mm) and margin_mm >= 0):
         raise ValueError(f"margin_mm must be >= 0, got {margin_mm}")
-    pitch = 25.4 / dpi
+    ppm = print_pixels_per_metre(dpi)
+    pitch = 1000.0 / ppm  # exactly the scale the PNG declares (pHYs holds whole pixels per metre)
+    dpi = ppm * 0.0254
     margin_px = int(round(margin_mm / pitch))
     bw, bh = target.size_mm
     w = int(np.ceil(bw / pitch - 1e-9)) + 2 * margin_px
@@ -462,6 +468,14 @@ def render_target(target: Target, dpi: float = 600.0, margin_mm: float = 10.0) -
     return RenderedTarget(texture, plane, plane_from_target, float(dpi))
 
 
+def print_pixels_per_metre(dpi: float) -> int:
+    """Whole pixels per metre of a print at ``dpi`` (what a PNG ``pHYs`` chunk can hold)."""
+    ppm = int(round(dpi / 0.0254))
+    if ppm < 1:
+        raise ValueError(f"dpi must be >= 0.0254 (one pixel per metre), got {dpi}")
+    return ppm
+
+
 def write_print_png(path, rendered: RenderedTarget) -> None:
     """Write the 8-bit print image with its resolution (PNG ``pHYs``) so it prints at true scale."""
     import struct
@@ -473,7 +487,7 @@ def write_print_png(path, rendered: RenderedTarget) -> None:
     if not ok:
         raise ValueError(f"{path}: could not encode the target image")
     data = buf.tobytes()
-    ppm = int(round(rendered.dpi / 0.0254))
+    ppm = print_pixels_per_metre(rendered.dpi)
     body = b"pHYs" + struct.pack(">IIB", ppm, ppm, 1)
     chunk = struct.pack(">I", 9) + body + struct.pack(">I", zlib.crc32(body) & 0xFFFFFFFF)
     ihdr_end = 8 + 8 + 13 + 4  # signature, IHDR length+type, IHDR data, CRC

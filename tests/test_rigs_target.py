@@ -88,7 +88,8 @@ def test_missing_file(tmp_path):
 def test_render_is_true_scale(tmp_path, text, dpi):
     t = load_target(write(tmp_path, text))
     r = render_target(t, dpi, margin_mm=10.0)
-    assert r.plane.pitch_mm == pytest.approx(25.4 / dpi)
+    assert r.plane.pitch_mm == pytest.approx(25.4 / dpi, rel=1e-4)  # the PNG's whole pixels per metre
+    assert r.plane.pitch_mm == pytest.approx(25.4 / r.dpi, rel=1e-12)
     assert r.plane.gamma == 1.0 and r.plane.black == pytest.approx(0.05)
     w_mm, h_mm = r.plane.size_mm
     assert w_mm == pytest.approx(t.size_mm[0] + 20, abs=2 * r.plane.pitch_mm)
@@ -172,3 +173,37 @@ def test_board_file_is_a_target(tmp_path):
 def test_bad_spec_strings(spec, match):
     with pytest.raises(ValueError, match=match):
         parse_target(spec)
+
+
+@pytest.mark.parametrize("dpi", [97.0, 150.0, 173.0])
+def test_rendered_markers_measure_40_mm_in_the_png_at_any_dpi(tmp_path, capsys, dpi):
+    import cli
+
+    spec = write(tmp_path, 'format = "raxel.target"\nversion = 1\ntype = "aruco-grid"\ndictionary = "DICT_4X4_50"\n'
+                           'markers = [4, 3]\nmarker_mm = 40.0\nseparation_mm = 10.0\n')
+    png = tmp_path / "t.png"
+    assert cli.main(["target", "render", str(spec), "--dpi", f"{dpi:g}", "--margin", "10", "-o", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "marker 40.000 mm = " in out and "anti-aliased" in out
+    # the scale a printer uses is the PNG's own: pHYs pixels per metre
+    data = png.read_bytes()
+    i = data.index(b"pHYs")
+    ppm, _, unit = struct.unpack(">IIB", data[i + 4:i + 13])
+    assert unit == 1
+    pitch = 1000.0 / ppm
+    assert f"(PNG {ppm} px/m = {pitch * 1000:.4f} um/px)" in out
+    ink = 1 - cv2.imread(str(png), cv2.IMREAD_GRAYSCALE).astype(float) / 255
+    module = 40.0 / 6  # DICT_4X4 with its one-module black border: 6 modules per marker
+    for mx, my in [(0, 0), (3, 2)]:  # first and last marker
+        x0, y0 = 10 + mx * 50, 10 + my * 50  # marker's top-left, mm on the sheet (10 mm margin)
+        lo = lambda mm: int(round((mm - 5) / pitch))  # noqa: E731 - half a gap before the marker
+        hi = lambda mm: int(round((mm + 45) / pitch))  # noqa: E731 - half a gap after it
+        row = int((y0 + module / 2) / pitch)  # through the middle of the top border
+        col = int((x0 + module / 2) / pitch)  # through the middle of the left border
+        width = ink[row, lo(x0):hi(x0)].sum() * pitch
+        height = ink[lo(y0):hi(y0), col].sum() * pitch
+        assert abs(width - 40.0) < 0.001 and abs(height - 40.0) < 0.001, (width, height)
+        # and where: the ink's centre lies at the marker's centre (texture pixel i covers [i, i + 1] * pitch)
+        x_ink = ink[row, lo(x0):hi(x0)]
+        centre = ((np.arange(lo(x0), hi(x0)) * x_ink).sum() / x_ink.sum() + 0.5) * pitch
+        assert abs(centre - (int(round(10 / pitch)) * pitch + mx * 50 + 20)) < 0.001

@@ -86,6 +86,8 @@ def _cmd_patterns_generate(args, cli) -> int:
 
 
 def _cmd_decode(args, cli) -> int:
+    import sys
+
     import numpy as np
 
     from . import DecodeOptions, RegistrationWriter, decode_pose_folder, frame_files, load_sequence, pose_folders
@@ -106,6 +108,8 @@ def _cmd_decode(args, cli) -> int:
             out.add(pose.name, dec, source=str(pose))
             if args.plots:
                 plot_pose(dec, Path(args.plots) / f"{pose.name}.png", title=str(pose))
+            if warning := _harmonics_warning(dec, seq):
+                bar.write(f"raxel: warning: {pose}: {warning}", file=sys.stderr)
             sigmas = " / ".join(f"{np.nanmedian(dec.sigma[..., 'xy'.index(a)][dec.valid]):.3f}" for a in seq.axes)
             bar.write(f"{pose.name}: {100 * dec.valid.mean():5.1f} % valid, median sigma {sigmas} screen px ({'/'.join(seq.axes)})")
     print(f"{len(poses)} poses -> {args.output}")
@@ -120,6 +124,25 @@ MIN_VALID = 0.01
 MIN_AGREEMENT = 0.5
 #: below this fraction of cells with the image's handedness (honest >= 0.9997, swapped axes 0)
 MIN_ORIENTATION = 0.5
+
+
+#: below this median chi-square / expected (honest decodes >= 0.80, 12 shifts with an uncompensated
+#: gamma 0.80-0.85; 4 or 8 shifts with an uncompensated gamma 0.002-0.005) the residuals hold harmonics
+MIN_SCATTER = 0.1
+
+
+def _harmonics_warning(dec, seq) -> str | None:
+    """A warning when the fit residuals hold more than noise (sigma pessimistic, pixels lost)."""
+    import math
+
+    if not (math.isfinite(dec.scatter) and dec.scatter < MIN_SCATTER):
+        return None
+    shifts = sorted({len(frames) for frames in seq.groups().values()})
+    gamma = "not pre-compensated" if seq.gamma in (None, 1.0) else f"pre-compensated for {seq.gamma:g}"
+    return (f"the frequencies agree {1 / math.sqrt(max(dec.scatter, 1e-12)):.0f}x better than the noise estimate "
+            f"predicts: the fit residuals hold harmonics that {'/'.join(map(str, shifts))} shifts cannot fit (display "
+            f"gamma {gamma} in the sequence?), so the sigmas are pessimistic and pixels are lost; generate the frames "
+            f"for the display's gamma (raxel patterns generate --gamma 2.2, the default) or with 12 shifts")
 
 
 def _check_pose(dec, pose, seq, args) -> None:

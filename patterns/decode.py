@@ -104,6 +104,10 @@ class PoseDecoding:
         handedness (det d(x, y)/d(u, v) > 0): 1 for a camera facing the screen, 0 when the
         captures are mirrored or the sequence's axes are swapped against them; NaN with one axis
         or fewer than 100 triples
+    scatter : median chi-square of the frequencies' agreement over its expected median, the lowest
+        over the axes: 1 when the noise estimate is right; far below 1 when the fit residuals hold
+        more than noise (harmonics the shifts cannot fit, e.g. an uncompensated display gamma
+        with 4-8 shifts), so that sigma is pessimistic; NaN as agreement
     """
 
     screen_xy: np.ndarray
@@ -114,6 +118,7 @@ class PoseDecoding:
     noise: np.ndarray
     agreement: float = math.nan
     orientation: float = math.nan
+    scatter: float = math.nan
 
 
 class PhaseDecoder:
@@ -280,8 +285,9 @@ class PhaseDecoder:
         noise = np.empty((h, w), np.float32)
         with _kernel_threads(opts.threads):
             _finish(xy, sig, valid, self.saturated(), self._bsum, max(1, len(self._groups)), var_i, modulation, noise)
-        agreement = _agreement(chi2[..., :len(seq.axes)], len(self._groups) // max(1, len(seq.axes)))
-        return PoseDecoding(xy, sig, valid, modulation, post, noise, agreement=agreement, orientation=_orientation(xy, valid))
+        agreement, scatter = _agreement(chi2[..., :len(seq.axes)], len(self._groups) // max(1, len(seq.axes)))
+        return PoseDecoding(xy, sig, valid, modulation, post, noise, agreement=agreement, orientation=_orientation(xy, valid),
+                            scatter=scatter)
 
 
 class _kernel_threads:
@@ -334,21 +340,23 @@ def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi
 MIN_MEASURED = 100  # pixels (or pixel triples) below which agreement / orientation are not measured
 
 
-def _agreement(chi2: np.ndarray, n_freq: int) -> float:
-    """Lowest over the axes of the fraction of modulated pixels whose chi-square is below its
-    99 % quantile (chi2: (H, W, axes), NaN where a frequency had too little modulation)."""
+def _agreement(chi2: np.ndarray, n_freq: int) -> tuple[float, float]:
+    """(agreement, scatter) of :class:`PoseDecoding` from chi2 (H, W, axes), NaN where a frequency
+    had too little modulation: the lowest over the axes of the fraction of modulated pixels whose
+    chi-square is below its 99 % quantile, and the lowest of median chi-square / its expected median."""
     from scipy.special import chdtri
 
     if n_freq < 2:
-        return math.nan
-    q99 = chdtri(n_freq - 1, 0.01)
-    fractions = []
+        return math.nan, math.nan
+    q99, q50 = chdtri(n_freq - 1, 0.01), chdtri(n_freq - 1, 0.5)
+    fractions, medians = [], []
     for a in range(chi2.shape[-1]):
         c = chi2[..., a]
         measured = np.isfinite(c)
         if np.count_nonzero(measured) >= MIN_MEASURED:
             fractions.append(float(np.count_nonzero(c[measured] <= q99) / np.count_nonzero(measured)))
-    return min(fractions) if fractions else math.nan
+            medians.append(float(np.median(c[measured]) / q50))
+    return (min(fractions), min(medians)) if fractions else (math.nan, math.nan)
 
 
 def _orientation(xy: np.ndarray, valid: np.ndarray) -> float:

@@ -275,3 +275,29 @@ def test_cli_decode_summary_of_one_axis(captures, tmp_path, capsys, monkeypatch)
     assert _decode_cli(tmp_path / "cap", tmp_path / "x" / "sequence.json", tmp_path / "r.h5") == 0
     text = capsys.readouterr().out
     assert "nan" not in text and "median sigma 0.0" in text and "screen px (x)" in text, text
+
+
+def test_cli_decode_warns_of_harmonics_it_cannot_fit(tmp_path, capsys, monkeypatch):
+    """Frames without gamma pre-compensation (--gamma 1) on a gamma-2.2 monitor, 4 shifts: the
+    harmonics inflate the residuals (the frequencies agree ~20x better than the sigma says); the
+    decode warns and says what to do. The honest captures of the fixture give no warning."""
+    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+    from patterns import render_frame
+
+    screen = load_screen("monitor-27in-4k").scaled(0.125)
+    seq = make_sequence(screen.resolution, periods=(1, 4, 16), shifts=4, gamma=1.0)
+    seq.save(tmp_path / "frames" / "sequence.json")
+    cam = load_rig()["cam0"].model.scaled(1 / 16)
+    simulate_stage_captures(cam, screen, [(f.index, render_frame(seq, f)) for f in seq.frames], [250.0], Sensor(),
+                            tmp_path / "cap", np.random.default_rng(3))
+    assert cli.main(["decode", str(tmp_path / "cap"), "--sequence", str(tmp_path / "frames" / "sequence.json"),
+                     "-o", str(tmp_path / "r.h5")]) == 0
+    err = capsys.readouterr().err
+    assert "raxel: warning:" in err and "pose_00: the frequencies agree" in err and "--gamma 2.2" in err, err
+
+
+def test_cli_decode_no_warning_on_honest_captures(captures, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+    root, _ = captures
+    assert _decode_cli(root / "cap" / "cam0", root / "frames" / "sequence.json", tmp_path / "r.h5") == 0
+    assert "warning" not in capsys.readouterr().err

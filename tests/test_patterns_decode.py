@@ -190,6 +190,7 @@ def test_simulated_accuracy_and_validity(border_scene, method):
     hit = view.hit
     assert 0.3 < hit.mean() < 0.9  # borders and background in view
     assert dec.agreement > 0.95 and dec.orientation > 0.99            # the captures match the sequence
+    assert 0.8 < dec.scatter < 1.25                                   # ... and the noise estimate is right
     ok = dec.valid & hit
     assert ok.sum() / hit.sum() > 0.98                               # coverage of the visible screen
     assert (dec.valid & ~hit).sum() < 1e-3 * (~hit).sum()             # background marked valid

@@ -1,20 +1,22 @@
 # Two commands for a fresh machine: `make demo` and `make test`.
 # Both create .venv, install the system library open3d's wheel needs (libusb-1.0-0) when it is
-# missing, install raxel into the venv, then run the demo or the tests.
+# missing, install raxel into the venv, then run the demo or the tests. `make test` also installs
+# mrcal for the system python (python3-mrcal) when it lacks it: the interchange tests run mrcal
+# itself in /usr/bin/python3, and a test that skips is not a check.
 
 PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench system-deps clean
+.PHONY: demo test test-slow bench system-deps test-deps clean
 
 demo: $(STAMP)
 	$(VENV)/bin/raxel demo
 
-test: $(STAMP)
+test: $(STAMP) test-deps
 	$(VENV)/bin/python -m pytest -q
 
-test-slow: $(STAMP)
+test-slow: $(STAMP) test-deps
 	$(VENV)/bin/python -m pytest -q -m slow
 
 system-deps:
@@ -22,6 +24,14 @@ system-deps:
 		echo "installing libusb-1.0-0 (needed by open3d)"; \
 		SUDO=$$( [ "$$(id -u)" -eq 0 ] || echo sudo ); \
 		$$SUDO apt-get update -qq && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0; \
+	fi
+
+# mrcal for the system python (tests/test_calib_pinhole_interchange.py runs it in /usr/bin/python3)
+test-deps:
+	@if ! /usr/bin/python3 -c 'import mrcal' >/dev/null 2>&1; then \
+		echo "installing python3-mrcal (the mrcal interchange tests run it in /usr/bin/python3)"; \
+		SUDO=$$( [ "$$(id -u)" -eq 0 ] || echo sudo ); \
+		$$SUDO apt-get update -qq && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-mrcal; \
 	fi
 
 $(STAMP): pyproject.toml | system-deps

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_grey", "to_uint8"]
+__all__ = ["read_grey", "to_uint8", "check_image_size"]
 
 
 def read_grey(path) -> np.ndarray:
@@ -38,3 +38,20 @@ def to_uint8(image: np.ndarray, percentile: float = 99.5) -> np.ndarray:
         return img
     top = float(np.percentile(img, percentile)) or 1.0
     return np.clip(img.astype(np.float32) * np.float32(255.0 / top), 0, 255).astype(np.uint8)
+
+
+def check_image_size(model, image, path, model_name: str | None = None) -> None:
+    """Refuse an image whose size is not the camera model's ``image_size``.
+
+    ``image`` is the (H, W[, C]) array or a (width, height) pair; ``path`` names the image and
+    ``model_name`` (default: the model's class) the model in the ``ValueError`` raised on a mismatch.
+    """
+    if isinstance(image, tuple) and len(image) == 2:
+        w, h = (int(v) for v in image)
+    else:
+        h, w = np.shape(image)[:2]
+    mw, mh = (int(v) for v in model.image_size)
+    if (w, h) != (mw, mh):
+        name = model_name or f"the {type(model).__name__} model"
+        raise ValueError(f"{path}: image is {w}x{h} pixels but camera model {name} is {mw}x{mh} "
+                         "(images of another camera, or resized / binned?)")

@@ -169,3 +169,20 @@ def test_raxel_line_covariance_enters_the_covariance(rig, rng):
     z = np.stack([(X - rrig.rig_from_camera(n)[:3, 3]) @ rrig.rig_from_camera(n)[:3, :3][:, 2] for n in rrig.names], 1)
     expected = point_covariance(origins, directions, points, sigma_mm=np.sqrt(1e-4 + 1e-10 * z**2))
     np.testing.assert_allclose(cov, expected, rtol=1e-3)
+
+
+def test_expected_rmse_matches_the_noise(rig, rng):
+    """With keypoint noise sigma alone, the mean squared RMSE is the expected RMSE squared."""
+    from triangulate import expected_rmse_mm
+
+    X = bin_points(rng, 2000)
+    sigma = 0.5
+    kp = {n: rig.project(n, X) + rng.normal(0, sigma, (len(X), 2)) for n in rig.names}
+    x, rmse, info = from_pixels(rig, kp, return_info=True)
+    expected = expected_rmse_mm(rig, kp, x, sigma, used=info.used)
+    ok = np.isfinite(expected) & (info.status == 0)
+    assert ok.mean() > 0.8
+    assert np.mean(rmse[ok] ** 2) / np.mean(expected[ok] ** 2) == pytest.approx(1.0, abs=0.1)
+    assert np.quantile(rmse[ok] / expected[ok], 0.999) < 5  # the command's default limit
+    with pytest.raises(ValueError, match="sigma_px must be > 0"):
+        expected_rmse_mm(rig, kp, x, 0.0)

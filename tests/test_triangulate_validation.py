@@ -112,6 +112,28 @@ def test_cli_validate_errors_exit_2(scene, tmp_path, capsys):
     assert not (tmp_path / "r").exists()
 
 
+def test_cli_validate_refuses_images_of_another_size(scene, tmp_path, capsys):
+    """Full-size (4056x3040) models on 1/8-scale shots, and one resized shot among a camera's."""
+    import shutil
+
+    import cv2
+
+    root, *_ = scene
+    code = cli.main(["validate", "aruco", "--rig", "rigs/rpi_hq_3cam.toml", "--target", str(root / "target.toml"),
+                     str(root / "cap"), "-o", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert code == 2 and "is 507x380 pixels" in err and "4056x3040" in err and "cam0" in err and "shot_00.png" in err
+    assert not (tmp_path / "r").exists()
+    cap = tmp_path / "cap"
+    shutil.copytree(root / "cap", cap)
+    small = cap / "cam1" / "shot_01.png"
+    cv2.imwrite(str(small), cv2.resize(cv2.imread(str(small), cv2.IMREAD_UNCHANGED), (300, 200)))
+    code = cli.main(["validate", "aruco", "--rig", str(root / "rig.toml"), "--target", str(root / "target.toml"),
+                     str(cap), "-o", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert code == 2 and "cam1/shot_01.png: image is 300x200 pixels but camera model 'cam1'" in err and "507x380" in err
+
+
 def test_cli_target_render(tmp_path, capsys):
     save_target(TARGET, tmp_path / "t.toml")
     assert cli.main(["target", "render", str(tmp_path / "t.toml"), "-o", str(tmp_path / "t.png"), "--dpi", "100"]) == 0
@@ -143,6 +165,35 @@ def test_cli_triangulate(scene, tmp_path, rng):
         assert p["cameras"] == rig.names and np.all(np.linalg.eigvalsh(p["covariance_mm2"]) > 0)
     kp.write_text(json.dumps({"format": "raxel.keypoints", "version": 1, "cameras": {"cam0": {"a": [1]}}}))
     assert cli.main(["triangulate", "--rig", str(root / "rig.toml"), str(kp), "-o", str(out)]) == 2
+
+
+def test_cli_triangulate_flags_keypoints_that_do_not_correspond(scene, tmp_path, rng, capsys):
+    root, rig, *_ = scene
+    X = np.column_stack([rng.uniform(-80, 80, 6), rng.uniform(-60, 60, 6), rng.uniform(0, 100, 6)])
+    cams = {}
+    for n in rig.names:
+        uv = rig.project(n, X) + rng.normal(0, 0.3, (6, 2))
+        cams[n] = {f"p{i}": uv[i].tolist() for i in range(6)}
+    cams["cam1"]["p4"], cams["cam1"]["p5"] = cams["cam1"]["p5"], cams["cam1"]["p4"]  # swapped in one camera
+    kp = tmp_path / "kp.json"
+    kp.write_text(json.dumps({"format": "raxel.keypoints", "version": 1, "cameras": cams}))
+    out = tmp_path / "points.json"
+    assert cli.main(["triangulate", "--rig", str(root / "rig.toml"), str(kp), "-o", str(out), "--pixel-sigma", "0.3"]) == 0
+    text = capsys.readouterr().out
+    assert "4/6 points triangulated, 2 inconsistent" in text and "p4 (RMSE" in text and "p5 (RMSE" in text
+    data = json.loads(out.read_text())
+    assert data["max_rmse_ratio"] == 5.0
+    for i in range(4):
+        p = data["points"][f"p{i}"]
+        assert p["status"] == "ok" and p["rmse_ratio"] < 5 and p["rmse_expected_mm"] > 0
+    for i in (4, 5):
+        p = data["points"][f"p{i}"]
+        assert p["status"] == "inconsistent" and p["rmse_ratio"] > 20 and p["xyz"] is not None
+    # the noise-only ratios scatter around 1 (the expected RMSE is the noise's)
+    ratios = [data["points"][f"p{i}"]["rmse_ratio"] for i in range(4)]
+    assert 0.2 < np.median(ratios) < 2.5
+    assert cli.main(["triangulate", "--rig", str(root / "rig.toml"), str(kp), "-o", str(out), "--max-rmse-ratio", "0"]) == 2
+    assert "--max-rmse-ratio must be > 0" in capsys.readouterr().err
 
 
 def test_demo_validation_stage(tmp_path):

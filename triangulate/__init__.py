@@ -3,7 +3,7 @@ calibrated rig to rig-frame points, two-view stereo, the geometry the consumer p
 metrology validation with ArUco targets. Imports ``rigs`` only.
 """
 
-from .pixels import covariance_from_pixels, from_pixels, pixel_ray_sigma, rays_from_pixels
+from .pixels import covariance_from_pixels, expected_rmse_mm, from_pixels, pixel_ray_sigma, rays_from_pixels
 from .geometry import (
     Curve, curve_from_keypoints, curve_through, end_tangent, grasp_pose, rotation_between, solve_pnp,
     tangent_angles, wire_end_frame,
@@ -13,7 +13,7 @@ from .stereo import Rectification, focal_length_px, moved_camera, parallel_basel
 
 __all__ = [
     "closest_point", "point_covariance", "TriangulationInfo", "STATUS",
-    "from_pixels", "rays_from_pixels", "pixel_ray_sigma", "covariance_from_pixels",
+    "from_pixels", "rays_from_pixels", "pixel_ray_sigma", "covariance_from_pixels", "expected_rmse_mm",
     "parallel_baseline", "moved_camera", "two_view", "focal_length_px", "Rectification", "rectify",
     "Curve", "curve_through", "curve_from_keypoints", "end_tangent", "tangent_angles", "wire_end_frame",
     "grasp_pose", "rotation_between", "solve_pnp",

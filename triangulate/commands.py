@@ -18,6 +18,9 @@ def register(cli) -> None:
     s.add_argument("-o", "--output", required=True, help="points.json (raxel.points, mm, rig frame)")
     s.add_argument("--max-rmse", type=float, help="robust: drop the worst ray while a point's RMSE exceeds this, mm")
     s.add_argument("--pixel-sigma", type=float, help="keypoint noise, pixels: adds each point's covariance")
+    s.add_argument("--max-rmse-ratio", type=float, default=5.0,
+                   help="flag a point 'inconsistent' when its RMSE exceeds this many times what the keypoint noise "
+                        "(--pixel-sigma, else 1 px) predicts (default 5)")
     s.set_defaults(func=_cmd_triangulate)
 
     s = cli.commands.add_parser("validate", help="metrology validation of a calibrated rig")
@@ -35,17 +38,34 @@ def register(cli) -> None:
 def _cmd_triangulate(args, cli) -> int:
     from rigs import load_rig
 
-    from . import closest_point, covariance_from_pixels, rays_from_pixels
-    from .keypoint_files import load_keypoints, save_points
+    import numpy as np
 
+    from . import closest_point, covariance_from_pixels, expected_rmse_mm, rays_from_pixels
+    from .keypoint_files import inconsistent, load_keypoints, save_points
+
+    if args.pixel_sigma is not None and not args.pixel_sigma > 0:
+        raise ValueError(f"--pixel-sigma must be > 0 pixels, got {args.pixel_sigma}")
+    if not args.max_rmse_ratio > 0:
+        raise ValueError(f"--max-rmse-ratio must be > 0, got {args.max_rmse_ratio}")
+    if args.max_rmse is not None and not args.max_rmse > 0:
+        raise ValueError(f"--max-rmse must be > 0 mm, got {args.max_rmse}")
     rig = load_rig(args.rig)
     ids, keypoints = load_keypoints(args.keypoints)
     origins, directions = rays_from_pixels(rig, keypoints)
     points, rmse, info = closest_point(origins, directions, return_info=True, max_rmse_mm=args.max_rmse)
     cov = covariance_from_pixels(rig, keypoints, points, args.pixel_sigma, weights=info.used.astype(float)) if args.pixel_sigma else None
-    save_points(args.output, ids, points, rmse, info, list(keypoints), cov, rig=str(args.rig), keypoints=str(args.keypoints))
-    ok = int((info.status == 0).sum())
-    print(f"{ok}/{len(ids)} points triangulated -> {args.output}")
+    sigma = args.pixel_sigma or 1.0
+    expected = expected_rmse_mm(rig, keypoints, points, sigma, used=info.used)
+    save_points(args.output, ids, points, rmse, info, list(keypoints), cov, expected_rmse_mm=expected,
+                max_rmse_ratio=args.max_rmse_ratio, rig=str(args.rig), keypoints=str(args.keypoints))
+    ok = (info.status == 0) & np.isfinite(points).all(axis=1)
+    bad = ok & inconsistent(rmse, expected, args.max_rmse_ratio)
+    print(f"{int((ok & ~bad).sum())}/{len(ids)} points triangulated, {int(bad.sum())} inconsistent -> {args.output}")
+    if bad.any():
+        worst = sorted(np.flatnonzero(bad), key=lambda i: -rmse[i] / expected[i])
+        listing = ", ".join(f"{ids[i]} (RMSE {rmse[i]:.3f} mm, {rmse[i] / expected[i]:.0f}x)" for i in worst[:8])
+        print(f"  inconsistent (RMSE > {args.max_rmse_ratio:g}x the {expected[worst[0]]:.3g} mm that {sigma:g} px of keypoint "
+              f"noise predicts; keypoints that do not correspond?): {listing}{' ...' if len(worst) > 8 else ''}")
     return 0
 
 
@@ -70,7 +90,7 @@ def _cmd_validate_aruco(args, cli) -> int:
     target = load_target(args.target)
     n_images = sum(len(v) for v in shot_paths(args.capdir, rig.names).values())
     with cli.progress(total=n_images, desc="detect", unit="image") as bar:
-        detections = detect_shots(args.capdir, rig.names, target, DetectionOptions(refine=args.refine), bar.update)
+        detections = detect_shots(args.capdir, rig.names, target, DetectionOptions(refine=args.refine), bar.update, rig=rig)
     result = validate_target(rig, target, detections, truth=read_truth_poses(args.capdir), max_rmse_mm=args.max_rmse)
     summary = write_validation_report(result, args.output, extra={"rig": str(args.rig), "capdir": str(args.capdir)})
     print(f"  {'rig':18s} {'points':>6s} {'RMSE med':>8s} {'RMSE p95':>8s} {'len-nom':>8s} {'std':>7s} {'max|e|':>7s}"

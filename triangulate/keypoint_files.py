@@ -10,7 +10,11 @@ pixels in each camera's image (pixel centres at integers); ids are any strings.
 
 points.json (format ``raxel.points`` version 1): per id ``xyz`` (mm, rig frame, null when it could not
 be triangulated), ``rmse_mm``, ``n_rays``, ``cameras`` (the rays used), ``status``, and
-``covariance_mm2`` (3x3) when a pixel sigma was given.
+``covariance_mm2`` (3x3) when a pixel sigma was given. When the RMSE expected from the keypoint
+noise is known (``raxel triangulate``), ``rmse_expected_mm`` and ``rmse_ratio`` (measured / expected)
+too; a point whose ratio exceeds the limit (``max_rmse_ratio``, written at the top) has the status
+``"inconsistent"``: its rays do not meet as their noise allows (keypoints that do not correspond),
+its ``xyz`` is kept but is not to be trusted.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from rigs.fileio import check_format, read_json, write_json
 
 from .rays import STATUS, TriangulationInfo
 
-__all__ = ["load_keypoints", "save_points", "load_points"]
+__all__ = ["load_keypoints", "save_points", "load_points", "inconsistent"]
 
 
 def load_keypoints(path) -> tuple[list[str], dict[str, np.ndarray]]:
@@ -54,9 +58,19 @@ def load_keypoints(path) -> tuple[list[str], dict[str, np.ndarray]]:
     return order, out
 
 
-def save_points(path, ids, points, rmse, info: TriangulationInfo, cameras, covariance=None, **provenance) -> None:
-    """Write points.json (atomically). ``cameras``: names in ray order; ``covariance`` (N, 3, 3) optional."""
+def inconsistent(rmse, expected_rmse_mm, max_ratio: float) -> np.ndarray:
+    """(N,) bool: points whose RMSE exceeds ``max_ratio`` times the expected RMSE."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.asarray(rmse, dtype=float) > max_ratio * np.asarray(expected_rmse_mm, dtype=float)
+
+
+def save_points(path, ids, points, rmse, info: TriangulationInfo, cameras, covariance=None, *,
+                expected_rmse_mm=None, max_rmse_ratio: float | None = None, **provenance) -> None:
+    """Write points.json (atomically). ``cameras``: names in ray order; ``covariance`` (N, 3, 3) optional;
+    ``expected_rmse_mm`` (N,) optional with ``max_rmse_ratio``: flags inconsistent points (module docstring)."""
     table = {}
+    flagged = (inconsistent(rmse, expected_rmse_mm, max_rmse_ratio)
+               if expected_rmse_mm is not None and max_rmse_ratio is not None else np.zeros(len(ids), bool))
     for i, key in enumerate(ids):
         ok = bool(np.isfinite(points[i]).all())
         entry = {
@@ -64,12 +78,16 @@ def save_points(path, ids, points, rmse, info: TriangulationInfo, cameras, covar
             "rmse_mm": round(float(rmse[i]), 6) if ok else None,
             "n_rays": int(info.n_rays[i]),
             "cameras": [c for c, u in zip(cameras, info.used[i]) if u],
-            "status": STATUS[int(info.status[i])],
+            "status": "inconsistent" if ok and flagged[i] else STATUS[int(info.status[i])],
         }
+        if expected_rmse_mm is not None and ok and np.isfinite(expected_rmse_mm[i]) and expected_rmse_mm[i] > 0:
+            entry["rmse_expected_mm"] = float(f"{expected_rmse_mm[i]:.6g}")
+            entry["rmse_ratio"] = round(float(rmse[i] / expected_rmse_mm[i]), 3)
         if covariance is not None and ok:
             entry["covariance_mm2"] = [[float(f"{v:.6g}") for v in row] for row in covariance[i]]
         table[key] = entry
-    write_json(path, {"format": "raxel.points", "version": 1, "frame": "rig", "units": "mm",
+    head = {} if max_rmse_ratio is None else {"max_rmse_ratio": float(max_rmse_ratio)}
+    write_json(path, {"format": "raxel.points", "version": 1, "frame": "rig", "units": "mm", **head,
                       **{k: v for k, v in provenance.items() if v is not None}, "points": table})
 
 

@@ -12,7 +12,7 @@ from rigs.transforms import invert, transform_points
 
 from .rays import closest_point, point_covariance
 
-__all__ = ["rays_from_pixels", "from_pixels", "pixel_ray_sigma", "covariance_from_pixels"]
+__all__ = ["rays_from_pixels", "from_pixels", "pixel_ray_sigma", "covariance_from_pixels", "expected_rmse_mm"]
 
 
 def _checked(rig: Rig, keypoints: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -135,3 +135,36 @@ def covariance_from_pixels(rig: Rig, keypoints: Mapping[str, np.ndarray], points
             s_rad[seen, c] = np.hypot(s_rad[seen, c], m_rad)
             s_mm[seen, c] = np.hypot(s_mm[seen, c], m_mm)
     return point_covariance(origins, directions, points, weights, sigma_mm=s_mm, sigma_rad=s_rad)
+
+
+def expected_rmse_mm(rig: Rig, keypoints: Mapping[str, np.ndarray], points, sigma_px: float, used=None) -> np.ndarray:
+    """(N,) mm: the RMSE (ray-to-point distance, as :func:`closest_point` reports it) that keypoint
+    noise ``sigma_px`` (pixels, isotropic) alone gives the triangulated ``points`` (N, 3).
+
+    Each ray of a point deviates laterally by sigma_i = ``sigma_px`` times the millimetres one
+    pixel of its camera spans at the point (:func:`pixel_ray_sigma`); k rays have 2k lateral
+    residuals of which the point takes 3, so the expected RMSE is
+    ``sqrt(mean(sigma_i^2) * (2k - 3) / k)``. A measured RMSE many times this means the keypoints
+    do not correspond (or the rig is not calibrated for these images). ``used`` (N, C) bool: the
+    rays of the solution (``info.used``); None = every seen ray. NaN where a point is NaN.
+    """
+    if not sigma_px > 0:
+        raise ValueError(f"sigma_px must be > 0, got {sigma_px}")
+    kp = _checked(rig, keypoints)
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    var = np.full((len(points), len(kp)), np.nan)
+    finite = np.isfinite(points).all(axis=1)
+    for c, (name, uv) in enumerate(kp.items()):
+        ok = np.isfinite(uv).all(axis=1) & finite
+        if used is not None:
+            ok &= np.asarray(used, dtype=bool)[:, c]
+        if ok.any():
+            rad, mm = pixel_ray_sigma(rig[name].model, uv[ok], sigma_px)
+            centre = rig.rig_from_camera(name)[:3, 3]
+            var[ok, c] = (rad * np.linalg.norm(points[ok] - centre, axis=1) + mm) ** 2
+    k = np.isfinite(var).sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_var = np.nansum(np.nan_to_num(var, nan=0.0), axis=1) / k
+        out = np.sqrt(mean_var * (2 * k - 3) / k)
+    out[(k < 2) | ~finite] = np.nan
+    return out

@@ -38,23 +38,35 @@ def detect_features(image: np.ndarray, target: Target, options: DetectionOptions
 
 
 def detect_shots(capdir, cameras, target: Target, options: DetectionOptions = DetectionOptions(),
-                 progress=None, models=None) -> dict[str, dict[str, TargetDetection]]:
+                 progress=None, models=None, *, rig: Rig | None = None) -> dict[str, dict[str, TargetDetection]]:
     """Detect ``target`` in every image of a validation capture folder (layout: :mod:`triangulate.shots`).
 
     Returns {shot: {camera: TargetDetection}} (each reads as ``{feature_id: uv (2,)}`` and carries
     the corners' sigma and the rejected corners); ``models`` optional {camera: CameraModel} for the
-    detector; ``progress(1)`` is called per image.
+    detector; ``progress(1)`` is called per image. Every image is checked against the size of its
+    camera's model (from ``models`` and ``rig``): a mismatch raises ``ValueError`` naming the image
+    and the model (:func:`rigs.images.check_image_size`).
     """
-    from rigs.images import read_grey
+    from rigs.images import check_image_size, read_grey
 
     from .shots import shot_paths
 
     models = models or {}
+    checks = {}
+    if rig is not None:
+        for n in rig.names:
+            path = rig[n].model_path
+            checks[n] = (rig[n].model, f"{n!r}" + (f" ({path})" if path else "") + (f" of {rig.path}" if rig.path else ""))
+    for n, m in models.items():
+        checks.setdefault(n, (m, f"{n!r}"))
     out: dict[str, dict[str, TargetDetection]] = {}
     for shot, per_cam in shot_paths(capdir, list(cameras)).items():
         out[shot] = {}
         for cam, path in per_cam.items():
-            out[shot][cam] = detect_target(read_grey(path), target, models.get(cam), options)
+            image = read_grey(path)
+            if cam in checks:
+                check_image_size(checks[cam][0], image, path, checks[cam][1])
+            out[shot][cam] = detect_target(image, target, models.get(cam), options)
             if progress:
                 progress(1)
     return out

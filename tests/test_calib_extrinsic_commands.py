@@ -104,6 +104,28 @@ def test_cli_bad_captures_name_camera_and_images(cell_files, tmp_path, capsys):
     _fails(capsys, _run(root, cap, out, "--skip-empty"), "camera 'cam2': too few detections", out=out)
 
 
+def test_cli_image_of_another_size_names_image_and_model(cell_files, tmp_path, capsys):
+    import cv2
+
+    root, _ = cell_files
+    out = tmp_path / "rig.toml"
+    cap = _copy(root, tmp_path)
+    small = cap / "cam1" / "0002.png"
+    cv2.imwrite(str(small), cv2.resize(cv2.imread(str(small), cv2.IMREAD_UNCHANGED), (300, 200)))
+    model = load_rig(root / "rig.toml")["cam1"].model_path
+    _fails(capsys, _run(root, cap, out), "camera 'cam1':", "0002.png: image is 300x200 pixels",
+           f"camera model 'cam1' ({model}) is 507x380", out=out)
+
+
+def test_cli_unwritable_outputs_are_refused_before_the_work(cell_files, tmp_path, capsys):
+    root, _ = cell_files
+    (tmp_path / "afile").write_text("not a folder")
+    out = tmp_path / "rig.toml"
+    _fails(capsys, _run(root, root / "cap", out, "--plots", str(tmp_path / "afile" / "r")),
+           f"--plots {tmp_path / 'afile' / 'r'}: {tmp_path / 'afile'} is a file, not a folder", out=out)
+    _fails(capsys, _run(root, root / "cap", tmp_path / "afile" / "rig.toml"), "is a file, not a folder")
+
+
 def test_cli_wrong_target_files_are_diagnosed(cell_files, tmp_path, capsys):
     root, cell = cell_files
     out = tmp_path / "rig.toml"

@@ -173,3 +173,14 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, files, bad_files,
     assert expected in lines[0], lines[0]
     assert str(source) in lines[0], lines[0]
     assert not (tmp_path / "out").exists()  # neither the model nor its report, nor a temporary
+
+
+def test_unwritable_outputs_are_refused_before_the_work(files, tmp_path):
+    (tmp_path / "afile").write_text("not a folder")
+    code, text, err = _run(["calib", "generic", str(files / "free.h5"), "--pitch-mm", str(PLANE.pitch_mm),
+                            "-o", str(tmp_path / "m.h5"), "--plots", str(tmp_path / "afile" / "report")])
+    assert code == 2 and f"--plots {tmp_path / 'afile' / 'report'}: {tmp_path / 'afile'} is a file, not a folder" in err
+    assert not (tmp_path / "m.h5").exists() and "RMS" not in text
+    code, _, err = _run(["calib", "generic", str(files / "free.h5"), "--pitch-mm", str(PLANE.pitch_mm),
+                         "-o", str(tmp_path / "afile" / "m.h5")])
+    assert code == 2 and "-o " in err and "is a file, not a folder" in err

@@ -72,6 +72,9 @@ def test_free_centre_absorbs_most_of_the_pupil_shift():
     assert np.all(fixed.centre_mm == 0)
     with pytest.raises(ValueError, match="fit_centre needs depths_mm"):
         ApproximationOptions(fit_centre=True)
+    for one in ((300.0,), (300.0, 300.0)):  # at one depth any centre on the axis fits
+        with pytest.raises(ValueError, match="two or more different depths_mm"):
+            ApproximationOptions(fit_centre=True, depths_mm=one)
 
 
 def test_lower_order_fit_reports_its_error(tmp_path):

@@ -118,6 +118,35 @@ def test_convert_round_trip_and_approximation(tmp_path, capsys):
     assert "pinhole centre in the model's frame" in capsys.readouterr().out
 
 
+def test_convert_fit_centre_needs_two_depths_and_stores_the_centre(tmp_path, capsys):
+    import cv2
+
+    src = "rigs/models/rpi_hq_cam0.json"
+    code = cli.main(["convert", src, str(tmp_path / "one.json"), "--model", "opencv5", "--depth-mm", "300", "--fit-centre"])
+    assert code == 2 and "--fit-centre needs two or more different --depth-mm" in capsys.readouterr().err
+    assert not (tmp_path / "one.json").exists()
+    assert cli.main(["convert", src, str(tmp_path / "one.json"), "--model", "opencv5", "--depth-mm", "300",
+                     "--depth-mm", "300", "--fit-centre"]) == 2
+    centres = {}
+    for name in ("c.json", "c.yml", "c.cameramodel"):
+        assert cli.main(["convert", src, str(tmp_path / name), "--model", "opencv5", "--depth-mm", "300",
+                         "--depth-mm", "800", "--fit-centre"]) == 0
+        text = capsys.readouterr().out
+        printed = [float(v) for v in text.split("frame: (")[1].split(")")[0].split(",")]
+        assert f"stored in {tmp_path / name} as model_from_pinhole" in text
+        centres[name] = printed
+    data = json.loads((tmp_path / "c.json").read_text())
+    np.testing.assert_allclose(data["centre_mm"], centres["c.json"], atol=1e-4)
+    np.testing.assert_allclose(np.array(data["model_from_pinhole"])[:3, 3], centres["c.json"], atol=1e-4)
+    assert isinstance(load_pinhole(tmp_path / "c.json"), PinholeCamera)
+    fs = cv2.FileStorage(str(tmp_path / "c.yml"), cv2.FILE_STORAGE_READ)
+    np.testing.assert_allclose(fs.getNode("model_from_pinhole").mat()[:3, 3], centres["c.yml"], atol=1e-4)
+    fs.release()
+    assert load_pinhole(tmp_path / "c.yml").image_size == load_pinhole(tmp_path / "c.json").image_size
+    from calib.pinhole.interchange import load_mrcal_pose
+    np.testing.assert_allclose(np.linalg.inv(load_mrcal_pose(tmp_path / "c.cameramodel"))[:3, 3], centres["c.cameramodel"], atol=1e-4)
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
@@ -142,6 +171,58 @@ def test_no_board_anywhere_lists_the_images(charuco_images, tmp_path, capsys):
     assert code == 2
     assert "found in 0 of 2 images, need 3 (not found in: view00.png, view01.png)" in err
     assert not (tmp_path / "c.json").exists()
+
+
+def test_models_of_another_size_are_refused_naming_image_and_model(charuco_images, tmp_path, capsys):
+    seed = tmp_path / "seed.json"
+    PinholeCamera((1280, 960), TRUTH.K * [[2], [2], [1]], TRUTH.dist).save(seed)
+    code = cli.main(["calib", "pinhole", "--board", SPEC, "--initial", str(seed), str(charuco_images / "view0*.png"),
+                     "-o", str(tmp_path / "c.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and "view00.png: image is 640x480 pixels" in err and f"{seed} (--initial) is 1280x960" in err
+    assert not (tmp_path / "c.json").exists()
+    code = cli.main(["calib", "rig", "--board", SPEC, "--camera", f"a={charuco_images / 'view0*.png'}",
+                     "--camera", f"b={charuco_images / 'view0*.png'}", "--intrinsics", f"b={seed}", "-o", str(tmp_path / "r.toml")])
+    err = capsys.readouterr().err
+    assert code == 2 and "view00.png: image is 640x480 pixels" in err and f"{seed} (--intrinsics b=) is 1280x960" in err
+    assert not (tmp_path / "r.toml").exists()
+
+
+def test_min_views_above_the_images_names_the_option(charuco_images, tmp_path, capsys):
+    code = cli.main(["calib", "pinhole", "--board", SPEC, "--min-views", "100", str(charuco_images / "view0*.png"),
+                     "-o", str(tmp_path / "c.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and "found in 8 of 8 images, need 100 (--min-views 100: give more images or lower it)" in err
+    assert "not found in" not in err
+
+
+def test_unwritable_outputs_are_refused_before_the_work(charuco_images, tmp_path, capsys):
+    (tmp_path / "afile").write_text("not a folder")
+    out = tmp_path / "c.json"
+    code = cli.main(["calib", "pinhole", "--board", SPEC, str(charuco_images / "view0*.png"), "-o", str(out),
+                     "--plots", str(tmp_path / "afile" / "plots")])
+    err = capsys.readouterr().err
+    assert code == 2 and f"--plots {tmp_path / 'afile' / 'plots'}: {tmp_path / 'afile'} is a file, not a folder" in err
+    assert not out.exists() and not (tmp_path / "c-report.json").exists()
+    assert "detect" not in capsys.readouterr().out
+    code = cli.main(["calib", "rig", "--board", SPEC, "--camera", f"a={charuco_images / 'view0*.png'}",
+                     "--camera", f"b={charuco_images / 'view0*.png'}", "-o", str(tmp_path / "afile" / "r.toml")])
+    assert code == 2 and "-o " in capsys.readouterr().err
+    (tmp_path / "adir.json").mkdir()
+    assert cli.main(["calib", "datasheet", "-o", str(tmp_path / "adir.json")]) == 2
+    assert "is a folder, cannot write a file there" in capsys.readouterr().err
+    assert cli.main(["convert", "rigs/models/rpi_hq_cam0.json", str(tmp_path / "x.yml"), "--depth-mm", "300",
+                     "--error-map", str(tmp_path / "afile" / "e.png")]) == 2
+    assert "--error-map" in capsys.readouterr().err and not (tmp_path / "x.yml").exists()
+
+
+def test_error_map_of_a_pinhole_copy_is_refused(tmp_path, capsys):
+    TRUTH.save(tmp_path / "a.json")
+    code = cli.main(["convert", str(tmp_path / "a.json"), str(tmp_path / "b.yml"), "--error-map", str(tmp_path / "e.png")])
+    assert code == 2 and "--error-map" in capsys.readouterr().err and not (tmp_path / "b.yml").exists()
+    assert cli.main(["convert", str(tmp_path / "a.json"), str(tmp_path / "b.yml"), "--model", "opencv4",
+                     "--error-map", str(tmp_path / "e.png")]) == 0
+    assert (tmp_path / "e.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_demo_pinhole_stage(tmp_path, capsys):

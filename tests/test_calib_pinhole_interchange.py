@@ -109,6 +109,8 @@ def test_mrcal_pose_and_literal_format(tmp_path):
     [
         ("not a dict at all (", "not a Python dict literal"),
         ("[1, 2]", "top level is not a dict"),
+        ("{'lensmodel': 'LENSMODEL_PINHOLE',\n 'intrinsics': [float('nan'), 1, 1, 1], 'imagersize': [10, 10]}",
+         r"line 2: \"float\('nan'\)\" is not a literal value .*NaN"),
         ("{'lensmodel': 'LENSMODEL_OPENCV4'}", "lacks intrinsics, imagersize"),
         ("{'lensmodel': 'LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=16_Ny=12_fov_x_deg=100', 'intrinsics': [1, 1, 1, 1],"
          " 'imagersize': [10, 10]}", "no OpenCV equivalent"),
@@ -141,6 +143,11 @@ def test_other_bad_input(tmp_path):
     (tmp_path / "empty.yml").write_text("%YAML:1.0\nfoo: 1\n")
     with pytest.raises(ValueError, match="no camera_matrix"):
         load_opencv(tmp_path / "empty.yml")
+    (tmp_path / "nosize.yml").write_text("%YAML:1.0\nimage_width: 640\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n"
+                                         "   dt: d\n   data: [500., 0., 320., 0., 500., 240., 0., 0., 1.]\n")
+    with pytest.raises(ValueError, match="no image_height key .*add 'image_width: W' and 'image_height: H'"):
+        load_opencv(tmp_path / "nosize.yml")
+    assert load_opencv(tmp_path / "nosize.yml", (640, 480)).image_size == (640, 480)
     (tmp_path / "garbage.yml").write_text("\x00\x01 not yaml ::: [")
     with pytest.raises(ValueError, match="garbage.yml"):
         load_opencv(tmp_path / "garbage.yml")

@@ -63,6 +63,7 @@ def _cmd_calib_extrinsic(args, cli) -> int:
 
     import numpy as np
 
+    from calib import check_outputs
     from rigs import load_rig, load_target, save_rig
     from rigs.fileio import write_json
 
@@ -75,6 +76,7 @@ def _cmd_calib_extrinsic(args, cli) -> int:
     if out.suffix.lower() != ".toml":
         raise ValueError(f"{out}: the calibrated rig is a TOML file: give -o NAME.toml")
     report = Path(args.plots) if args.plots else out.with_name(out.stem + "-report")
+    check_outputs((out, "-o", "file"), (report, "--plots" if args.plots else "-o (its report folder)", "folder"))
     rig = load_rig(args.rig)
     target = load_target(args.target)
     poses = read_robot_poses(args.robot_poses, _mount(args))

@@ -135,7 +135,7 @@ def detect_captures(capdir, rig, target, progress: Callable | None = None, *, in
     ValueError naming every camera and image at fault (see the module docstring)
     """
     from rigs.detection import detect_target
-    from rigs.images import read_grey
+    from rigs.images import check_image_size, read_grey
 
     paths = capture_paths(capdir, rig.names, indices)
     total = sum(len(v) for v in paths.values())
@@ -144,13 +144,15 @@ def detect_captures(capdir, rig, target, progress: Callable | None = None, *, in
     try:
         for cam, views in paths.items():
             model = rig[cam].model
+            model_path = getattr(rig[cam], "model_path", None)
+            model_name = f"{cam!r}" + (f" ({model_path})" if model_path else "")
             found, empty, dup = {}, [], []
             for i, path in views.items():
                 img = read_grey(path)
-                w, h = model.image_size
-                if img.shape[:2] != (h, w):
-                    problems.append(f"camera {cam!r}: {path.name} is {img.shape[1]}x{img.shape[0]}, "
-                                    f"the camera's model is {w}x{h}")
+                try:
+                    check_image_size(model, img, path, model_name)
+                except ValueError as err:
+                    problems.append(f"camera {cam!r}: {err}")
                     continue
                 det = detect_target(img, target, model)
                 mids = np.asarray(det.marker_ids, dtype=int).ravel()

@@ -201,6 +201,7 @@ def _cmd_calib_generic(args, cli) -> int:
 
     import numpy as np
 
+    from calib import check_outputs
     from calib.pinhole import ApproximationOptions, fit_pinhole
     from rigs.fileio import write_json
 
@@ -213,6 +214,7 @@ def _cmd_calib_generic(args, cli) -> int:
     if out.suffix.lower() not in (".h5", ".hdf5"):
         raise ValueError(f"{out}: the raxel model is an HDF5 file: give -o NAME.h5")
     report = Path(args.plots) if args.plots else out.with_name(out.stem + "-report")
+    check_outputs((out, "-o", "file"), (report, "--plots" if args.plots else "-o (its report folder)", "folder"))
     pitch = _pitch(args, source)
     options = _options(args, source)
     if not source.is_file():

@@ -27,7 +27,8 @@ class ApproximationOptions:
     depths_mm : working distances (along z, mm) at which the rays are sampled; None uses the ray
         directions only (points at infinity), which is exact for central models
     zero_tangent : fit without p1, p2
-    fit_centre : also fit the pinhole's centre (with ``depths_mm``): a non-central lens is best
+    fit_centre : also fit the pinhole's centre (with two or more different ``depths_mm``; one depth
+        leaves the centre's distance undetermined): a non-central lens is best
         approximated by a pinhole placed off the model's origin; the result's
         ``model_from_pinhole`` says where (compose it into ``rig_from_camera`` when using it)
     """
@@ -47,6 +48,9 @@ class ApproximationOptions:
             raise ValueError(f"depths_mm must be positive distances, got {self.depths_mm}")
         if self.fit_centre and self.depths_mm is None:
             raise ValueError("fit_centre needs depths_mm (at infinity every centre sees the same directions)")
+        if self.fit_centre and len(set(self.depths_mm)) < 2:
+            raise ValueError(f"fit_centre needs two or more different depths_mm, got {self.depths_mm} (at one depth the "
+                             "centre's distance trades against the focal length: any centre on the axis fits)")
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,8 @@ def _add_datasheet(methods, cli) -> None:
 
 
 def _cmd_calib_datasheet(args, cli) -> int:
+    from calib import check_outputs
+
     from . import SENSORS, SensorSpec, datasheet_camera, save_pinhole
 
     if args.sensor in SENSORS:
@@ -53,6 +55,7 @@ def _cmd_calib_datasheet(args, cli) -> int:
             crop = ()
         if len(crop) != 4:
             raise ValueError(f"--crop {args.crop!r}: expected X0,Y0,WIDTH,HEIGHT in full-resolution pixels")
+    check_outputs((args.output, "-o", "file"))
     camera = datasheet_camera(sensor, args.focal_mm, binning=args.binning, crop=crop)
     save_pinhole(camera, args.output)
     print(f"{sensor.name}, {args.focal_mm:g} mm lens: {camera.image_size[0]}x{camera.image_size[1]}, "
@@ -114,19 +117,20 @@ def _calibration_options(args):
                               max_view_rms_px=args.max_view_rms, min_views=args.min_views)
 
 
-def _detect(board, paths, label: str, min_views: int, progress):
+def _detect(board, paths, label: str, min_views: int, progress, model=None, model_name=None):
     from . import detect_files
 
     with progress(total=len(paths), desc=f"detect {label}", unit="image") as bar:
-        found = detect_files(board, paths, progress=bar.update)
+        found = detect_files(board, paths, progress=bar.update, model=model, model_name=model_name)
     print(f"{label}: board {board.spec} found in {len(found.detections)} of {len(paths)} images "
           f"({found.image_size[0]}x{found.image_size[1]})")
     for name, reason in found.failed.items():
         print(f"  skipped {found.paths[name]}: {reason}")
     if len(found.detections) < min_views:
         failed = ", ".join(found.paths[n].name for n in list(found.failed)[:8]) + (" ..." if len(found.failed) > 8 else "")
+        why = f"not found in: {failed}" if found.failed else f"--min-views {min_views}: give more images or lower it"
         raise ValueError(f"{label}: board {board.spec} found in {len(found.detections)} of {len(paths)} images, "
-                         f"need {min_views} (not found in: {failed})")
+                         f"need {min_views} ({why})")
     return found
 
 
@@ -154,13 +158,20 @@ def _add_pinhole(methods) -> None:
 
 
 def _cmd_calib_pinhole(args, cli) -> int:
+    from calib import check_outputs
+
     from . import calibrate_camera, parse_board, save_pinhole
     from .plots import plot_coverage, plot_residuals
     from rigs.fileio import write_json
 
     board = parse_board(args.board)
     options = _calibration_options(args)
-    found = _detect(board, _expand_images(args.images), "camera", options.min_views, cli.progress)
+    out = Path(args.output)
+    plots = None if args.no_plots else (Path(args.plots) if args.plots else out.with_name(out.stem + "-plots"))
+    check_outputs((out, "-o", "file"), (out.with_name(out.stem + "-report.json"), "-o (its report)", "file"),
+                  (plots, "--plots", "folder"))
+    found = _detect(board, _expand_images(args.images), "camera", options.min_views, cli.progress,
+                    options.initial, f"{args.initial} (--initial)")
     result = calibrate_camera(found.detections, found.image_size, options)
     print(f"{options.model}: RMS {result.rms_px:.4f} px over {len(result.views)} views, "
           f"coverage {100 * result.coverage_fraction:.0f} % of the image")
@@ -170,13 +181,11 @@ def _cmd_calib_pinhole(args, cli) -> int:
         print(f"  {v.name:24s}  {len(v.uv):6d}  {v.rms_px:8.4f}")
     for name, reason in result.rejected.items():
         print(f"  rejected {name}: {reason}")
-    out = Path(args.output)
     save_pinhole(result.camera, out)
     report = dict(result.summary(), board=board.spec, images={n: str(p) for n, p in found.paths.items()},
                   skipped=found.failed)
     write_json(out.with_name(out.stem + "-report.json"), report)
-    if not args.no_plots:
-        plots = Path(args.plots) if args.plots else out.with_name(out.stem + "-plots")
+    if plots is not None:
         plot_residuals(result, plots / "residuals.png")
         plot_coverage(result, plots / "coverage.png")
         print(f"plots in {plots}/")
@@ -206,20 +215,42 @@ def _add_rig(methods) -> None:
 
 
 def _cmd_calib_rig(args, cli) -> int:
+    from calib import check_outputs
+
     from . import RigOptions, calibrate_rig, frame_key, parse_board
     from rigs import save_rig
     from rigs.fileio import write_json
 
     board = parse_board(args.board)
     options = RigOptions(intrinsics=_calibration_options(args), refine_intrinsics=not args.fix_intrinsics, method=args.method)
-    detections, sizes = {}, {}
+    out = Path(args.output)
+    plots = None if args.no_plots else (Path(args.plots) if args.plots else out.with_name(out.stem + "-plots"))
+    check_outputs((out, "-o", "file"), (out.with_name(out.stem + "-report.json"), "-o (its report)", "file"),
+                  (plots, "--plots", "folder"))
+    cameras = {}
     for item in args.camera:
         name, sep, pattern = item.partition("=")
         if not sep or not name or not pattern:
             raise ValueError(f"--camera {item!r}: expected NAME=GLOB (e.g. left='left*.jpg')")
-        if name in detections:
+        if name in cameras:
             raise ValueError(f"--camera {name!r} given twice")
-        found = _detect(board, _expand_images([pattern]), name, options.intrinsics.min_views, cli.progress)
+        cameras[name] = pattern
+    if len(cameras) < 2:
+        raise ValueError("calib rig needs at least two --camera NAME=GLOB")
+    known, known_paths = {}, {}
+    for item in args.intrinsics or []:
+        name, sep, path = item.partition("=")
+        if not sep or name not in cameras:
+            raise ValueError(f"--intrinsics {item!r}: expected NAME=MODEL with NAME one of {', '.join(cameras)}")
+        known[name] = _load_pinhole_option(path, "--intrinsics")
+        known_paths[name] = path
+    detections, sizes = {}, {}
+    for name, pattern in cameras.items():
+        if name in known:
+            model, model_name = known[name], f"{known_paths[name]} (--intrinsics {name}=)"
+        else:
+            model, model_name = options.intrinsics.initial, f"{args.initial} (--initial)"
+        found = _detect(board, _expand_images([pattern]), name, options.intrinsics.min_views, cli.progress, model, model_name)
         keyed = {}
         for image, det in found.detections.items():
             key = frame_key(image)
@@ -228,14 +259,6 @@ def _cmd_calib_rig(args, cli) -> int:
             keyed[key] = (image, det)
         detections[name] = {k: d for k, (_, d) in keyed.items()}
         sizes[name] = found.image_size
-    if len(detections) < 2:
-        raise ValueError("calib rig needs at least two --camera NAME=GLOB")
-    known = {}
-    for item in args.intrinsics or []:
-        name, sep, path = item.partition("=")
-        if not sep or name not in detections:
-            raise ValueError(f"--intrinsics {item!r}: expected NAME=MODEL with NAME one of {', '.join(detections)}")
-        known[name] = _load_pinhole_option(path, "--intrinsics")
     result = calibrate_rig(detections, sizes, options, known=known or None)
     print(f"{result.method}: RMS {result.rms_px:.4f} px")
     names = list(result.cameras)
@@ -247,13 +270,11 @@ def _cmd_calib_rig(args, cli) -> int:
             print(f"    rejected {view}: {reason}")
     for pair, b in result.summary()["baselines_mm"].items():
         print(f"  baseline {pair}: {b:.3f} mm")
-    out = Path(args.output)
     save_rig(result.to_rig(f"calibrated from {board.spec} by raxel calib rig ({result.method}); rig frame = camera {names[0]}"), out)
     write_json(out.with_name(out.stem + "-report.json"), dict(result.summary(), board=board.spec))
-    if not args.no_plots:
+    if plots is not None:
         from .plots import plot_coverage, plot_residuals
 
-        plots = Path(args.plots) if args.plots else out.with_name(out.stem + "-plots")
         for n in names:
             plot_residuals(result.single[n], plots / f"{n}-residuals.png")
             plot_coverage(result.single[n], plots / f"{n}-coverage.png")
@@ -272,7 +293,9 @@ def _add_convert(commands) -> None:
     s.add_argument("output", help="pinhole model: .json, .yml/.yaml/.xml or .cameramodel")
     s.add_argument("--model", help="fit this OpenCV variant (default: keep a pinhole as is, opencv8 for other models)")
     s.add_argument("--depth-mm", type=float, action="append", help="fit non-central models at this working distance (repeatable)")
-    s.add_argument("--fit-centre", action="store_true", help="also fit the pinhole's centre (non-central models, with --depth-mm)")
+    s.add_argument("--fit-centre", action="store_true",
+                   help="also fit the pinhole's centre (non-central models, with two or more different --depth-mm); "
+                        "the centre is stored in the output (model_from_pinhole: JSON field, OpenCV key, mrcal extrinsics)")
     s.add_argument("--error-map", help="PNG of the approximation error")
     s.set_defaults(func=_cmd_convert)
 
@@ -282,8 +305,18 @@ def _cmd_convert(args, cli) -> int:
     from .plots import plot_error_map
     from rigs import PinholeCamera
 
+    from calib import check_outputs
+
+    check_outputs((args.output, "output", "file"), (args.error_map, "--error-map", "file"))
+    if args.fit_centre and len(set(args.depth_mm or [])) < 2:
+        raise ValueError(f"--fit-centre needs two or more different --depth-mm (got {len(set(args.depth_mm or []))}): at one "
+                         "depth the centre's distance trades against the focal length and any centre on the axis fits")
     model = load_pinhole(args.input)
+    model_from_pinhole = None
     if isinstance(model, PinholeCamera) and args.model is None:
+        if args.error_map:
+            raise ValueError(f"--error-map: {args.input} is a pinhole model, copied as is with no approximation error to map "
+                             "(give --model VARIANT to fit another variant and map its error)")
         camera = model
     else:
         depths = tuple(args.depth_mm) if args.depth_mm else None
@@ -294,11 +327,12 @@ def _cmd_convert(args, cli) -> int:
               f"RMS {fit.rms_px:.4f} px, max {fit.max_px:.4f} px")
         if args.fit_centre:
             x, y, z = fit.centre_mm
+            model_from_pinhole = fit.model_from_pinhole
             print(f"pinhole centre in the model's frame: ({x:.4f}, {y:.4f}, {z:.4f}) mm "
-                  "(rig_from_pinhole = rig_from_camera @ translation(centre))")
+                  f"(rig_from_pinhole = rig_from_camera @ translation(centre); stored in {args.output} as model_from_pinhole)")
         if args.error_map:
             plot_error_map(fit, args.error_map)
             print(f"error map -> {args.error_map}")
-    save_pinhole(camera, args.output)
+    save_pinhole(camera, args.output, model_from_pinhole=model_from_pinhole)
     print(f"{args.input} -> {args.output}")
     return 0

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 
-from rigs.images import read_grey
+from rigs.images import check_image_size, read_grey
 
 from .boards import Board, Detection
 
@@ -30,11 +30,15 @@ class DetectionSet:
     paths: dict[str, Path]
 
 
-def detect_files(board: Board, paths: Iterable, progress: Callable[[int], None] | None = None) -> DetectionSet:
+def detect_files(board: Board, paths: Iterable, progress: Callable[[int], None] | None = None, *,
+                 model=None, model_name: str | None = None) -> DetectionSet:
     """Detect ``board`` in every image file.
 
     Raises ``ValueError`` when there are no files, when the images differ in size (listing
     them) or when two files share a name. Images without the board are listed in ``failed``.
+    With a camera ``model`` (e.g. the seed the images will be calibrated from), every image must
+    have the model's size: the first that does not stops the detection with a ``ValueError``
+    naming the image and the model (``model_name``; :func:`rigs.images.check_image_size`).
     """
     paths = [Path(p) for p in paths]
     if not paths:
@@ -46,6 +50,8 @@ def detect_files(board: Board, paths: Iterable, progress: Callable[[int], None] 
             raise ValueError(f"{path}: image name {name!r} also used by {named[name]}")
         named[name] = path
         img = read_grey(path)
+        if model is not None:
+            check_image_size(model, img, path, model_name)
         sizes.setdefault((img.shape[1], img.shape[0]), []).append(path.name)
         det = board.detect(img)
         if det is None:

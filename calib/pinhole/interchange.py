@@ -31,8 +31,11 @@ _OPENCV_SUFFIXES = (".yml", ".yaml", ".xml")
 # OpenCV FileStorage
 
 
-def save_opencv(camera: PinholeCamera, path) -> None:
-    """Write ``camera`` as an OpenCV YAML (``.yml``/``.yaml``) or XML (``.xml``) file, atomically."""
+def save_opencv(camera: PinholeCamera, path, model_from_pinhole=None) -> None:
+    """Write ``camera`` as an OpenCV YAML (``.yml``/``.yaml``) or XML (``.xml``) file, atomically.
+
+    ``model_from_pinhole`` (4, 4) mm, when given, is written as the extra key ``model_from_pinhole``
+    (with a comment): where a fitted pinhole sits in the frame of the model it approximates."""
     import cv2
 
     path = Path(path)
@@ -46,6 +49,10 @@ def save_opencv(camera: PinholeCamera, path) -> None:
             fs.write("image_height", int(camera.image_size[1]))
             fs.write("camera_matrix", camera.K)
             fs.write("distortion_coefficients", camera.dist.reshape(1, -1) if camera.dist.size else np.zeros((1, 0)))
+            if model_from_pinhole is not None:
+                fs.writeComment("raxel convert --fit-centre: the pinhole's pose in the approximated model's frame, mm "
+                                "(rig_from_pinhole = rig_from_camera @ model_from_pinhole)")
+                fs.write("model_from_pinhole", np.asarray(model_from_pinhole, dtype=float))
         finally:
             fs.release()
         target.replace(tmp)
@@ -78,7 +85,9 @@ def load_opencv(path, image_size: tuple[int, int] | None = None) -> PinholeCamer
     finally:
         fs.release()
     if size is None:
-        raise ValueError(f"{path}: no image_width / image_height (pass the image size)")
+        missing = " and ".join(k for k, node in (("image_width", w), ("image_height", h)) if node.empty())
+        raise ValueError(f"{path}: no {missing} key (the image size, pixels): add 'image_width: W' and "
+                         "'image_height: H' to the file")
     dist = np.zeros(0) if dist is None else np.asarray(dist, float).ravel()
     try:
         return PinholeCamera(size, np.asarray(K, float), dist)
@@ -123,6 +132,22 @@ def save_mrcal(camera: PinholeCamera, path, camera_from_ref=None) -> None:
         tmp.write_text(text)
 
 
+def _not_literal(text: str) -> str:
+    """Where ``text`` (a Python expression that is not a literal) first uses something else."""
+    literal = (ast.Expression, ast.Dict, ast.List, ast.Tuple, ast.Set, ast.Constant, ast.Load, ast.UnaryOp,
+               ast.USub, ast.UAdd, ast.BinOp, ast.Add, ast.Sub)
+    try:
+        tree = ast.parse(text, mode="eval")
+    except (SyntaxError, ValueError, MemoryError, RecursionError) as err:
+        return f"not a Python dict literal: {err}"
+    for node in ast.walk(tree):
+        if not isinstance(node, literal):
+            code = ast.get_source_segment(text, node) or type(node).__name__
+            return (f"line {node.lineno}: {code[:60]!r} is not a literal value (only numbers, strings, lists and dicts; "
+                    "NaN and infinity cannot be written)")
+    return "not a Python dict literal"
+
+
 def _read_mrcal(path) -> dict:
     path = Path(path)
     try:
@@ -133,7 +158,9 @@ def _read_mrcal(path) -> dict:
         raise ValueError(f"{path}: not a text .cameramodel file") from None
     try:
         data = ast.literal_eval(text)
-    except (ValueError, SyntaxError, MemoryError, RecursionError) as err:
+    except ValueError:  # a non-literal expression such as float('nan'): name it and its line
+        raise ValueError(f"{path}: not an mrcal .cameramodel ({_not_literal(text)})") from None
+    except (SyntaxError, MemoryError, RecursionError) as err:
         raise ValueError(f"{path}: not an mrcal .cameramodel (not a Python dict literal: {err})") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path}: not an mrcal .cameramodel (top level is not a dict)")
@@ -173,16 +200,29 @@ def load_mrcal_pose(path) -> np.ndarray:
 # by file name
 
 
-def save_pinhole(camera: PinholeCamera, path) -> None:
-    """Save by suffix: ``.json`` raxel, ``.yml``/``.yaml``/``.xml`` OpenCV, ``.cameramodel`` mrcal."""
+def save_pinhole(camera: PinholeCamera, path, *, model_from_pinhole=None) -> None:
+    """Save by suffix: ``.json`` raxel, ``.yml``/``.yaml``/``.xml`` OpenCV, ``.cameramodel`` mrcal.
+
+    ``model_from_pinhole`` (4, 4) mm: the pose of a pinhole fitted off the origin of the model it
+    approximates (``raxel convert --fit-centre``), stored with the model - raxel JSON: the extra
+    field ``model_from_pinhole`` (4x4) and ``centre_mm``; OpenCV: the extra key ``model_from_pinhole``
+    (a 4x4 matrix, with a comment); mrcal: ``extrinsics`` = rt_fromref with the approximated
+    model's frame as the reference (camera_from_ref = inverse(model_from_pinhole)).
+    """
+    from rigs.fileio import write_json
+
     path = Path(path)
     suffix = path.suffix.lower()
+    T = None if model_from_pinhole is None else np.asarray(model_from_pinhole, dtype=float)
     if suffix == ".json":
-        camera.save(path)
+        if T is None:
+            camera.save(path)
+        else:
+            write_json(path, dict(camera.to_dict(), model_from_pinhole=T.tolist(), centre_mm=T[:3, 3].tolist()))
     elif suffix in _OPENCV_SUFFIXES:
-        save_opencv(camera, path)
+        save_opencv(camera, path, T)
     elif suffix == ".cameramodel":
-        save_mrcal(camera, path)
+        save_mrcal(camera, path, None if T is None else np.linalg.inv(T))
     else:
         raise ValueError(f"{path}: unknown camera file type (use .json, .yml, .yaml, .xml or .cameramodel)")
 

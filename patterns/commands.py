@@ -150,7 +150,8 @@ def _check_pose(dec, pose, seq, args) -> None:
     import math
 
     periods = ",".join(f"{p:g}" for p in sorted({k[1] for k in seq.groups()}))
-    described = f"{args.sequence} ({len(seq.frames)} frames, axes {','.join(seq.axes)}, periods {periods}, screen {seq.screen_size[0]}x{seq.screen_size[1]})"
+    shown = ",".join(dict.fromkeys(f.axis for f in seq.frames if f.kind == "phase"))   # in display order
+    described = f"{args.sequence} ({len(seq.frames)} frames, axes {shown}, periods {periods}, screen {seq.screen_size[0]}x{seq.screen_size[1]})"
     if math.isfinite(dec.agreement) and dec.agreement < MIN_AGREEMENT:
         raise ValueError(f"{pose}: the captures do not match the sequence {described}: the frequencies agree at only "
                          f"{100 * dec.agreement:.1f} % of the modulated pixels where the noise predicts 99 % "

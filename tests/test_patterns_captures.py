@@ -217,6 +217,7 @@ def test_cli_decode_refuses_captures_of_another_sequence(captures, tmp_path, cap
     err = capsys.readouterr().err
     assert err.startswith("raxel: error:") and len(err.strip().splitlines()) == 1, err
     assert "pose_00: the captures do not match the sequence" in err and str(tmp_path / "wrong" / "sequence.json") in err
+    assert f"axes {','.join(kwargs.get('axes', 'xy'))}, periods {','.join(map(str, kwargs['periods']))}," in err, err
     assert not out.exists() and not list(tmp_path.glob(".registration.h5*"))
     if "axes" in options:   # a camera that really sees the screen mirrored can say so
         assert _decode_cli(root / "cap" / "cam0", tmp_path / "wrong" / "sequence.json", out, "--allow-mirrored") == 0

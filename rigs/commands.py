@@ -15,8 +15,11 @@ def register(cli) -> None:
     """Add ``info``, ``simulate``, ``target render`` and ``show-geometry`` to ``cli.commands``."""
     from .rig import DEFAULT_RIG
 
-    s = cli.commands.add_parser("info", help="describe a camera model or rig file")
-    s.add_argument("file", help="camera model (.json, .h5) or rig (.toml)")
+    s = cli.commands.add_parser("info", help="describe any file raxel reads or writes")
+    s.add_argument("file", help="rig, target, board or screens (.toml); camera model, sequence, robot poses, points "
+                                "or other raxel JSON; registration, raxel model or simulator truth (.h5); image "
+                                "(.png, .tif, .npy); robot poses (.csv); OpenCV .yml / mrcal .cameramodel (described "
+                                "by calib.pinhole); or an output folder")
     s.set_defaults(func=_cmd_info)
 
     from .screens import screen_names
@@ -71,19 +74,9 @@ def register(cli) -> None:
 
 
 def _cmd_info(args, cli) -> int:
-    import json
+    from .info import describe_file
 
-    from . import load_camera, load_rig
-
-    path = Path(args.file)
-    if path.suffix == ".toml":
-        rig = load_rig(path)
-        print(f"rig {path}: {len(rig.cameras)} cameras")
-        for name, cam in rig.cameras.items():
-            state = "calibrated" if cam.rig_from_camera is not None else "no rig_from_camera"
-            print(f"  {name}: {type(cam.model).__name__} {cam.model.image_size[0]}x{cam.model.image_size[1]} ({state})")
-    else:
-        print(json.dumps(load_camera(path).to_dict(), indent=1))
+    print(describe_file(args.file))
     return 0
 
 

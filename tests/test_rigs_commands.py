@@ -165,3 +165,88 @@ def test_rig_pose_row_with_three_values_is_named(tmp_path, capsys):
     err = capsys.readouterr().err
     assert str(rig) in err and "rig_from_camera must be a 4x4 matrix" in err and "row 2 has 3 values" in err
     assert "sequence" not in err
+
+
+def _registration(path, valid_fraction=0.75):
+    """A small file in the layout of ``raxel decode`` (format raxel.registration v1)."""
+    import h5py
+
+    seq = {"format": "raxel.phase-sequence", "version": 1, "screen_size": [640, 360],
+           "frames": [{"index": i, "kind": "phase"} for i in range(8)]}
+    with h5py.File(path, "w") as h5:
+        h5.attrs.update(format="raxel.registration", version=1, screen_size=[640, 360], sequence=json.dumps(seq))
+        for p in range(2):
+            g = h5.create_group(f"pose_{p:02d}")
+            g.attrs["image_size"] = [40, 30]
+            valid = np.zeros((30, 40), bool)
+            valid.ravel()[: int(valid_fraction * valid.size)] = True
+            g.create_dataset("valid", data=valid)
+            g.create_dataset("sigma", data=np.full((30, 40, 2), 0.05 * (p + 1), np.float32))
+            g.create_dataset("screen_xy", data=np.zeros((30, 40, 2), np.float32))
+
+
+def test_info_describes_every_file_raxel_writes(tmp_path, capsys):
+    _registration(tmp_path / "registration.h5")
+    assert cli.main(["info", str(tmp_path / "registration.h5")]) == 0
+    out = capsys.readouterr().out
+    assert "registration" in out and "2 poses" in out and "screen 640x360 px" in out and "8 frames" in out
+    assert "pose_00: 40x30 px, 75.0 % valid, median sigma 0.050 / 0.050" in out and "pose_01: 40x30 px, 75.0 % valid" in out
+    # a simulated capture folder, its truth and an image
+    frames = _frames(tmp_path / "frames", n=1)
+    assert cli.main(["simulate", "--frames", str(frames), *SIM, "-o", str(tmp_path / "cap")]) == 0
+    capsys.readouterr()
+    assert cli.main(["info", str(tmp_path / "cap" / "cam1" / "truth.h5")]) == 0
+    out = capsys.readouterr().out
+    assert "simulator truth" in out and "2 poses" in out and "1920x1080 px" in out and "pose_01: 203x152 px" in out
+    assert cli.main(["info", str(tmp_path / "cap" / "cam1")]) == 0
+    out = capsys.readouterr().out
+    assert "(written by raxel)" in out and "camera" in out and "PupilShiftCamera 203x152" in out
+    assert cli.main(["info", str(tmp_path / "cap" / "cam1" / "pose_00" / "0000.png")]) == 0
+    assert "203x152 px, uint16" in capsys.readouterr().out
+    # target, its print (with its resolution), screens, robot poses
+    t = tmp_path / "t.toml"
+    t.write_text('format = "raxel.target"\nversion = 1\ntype = "aruco-grid"\ndictionary = "DICT_4X4_50"\n'
+                 'markers = [2, 1]\nmarker_mm = 40.0\nseparation_mm = 10.0\n')
+    assert cli.main(["info", str(t)]) == 0
+    assert "aruco-grid aruco:2x1:40mm:10mm:DICT_4X4_50, 2 markers, 90 x 40 mm" in capsys.readouterr().out
+    assert cli.main(["target", "render", str(t), "--dpi", "254", "-o", str(tmp_path / "t.png")]) == 0
+    capsys.readouterr()
+    assert cli.main(["info", str(tmp_path / "t.png")]) == 0
+    assert "print resolution 254.0000 dpi (100.0000 um/px)" in capsys.readouterr().out
+    assert cli.main(["info", "rigs/screens.toml"]) == 0
+    assert "monitor-27in-4k: 3840x2160 px" in capsys.readouterr().out
+    poses = tmp_path / "poses.json"
+    poses.write_text(json.dumps({"format": "raxel.robot-poses", "version": 1, "ee_from_target": np.eye(4).tolist(),
+                                 "poses": [{"index": i, "base_from_ee": np.eye(4).tolist()} for i in (3, 4)]}))
+    assert cli.main(["info", str(poses)]) == 0
+    assert "2 poses, indices 3..4" in capsys.readouterr().out
+
+
+def test_info_on_files_it_cannot_read_names_them(tmp_path, capsys):
+    from rigs.info import _DESCRIBERS, describe_file, register_describer
+
+    yml = tmp_path / "cam.yml"
+    yml.write_text("%YAML:1.0\n---\nimage_width: 640\n")
+    saved = dict(_DESCRIBERS)
+    try:
+        _DESCRIBERS.clear()  # without calib.pinhole's describer: a message that says who reads the file
+        with pytest.raises(ValueError, match="cam.yml: OpenCV YAML camera models are read by calib.pinhole"):
+            describe_file(yml)
+        # another package (calib.pinhole) registers the formats only it reads
+        register_describer((".yml", ".yaml"), lambda p: f"opencv model {p.name}")
+        assert cli.main(["info", str(yml)]) == 0
+        assert capsys.readouterr().out == "opencv model cam.yml\n"
+    finally:
+        _DESCRIBERS.clear()
+        _DESCRIBERS.update(saved)
+    bad = tmp_path / "x.json"
+    bad.write_text('{"a": 1}')
+    assert cli.main(["info", str(bad)]) == 0  # reports (summary.json, report.json) have no format field
+    assert "x.json (a report; no raxel format field): a" in capsys.readouterr().out
+    bad.write_text("[1, 2")
+    assert cli.main(["info", str(bad)]) == 2
+    assert "x.json: not a valid JSON file" in capsys.readouterr().err
+    other = tmp_path / "x.dat"
+    other.write_text("?")
+    assert cli.main(["info", str(other)]) == 2
+    assert "x.dat: not a file raxel reads" in capsys.readouterr().err

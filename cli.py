@@ -19,7 +19,7 @@ import threading
 import time
 from pathlib import Path
 
-USER_ERRORS = (ValueError, OSError, KeyError)
+USER_ERRORS = (ValueError, OSError, KeyError, argparse.ArgumentTypeError)
 
 #: Modules whose ``register(cli)`` adds commands, in ``--help`` order (add a package's here).
 COMMAND_MODULES = ("rigs.commands", "patterns.commands", "calib.pinhole.commands", "calib.intrinsic_generic.commands",
@@ -43,6 +43,8 @@ def parse_size(text: str) -> tuple[int, int]:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from None
+    if w <= 0 or h <= 0:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT > 0, got {text!r}")
     return w, h
 
 

@@ -31,7 +31,8 @@ test-deps:
 	@if ! /usr/bin/python3 -c 'import mrcal' >/dev/null 2>&1; then \
 		echo "installing python3-mrcal (the mrcal interchange tests run it in /usr/bin/python3)"; \
 		SUDO=$$( [ "$$(id -u)" -eq 0 ] || echo sudo ); \
-		$$SUDO apt-get update -qq && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-mrcal; \
+		{ $$SUDO apt-get update -qq && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-mrcal; } \
+			|| echo "WARNING: could not install python3-mrcal: the 5 mrcal interchange tests will skip" >&2; \
 	fi
 
 $(STAMP): pyproject.toml | system-deps

@@ -50,16 +50,23 @@ def register(cli) -> None:
     s.set_defaults(func=_cmd_decode)
 
 
+MAX_SCREEN_PX = 16384   # per side (an 8K monitor is 7680 x 4320)
+MIN_FRINGE_PX = 2       # screen pixels per fringe period below which the frames alias
+
+
 def _screen_size(text: str, cli) -> tuple[int, int]:
     """WIDTHxHEIGHT or a shipped screen name."""
     import argparse
 
     if "x" in text.lower() and text.lower().replace("x", "").isdigit():
         try:   # cli.parse_size is an argparse type: its error is no user error outside argparse
-            return cli.parse_size(text)
+            w, h = cli.parse_size(text)
         except argparse.ArgumentTypeError:
             raise ValueError(f"--screen: expected WIDTHxHEIGHT pixels (e.g. 3840x2160) or a shipped screen name, "
                              f"got {text!r}") from None
+        if not (2 <= w <= MAX_SCREEN_PX and 2 <= h <= MAX_SCREEN_PX):
+            raise ValueError(f"--screen: width and height must be 2-{MAX_SCREEN_PX} pixels, got {text!r}")
+        return w, h
     from rigs import load_screen
 
     return load_screen(text).resolution
@@ -76,7 +83,18 @@ def _cmd_patterns_generate(args, cli) -> int:
         raise ValueError(f"--periods: expected comma-separated numbers, got {args.periods!r}") from None
     if not (math.isfinite(args.gamma) and args.gamma > 0):
         raise ValueError(f"--gamma: expected a display gamma > 0 (1: linear), got {args.gamma}")
-    seq = make_sequence(_screen_size(args.screen, cli), periods=periods, shifts=args.shifts, axes=tuple(args.axes.split(",")),
+    size = _screen_size(args.screen, cli)
+    axes = tuple(args.axes.split(","))
+    for p in periods:
+        if not (math.isfinite(p) and p > 0):
+            raise ValueError(f"--periods: expected positive period counts, got {p:g}")
+        for axis in (a for a in "xy" if a in axes):
+            extent = size["xy".index(axis)]
+            if extent / p < MIN_FRINGE_PX:
+                raise ValueError(f"--periods: {p:g} periods over the {extent} screen pixels of {axis} are "
+                                 f"{extent / p:.2f} px per fringe, below {MIN_FRINGE_PX} (aliased frames); "
+                                 f"use at most {extent // MIN_FRINGE_PX}")
+    seq = make_sequence(size, periods=periods, shifts=args.shifts, axes=axes,
                         white_black=args.white_black, gamma=args.gamma, bit_depth=args.bit_depth)
     with cli.progress(total=len(seq.frames), desc="frames", unit="frame") as bar:
         path = write_sequence(seq, args.output, progress=bar.update, overwrite=args.overwrite)

@@ -79,7 +79,7 @@ def test_cli_generate(tmp_path):
 def test_cli_generate_errors(tmp_path, capsys):
     assert cli.main(["patterns", "generate", "--screen", "192x108", "--periods", "1,a", "-o", str(tmp_path)]) == 2
     assert "--periods" in capsys.readouterr().err
-    assert cli.main(["patterns", "generate", "--screen", "192x108", "--shifts", "2", "-o", str(tmp_path)]) == 2
+    assert cli.main(["patterns", "generate", "--screen", "192x108", "--periods", "1,4,16", "--shifts", "2", "-o", str(tmp_path)]) == 2
     assert "shifts must be >= 3" in capsys.readouterr().err
 
 
@@ -146,3 +146,19 @@ def test_cli_generate_refuses_a_folder_raxel_did_not_create(tmp_path, capsys):
     assert _generate(out, "--shifts", "3") == 2
     assert "0015.png: listed by" in capsys.readouterr().err
     assert len(load_sequence(out).frames) == 16 and len(list(out.glob("*.png"))) == 17
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--screen", "0x10"], "--screen: "),   # (cli.parse_size may refuse it first)
+    (["--screen", "100000x100000"], "--screen: width and height must be 2-16384"),   # tried to render 10 GB frames
+    (["--periods", "1,4,40"], "--periods: 40 periods over the 64 screen pixels of x are 1.60 px per fringe"),
+    (["--periods", "1,20", "--axes", "y"], "--periods: 20 periods over the 36 screen pixels of y"),
+    (["--periods", "1,-4"], "--periods: expected positive period counts"),
+    (["--periods", "1,nan"], "--periods: expected positive period counts"),
+])
+def test_cli_generate_range_checks(tmp_path, capsys, argv, message):
+    args = ["patterns", "generate", "--screen", "64x36", *argv, "-o", str(tmp_path / "f")]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"raxel: error: {message}") and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "f").exists()

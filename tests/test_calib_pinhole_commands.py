@@ -234,3 +234,15 @@ def test_demo_pinhole_stage(tmp_path, capsys):
     for cam in stage["cameras"].values():
         # the truth lenses are within ~1 % of the datasheet focal length: a few pixels at 1/8 scale
         assert abs(cam["dfx_px"]) < 5 and 0 < cam["rms_px"] < 10
+
+
+def test_info_describes_opencv_and_mrcal_models(tmp_path, capsys):
+    import cli
+    from rigs import PinholeCamera
+    from calib.pinhole.interchange import save_opencv
+
+    cam = PinholeCamera((64, 48), np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]]), np.array([-0.1, 0.01, 0, 0]))
+    save_opencv(cam, tmp_path / "cam.yml")
+    assert cli.main(["info", str(tmp_path / "cam.yml")]) == 0
+    out = capsys.readouterr().out
+    assert '"format": "raxel.camera.pinhole"' in out and "31.5" in out

@@ -18,6 +18,18 @@ def register(cli) -> None:
     _add_pinhole(cli.calib)
     _add_rig(cli.calib)
     _add_convert(cli.commands)
+    from rigs.info import register_describer  # light: rigs.info imports numpy only
+
+    register_describer((".yml", ".yaml", ".xml", ".cameramodel"), _describe_model_file)
+
+
+def _describe_model_file(path) -> str:
+    """``raxel info`` text of an OpenCV YAML/XML or mrcal ``.cameramodel`` camera model."""
+    import json
+
+    from .interchange import load_pinhole
+
+    return json.dumps(load_pinhole(path).to_dict(), indent=1)
 
 
 # ----------------------------------------------------------------------------------------------

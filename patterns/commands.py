@@ -110,6 +110,16 @@ def _cmd_decode(args, cli) -> int:
 
     from . import DecodeOptions, RegistrationWriter, decode_pose_folder, frame_files, load_sequence, pose_folders
 
+    import math
+
+    checks = [("--min-posterior", args.min_posterior, lambda v: 0 <= v <= 1, "a probability in [0, 1]"),
+              ("--max-phase-sigma", args.max_phase_sigma, lambda v: 0 < v < math.inf, "radians > 0"),
+              ("--saturation", args.saturation, lambda v: 0 <= v < math.inf, "a finite level >= 0 in image units"),
+              ("--noise", args.noise, lambda v: 0 < v < math.inf, "a finite sigma > 0 in image units"),
+              ("--threads", args.threads, lambda v: v >= 1, "at least 1")]
+    for option, value, ok, expected in checks:
+        if value is not None and not ok(value):
+            raise ValueError(f"{option}: expected {expected}, got {value}")
     seq = load_sequence(args.sequence)
     options = DecodeOptions(method=args.method, min_posterior=args.min_posterior, max_phase_sigma=args.max_phase_sigma,
                             saturation=args.saturation, noise=args.noise, threads=args.threads)

@@ -302,3 +302,15 @@ def test_cli_decode_no_warning_on_honest_captures(captures, tmp_path, capsys, mo
     root, _ = captures
     assert _decode_cli(root / "cap" / "cam0", root / "frames" / "sequence.json", tmp_path / "r.h5") == 0
     assert "warning" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("option, value", [("--min-posterior", "1.5"), ("--max-phase-sigma", "nan"), ("--max-phase-sigma", "0"),
+                                           ("--saturation", "nan"), ("--saturation", "-1"), ("--noise", "inf"),
+                                           ("--threads", "0")])
+def test_cli_decode_range_checks(captures, tmp_path, capsys, option, value):
+    root, _ = captures
+    out = tmp_path / "r.h5"
+    assert _decode_cli(root / "cap" / "cam0", root / "frames" / "sequence.json", out, f"{option}={value}") == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"raxel: error: {option}: expected") and len(err.strip().splitlines()) == 1, err
+    assert not out.exists()

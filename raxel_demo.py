@@ -249,7 +249,7 @@ def _demo_validation(ctx: DemoContext) -> None:
     rendered = render_target(target, dpi, margin_mm=10.0)
     poses = target_poses_in_bin(target, 8, ctx.rng)
     shots = simulate_validation_shots(rig, rendered, poses, out / "captures", ctx.rng, target_text=target.to_toml())
-    detections = detect_shots(out / "captures", rig.names, target)
+    detections = detect_shots(out / "captures", rig.names, target, rig=rig)
     seen = [len(f) // 4 for per in detections.values() for f in per.values()]
     ctx.log(f"{len(shots)} shots x {len(rig.cameras)} cameras ({first.image_size[0]}x{first.image_size[1]} px), "
             f"{target.markers[0]}x{target.markers[1]} markers of {target.marker_mm:g} mm; markers found per image: "

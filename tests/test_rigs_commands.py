@@ -234,11 +234,13 @@ def test_info_on_files_it_cannot_read_names_them(tmp_path, capsys):
             describe_file(yml)
         # another package (calib.pinhole) registers the formats only it reads
         register_describer((".yml", ".yaml"), lambda p: f"opencv model {p.name}")
-        assert cli.main(["info", str(yml)]) == 0
-        assert capsys.readouterr().out == "opencv model cam.yml\n"
+        assert describe_file(yml) == "opencv model cam.yml"
     finally:
         _DESCRIBERS.clear()
         _DESCRIBERS.update(saved)
+    # through the CLI, calib.pinhole's own describer reads it: this file lacks the camera matrix
+    assert cli.main(["info", str(yml)]) == 2
+    assert "cam.yml" in capsys.readouterr().err
     bad = tmp_path / "x.json"
     bad.write_text('{"a": 1}')
     assert cli.main(["info", str(bad)]) == 0  # reports (summary.json, report.json) have no format field

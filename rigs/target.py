@@ -444,8 +444,12 @@ def render_target(target: Target, dpi: float = 600.0, margin_mm: float = 10.0) -
     ppm = print_pixels_per_metre(dpi)
     pitch = 1000.0 / ppm  # exactly the scale the PNG declares (pHYs holds whole pixels per metre)
     dpi = ppm * 0.0254
-    margin_px = int(round(margin_mm / pitch))
     bw, bh = target.size_mm
+    sheet = ((bw + 2 * margin_mm) / pitch) * ((bh + 2 * margin_mm) / pitch)
+    if not sheet <= 2e9:
+        raise ValueError(f"the sheet would be {(bw + 2 * margin_mm) / pitch:.3g} x {(bh + 2 * margin_mm) / pitch:.3g} "
+                         f"pixels at {dpi:g} dpi with a {margin_mm:g} mm margin: lower the dpi or the margin")
+    margin_px = int(round(margin_mm / pitch))
     w = int(np.ceil(bw / pitch - 1e-9)) + 2 * margin_px
     h = int(np.ceil(bh / pitch - 1e-9)) + 2 * margin_px
     if w * h > 400e6:

@@ -246,3 +246,13 @@ def test_info_describes_opencv_and_mrcal_models(tmp_path, capsys):
     assert cli.main(["info", str(tmp_path / "cam.yml")]) == 0
     out = capsys.readouterr().out
     assert '"format": "raxel.camera.pinhole"' in out and "31.5" in out
+
+
+def test_datasheet_refuses_options_it_would_ignore(tmp_path, capsys):
+    import cli
+
+    out = tmp_path / "x.json"
+    assert cli.main(["calib", "datasheet", "--sensor", "rpi-hq", "--resolution", "100x100", "-o", str(out)]) == 2
+    assert "shipped sensor" in capsys.readouterr().err and not out.exists()
+    assert cli.main(["calib", "datasheet", "--sensor", "mine", "--resolution", "100x100", "--pitch-um=nan", "-o", str(out)]) == 2
+    assert "--pitch-um" in capsys.readouterr().err and not out.exists()

@@ -39,10 +39,12 @@ import cli
 # message regex, the exact case that shows it). Each is accepted by the fuzz test and re-run by
 # test_known_case as a strict xfail.
 
-KNOWN: list[tuple[str, str, str, list[str]]] = [
-    # rigs/target.py render_target: int(round(margin_mm / pitch)) of a huge margin (or dpi)
-    ("target render", "OverflowError", r"cannot convert float infinity to integer",
-     ["target", "render", "@target.toml", "--dpi=97", "--margin=1e308", "-o", "OUT.png"]),
+KNOWN: list[tuple[str, str, str, list[str]]] = []
+
+#: Cases the fuzzer once found with a traceback, fixed since: each must now end in a clean exit 2.
+REGRESSIONS: list[list[str]] = [
+    # rigs/target.py render_target: int(round(margin_mm / pitch)) of a huge margin (OverflowError)
+    ["target", "render", "@target.toml", "--dpi=97", "--margin=1e308", "-o", "OUT.png"],
 ]
 
 
@@ -446,16 +448,28 @@ def test_report_collected(world):
         print(f"\n[{command}] {last}\n  e.g. {lines[0]}  ({len(lines)} cases)")
 
 
-@pytest.mark.parametrize("case", [pytest.param(k[3], marks=pytest.mark.xfail(strict=True, reason=f"{k[1]}: {k[2]}"))
-                                  for k in KNOWN], ids=[f"{k[0]}-{i}" for i, k in enumerate(KNOWN)])
-def test_known_case(case, world, tmp_path):
-    """Each known traceback, re-run: a strict xfail until the owner's fix lands (then remove it from KNOWN).
-    In a case, ``@NAME`` is a file of the world and ``OUT`` the output stem."""
+def _run_case(case, world, tmp_path) -> int:
+    """Run one listed case; ``@NAME`` is a file of the world and ``OUT`` the output stem."""
     box, f = world
     argv = [str(f[a[1:]]) if a.startswith("@") else a.replace("OUT", str(tmp_path / "out")) for a in case]
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         try:
-            code = cli.main(argv)
+            return cli.main(argv)
         except SystemExit as e:
-            code = e.code
-    assert code in (0, 2)
+            return e.code
+
+
+@pytest.mark.parametrize("case", REGRESSIONS, ids=[" ".join(c[:2]) + f"-{i}" for i, c in enumerate(REGRESSIONS)])
+def test_fixed_case(case, world, tmp_path):
+    """Each traceback the fuzzer found and that was fixed: now one line and exit 2, nothing written."""
+    assert _run_case(case, world, tmp_path) == 2
+    assert not list(tmp_path.glob("out*"))
+
+
+if KNOWN:  # (an empty parameter list would only show up as a skip)
+    @pytest.mark.parametrize("case", [pytest.param(k[3], marks=pytest.mark.xfail(strict=True, reason=f"{k[1]}: {k[2]}"))
+                                      for k in KNOWN], ids=[f"{k[0]}-{i}" for i, k in enumerate(KNOWN)])
+    def test_known_case(case, world, tmp_path):
+        """Each known traceback, re-run: a strict xfail until the owner's fix lands (then move it
+        from KNOWN to REGRESSIONS)."""
+        assert _run_case(case, world, tmp_path) in (0, 2)

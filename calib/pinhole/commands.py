@@ -7,6 +7,7 @@ bodies so that ``raxel --help`` stays instant.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 __all__ = ["register"]
@@ -53,6 +54,11 @@ def _cmd_calib_datasheet(args, cli) -> int:
 
     from . import SENSORS, SensorSpec, datasheet_camera, save_pinhole
 
+    if args.pitch_um is not None and not (math.isfinite(args.pitch_um) and args.pitch_um > 0):
+        raise ValueError(f"--pitch-um must be a positive number of micrometres, got {args.pitch_um}")
+    if args.sensor in SENSORS and (args.resolution or args.pitch_um):
+        raise ValueError(f"--sensor {args.sensor} is a shipped sensor with its own resolution and pitch: give a new "
+                         "name with --resolution and --pitch-um, or leave those out")
     if args.sensor in SENSORS:
         sensor = SENSORS[args.sensor]
     elif args.resolution and args.pitch_um:

@@ -256,3 +256,6 @@ def test_datasheet_refuses_options_it_would_ignore(tmp_path, capsys):
     assert "shipped sensor" in capsys.readouterr().err and not out.exists()
     assert cli.main(["calib", "datasheet", "--sensor", "mine", "--resolution", "100x100", "--pitch-um=nan", "-o", str(out)]) == 2
     assert "--pitch-um" in capsys.readouterr().err and not out.exists()
+    # --resolution and --pitch-um alone describe a new sensor
+    assert cli.main(["calib", "datasheet", "--resolution", "100x80", "--pitch-um", "5", "--focal-mm", "3", "-o", str(out)]) == 0
+    assert json.loads(out.read_text())["image_size"] == [100, 80]

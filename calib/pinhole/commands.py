@@ -39,7 +39,8 @@ def _describe_model_file(path) -> str:
 
 def _add_datasheet(methods, cli) -> None:
     s = methods.add_parser("datasheet", help="pinhole model from a sensor datasheet and a lens focal length")
-    s.add_argument("--sensor", default="rpi-hq", help="shipped sensor (rpi-hq, rpi-v2, rpi-v3) or a name with --resolution/--pitch-um")
+    s.add_argument("--sensor", help="shipped sensor (rpi-hq, rpi-v2, rpi-v3; default rpi-hq), or a name for the sensor "
+                   "that --resolution and --pitch-um describe (default 'custom')")
     s.add_argument("--focal-mm", type=float, default=6.0, help="lens focal length, mm (default 6)")
     s.add_argument("--resolution", type=cli.parse_size, help="full sensor resolution WIDTHxHEIGHT, pixels")
     s.add_argument("--pitch-um", type=float, help="pixel pitch, micrometres")
@@ -56,15 +57,17 @@ def _cmd_calib_datasheet(args, cli) -> int:
 
     if args.pitch_um is not None and not (math.isfinite(args.pitch_um) and args.pitch_um > 0):
         raise ValueError(f"--pitch-um must be a positive number of micrometres, got {args.pitch_um}")
-    if args.sensor in SENSORS and (args.resolution or args.pitch_um):
+    custom = bool(args.resolution or args.pitch_um)
+    if args.sensor in SENSORS and custom:
         raise ValueError(f"--sensor {args.sensor} is a shipped sensor with its own resolution and pitch: give a new "
                          "name with --resolution and --pitch-um, or leave those out")
-    if args.sensor in SENSORS:
-        sensor = SENSORS[args.sensor]
+    name = args.sensor or ("custom" if custom else "rpi-hq")
+    if name in SENSORS:
+        sensor = SENSORS[name]
     elif args.resolution and args.pitch_um:
-        sensor = SensorSpec(name=args.sensor, resolution=args.resolution, pixel_pitch_mm=args.pitch_um / 1000.0)
+        sensor = SensorSpec(name=name, resolution=args.resolution, pixel_pitch_mm=args.pitch_um / 1000.0)
     else:
-        raise ValueError(f"unknown sensor {args.sensor!r} (shipped: {', '.join(SENSORS)}; or give --resolution and --pitch-um)")
+        raise ValueError(f"unknown sensor {name!r} (shipped: {', '.join(SENSORS)}; or give --resolution and --pitch-um)")
     crop = None
     if args.crop:
         try:

@@ -104,6 +104,17 @@ def _add_calib_options(s) -> None:
     s.add_argument("--min-views", type=int, default=3, help="fewest views to calibrate with")
 
 
+def _outputs(args) -> tuple[Path, Path, Path | None]:
+    """``(model, report, plots folder or None)`` of ``calib pinhole | rig``, checked writable before any work."""
+    from calib import check_outputs
+
+    out = Path(args.output)
+    report = out.with_name(out.stem + "-report.json")
+    plots = None if args.no_plots else (Path(args.plots) if args.plots else out.with_name(out.stem + "-plots"))
+    check_outputs((out, "-o", "file"), (report, "-o (its report)", "file"), (plots, "--plots", "folder"))
+    return out, report, plots
+
+
 def _expand_images(patterns) -> list[Path]:
     """Image paths from file names and glob patterns (in the given order, each pattern sorted)."""
     import glob
@@ -179,18 +190,13 @@ def _add_pinhole(methods) -> None:
 
 
 def _cmd_calib_pinhole(args, cli) -> int:
-    from calib import check_outputs
-
     from . import calibrate_camera, parse_board, save_pinhole
     from .plots import plot_coverage, plot_residuals
     from rigs.fileio import write_json
 
     board = parse_board(args.board)
     options = _calibration_options(args)
-    out = Path(args.output)
-    plots = None if args.no_plots else (Path(args.plots) if args.plots else out.with_name(out.stem + "-plots"))
-    check_outputs((out, "-o", "file"), (out.with_name(out.stem + "-report.json"), "-o (its report)", "file"),
-                  (plots, "--plots", "folder"))
+    out, report, plots = _outputs(args)
     found = _detect(board, _expand_images(args.images), "camera", options.min_views, cli.progress,
                     options.initial, f"{args.initial} (--initial)")
     result = calibrate_camera(found.detections, found.image_size, options)
@@ -203,9 +209,8 @@ def _cmd_calib_pinhole(args, cli) -> int:
     for name, reason in result.rejected.items():
         print(f"  rejected {name}: {reason}")
     save_pinhole(result.camera, out)
-    report = dict(result.summary(), board=board.spec, images={n: str(p) for n, p in found.paths.items()},
-                  skipped=found.failed)
-    write_json(out.with_name(out.stem + "-report.json"), report)
+    write_json(report, dict(result.summary(), board=board.spec, images={n: str(p) for n, p in found.paths.items()},
+                            skipped=found.failed))
     if plots is not None:
         plot_residuals(result, plots / "residuals.png")
         plot_coverage(result, plots / "coverage.png")
@@ -236,18 +241,13 @@ def _add_rig(methods) -> None:
 
 
 def _cmd_calib_rig(args, cli) -> int:
-    from calib import check_outputs
-
     from . import RigOptions, calibrate_rig, frame_key, parse_board
     from rigs import save_rig
     from rigs.fileio import write_json
 
     board = parse_board(args.board)
     options = RigOptions(intrinsics=_calibration_options(args), refine_intrinsics=not args.fix_intrinsics, method=args.method)
-    out = Path(args.output)
-    plots = None if args.no_plots else (Path(args.plots) if args.plots else out.with_name(out.stem + "-plots"))
-    check_outputs((out, "-o", "file"), (out.with_name(out.stem + "-report.json"), "-o (its report)", "file"),
-                  (plots, "--plots", "folder"))
+    out, report, plots = _outputs(args)
     cameras = {}
     for item in args.camera:
         name, sep, pattern = item.partition("=")
@@ -292,7 +292,7 @@ def _cmd_calib_rig(args, cli) -> int:
     for pair, b in result.summary()["baselines_mm"].items():
         print(f"  baseline {pair}: {b:.3f} mm")
     save_rig(result.to_rig(f"calibrated from {board.spec} by raxel calib rig ({result.method}); rig frame = camera {names[0]}"), out)
-    write_json(out.with_name(out.stem + "-report.json"), dict(result.summary(), board=board.spec))
+    write_json(report, dict(result.summary(), board=board.spec))
     if plots is not None:
         from .plots import plot_coverage, plot_residuals
 

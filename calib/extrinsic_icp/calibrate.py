@@ -32,6 +32,7 @@ import numpy as np
 from rigs import Rig, RigCamera, Target, invert
 from rigs.pnp import pose_from_rays
 from rigs.robot_poses import RobotPoses
+from rigs.transforms import transform_points
 
 from .icp import point_to_line_icp, point_to_ray_distances
 from .observations import check_observations
@@ -225,13 +226,12 @@ def _gather(name, views, rig, target, poses: RobotPoses, options: ExtrinsicOptio
 
 def _points_base(cam: _Camera, poses: RobotPoses, mount) -> np.ndarray:
     B = poses.base_from_ee[cam.pose_row]
-    p_ee = cam.X @ mount[:3, :3].T + mount[:3, 3]
+    p_ee = transform_points(mount, cam.X)
     return np.einsum("mij,mj->mi", B[:, :3, :3], p_ee) + B[:, :3, 3]
 
 
 def _distances(cam: _Camera, camera_from_base, p_base) -> np.ndarray:
-    pc = p_base @ camera_from_base[:3, :3].T + camera_from_base[:3, 3]
-    return point_to_ray_distances(cam.o, cam.d, pc)
+    return point_to_ray_distances(cam.o, cam.d, transform_points(camera_from_base, p_base))
 
 
 def calibrate_extrinsics(rig: Rig, target: Target, robot_poses: RobotPoses,
@@ -270,7 +270,7 @@ def calibrate_extrinsics(rig: Rig, target: Target, robot_poses: RobotPoses,
             seed, _ = pose_from_rays(cam.d, p)
         except ValueError as err:
             raise ValueError(f"camera {cam.name!r}: {err}") from None
-        dist = np.linalg.norm(p @ seed[:3, :3].T + seed[:3, 3] - cam.o, axis=1)
+        dist = np.linalg.norm(transform_points(seed, p) - cam.o, axis=1)
         scale = cam.sigma_px * _rad_per_px(rig[cam.name].model, cam.uv, cam.d) * dist
         icp = point_to_line_icp(cam.o, cam.d, p, seed, 1.0 / scale ** 2, max_iterations=options.icp_iterations,
                                 tolerance=options.icp_tolerance)

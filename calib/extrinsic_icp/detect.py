@@ -146,7 +146,7 @@ def detect_captures(capdir, rig, target, progress: Callable | None = None, *, in
             model = rig[cam].model
             model_path = getattr(rig[cam], "model_path", None)
             model_name = f"{cam!r}" + (f" ({model_path})" if model_path else "")
-            found, empty, dup = {}, [], []
+            found, empty, dup, first_empty = {}, [], [], None
             for i, path in views.items():
                 img = read_grey(path)
                 try:
@@ -161,7 +161,9 @@ def detect_captures(capdir, rig, target, progress: Callable | None = None, *, in
                     twice = sorted(set(u[c > 1].tolist()) | {int(m) for m in mids if (mids == m).sum() > 1})
                     dup.append(f"{path.name} (id {twice[:4]})")
                 elif len(det.ids) == 0:
-                    empty.append((path, img, det))
+                    empty.append(path)
+                    if first_empty is None:  # only the first is diagnosed: keep no other image in memory
+                        first_empty = (img, det)
                 else:
                     found[int(i)] = det
                 if bar is not None:
@@ -169,17 +171,14 @@ def detect_captures(capdir, rig, target, progress: Callable | None = None, *, in
             if dup:
                 problems.append(f"camera {cam!r}: one marker id seen twice in {', '.join(dup[:6])}")
             if empty and not skip_empty:
-                _, img0, det0 = empty[0]
+                img0, det0 = first_empty
                 if det0.rejected:
-                    counts = {}
-                    for reason in det0.rejected.values():
-                        counts[reason] = counts.get(reason, 0) + 1
-                    top = sorted(counts.items(), key=lambda kv: -kv[1])[:2]
-                    why = (f"the detector rejected all {len(det0.rejected)} corners of {empty[0][0].name}: "
+                    top = sorted(det0.rejected_counts().items(), key=lambda kv: -kv[1])[:2]
+                    why = (f"the detector rejected all {len(det0.rejected)} corners of {empty[0].name}: "
                            + "; ".join(f"{n} x {r}" for r, n in top))
                 else:
                     why = diagnose_image(img0, target)
-                problems.append(f"camera {cam!r}: no target corners in {_names(p for p, _, _ in empty)} ({why})")
+                problems.append(f"camera {cam!r}: no target corners in {_names(empty)} ({why})")
             out[cam] = found
     finally:
         if bar is not None:

@@ -176,6 +176,9 @@ def _fit_chunk(obs: Observations, idx, R, t, scale, outlier_sigma, centre, fixed
             if not out_obs.any():
                 break
             m &= ~out_obs
+        else:  # still rejecting after the last round: the lines must come from the observations kept
+            var = residual_variance(R, sig, fit.lines[:, 2:])
+            fit = fit_lines(P, var, m, centre)
         with np.errstate(invalid="ignore", divide="ignore"):
             ok = (fit.n_obs >= MIN_POSES) & (fit.chi2 <= (3 * scale) ** 2 * np.maximum(fit.dof, 1))
         L, dist, chi2, dof = fit.lines, fit.distance_mm, fit.chi2, fit.dof

@@ -10,7 +10,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
-__all__ = ["atomic_path", "atomic_dir", "check_output_dir", "remove_stale_parts", "OUTPUT_MANIFEST", "write_json", "read_json", "read_toml", "check_format"]
+__all__ = ["atomic_path", "atomic_dir", "check_output_dir", "remove_stale_parts", "OUTPUT_MANIFEST", "write_json", "json_default", "read_json", "read_toml", "check_format"]
 
 
 @contextlib.contextmanager
@@ -49,9 +49,19 @@ def atomic_path(path) -> Iterator[Path]:
             tmp.unlink()
 
 
+def json_default(value):
+    """``json.dumps(..., default=json_default)``: numpy arrays as lists, numpy (and jax) scalars as numbers."""
+    if hasattr(value, "tolist"):  # numpy arrays and scalars
+        return value.tolist()
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"not JSON-serialisable: {type(value).__name__}") from None
+
+
 def _dumps(data) -> str:
-    """Indented JSON with lists of numbers kept on one line."""
-    text = json.dumps(data, indent=2)
+    """Indented JSON with lists of numbers kept on one line (numpy values converted)."""
+    text = json.dumps(data, indent=2, default=json_default)
     return re.sub(r"\[[\s\d.eE+\-,]*\]", lambda m: re.sub(r"\s+", " ", m.group(0)).replace("[ ", "[").replace(" ]", "]"), text)
 
 

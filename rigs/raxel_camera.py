@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .camera import CameraModel, as_pixels, as_points, register_format
-from .fileio import atomic_path
+from .fileio import atomic_path, json_default
 
 __all__ = ["RaxelCamera", "lines_from_rays", "FORMAT", "VERSION"]
 
@@ -261,7 +261,7 @@ class RaxelCamera(CameraModel):
         chunks = (min(h, 256), min(w, 256))
         with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
             f.attrs.update(format=FORMAT, version=VERSION, image_size=[w, h],
-                           metadata=json.dumps(self.metadata, default=_json_default))
+                           metadata=json.dumps(self.metadata, default=json_default))
             opts = dict(compression="gzip", compression_opts=1, shuffle=True)
             f.create_dataset("origins", data=self.origins, chunks=chunks + (3,), **opts)
             f.create_dataset("directions", data=self.directions, chunks=chunks + (3,), **opts)
@@ -320,14 +320,6 @@ def _unit(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _nanmedian(x: np.ndarray) -> float | None:
     x = x[np.isfinite(x)]
     return float(np.median(x)) if x.size else None
-
-
-def _json_default(value):
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
 
 
 register_format("hdf5", lambda data, path: RaxelCamera.load(path))

@@ -120,24 +120,6 @@ def _pose_depths(obs, camera_from_screen):
     return out
 
 
-def _jsonable(value):
-    import json
-
-    import numpy as np
-
-    def default(v):
-        if isinstance(v, np.ndarray):
-            return v.tolist()
-        if isinstance(v, np.generic):
-            return v.item()
-        try:
-            return float(v)  # jax scalars and the like
-        except (TypeError, ValueError):
-            return str(v)
-
-    return json.loads(json.dumps(value, default=default))
-
-
 def _bar(value: float, full: float, width: int = 30) -> str:
     import math
 
@@ -249,7 +231,7 @@ def _cmd_calib_generic(args, cli) -> int:
     report.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{report.name}.", suffix=".part", dir=report.parent))
     try:
-        write_json(tmp / "summary.json", _jsonable(summary))
+        write_json(tmp / "summary.json", summary)
         rms_um = result.camera.rms_mm.astype(float) * 1e3
         plot_rms_map(rms_um, tmp / "rms.png", f"{options.variant} model: per-ray fit RMS (overall "
                      f"{result.variants[options.variant].rms_um:.2f} um, predicted {result.predicted_rms_um:.2f} um)")

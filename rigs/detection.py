@@ -176,7 +176,7 @@ def detect_target(image: np.ndarray, target: Target, model=None, options: Detect
         return _detect_chessboard(grey, target, options)
     if target.type == "charuco":
         return _detect_charuco(grey, target, options)
-    return _detect_grid(image, grey, target, model, options)
+    return _detect_grid(grey, target, model, options)
 
 
 # -- chessboards and ChArUco --------------------------------------------------------------------
@@ -191,12 +191,13 @@ def _saddle_sigma(grey: np.ndarray, uv: np.ndarray, half: int) -> np.ndarray:
     gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3) / 8
     gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3) / 8
     noise = max(_noise_level(img), 0.5)
+    gxx, gyy, gxy = gx * gx, gy * gy, gx * gy  # once per image, not per corner
     out = np.empty(len(uv))
     size = (2 * half + 1, 2 * half + 1)
     for k, (u, v) in enumerate(uv):
-        ax = cv2.getRectSubPix(gx * gx, size, (float(u), float(v)))
-        ay = cv2.getRectSubPix(gy * gy, size, (float(u), float(v)))
-        axy = cv2.getRectSubPix(gx * gy, size, (float(u), float(v)))
+        ax = cv2.getRectSubPix(gxx, size, (float(u), float(v)))
+        ay = cv2.getRectSubPix(gyy, size, (float(u), float(v)))
+        axy = cv2.getRectSubPix(gxy, size, (float(u), float(v)))
         M = np.array([[ax.sum(), axy.sum()], [axy.sum(), ay.sum()]], float)
         ev = np.linalg.eigvalsh(M)
         out[k] = noise / np.sqrt(max(ev[0], 1e-9)) * np.sqrt(2)
@@ -275,7 +276,7 @@ def _detect_charuco(grey: np.ndarray, target: Target, options: DetectionOptions)
 # -- ArUco grids --------------------------------------------------------------------------------
 
 
-def _detect_grid(image, grey: np.ndarray, target: Target, model, options: DetectionOptions) -> TargetDetection:
+def _detect_grid(grey: np.ndarray, target: Target, model, options: DetectionOptions) -> TargetDetection:
     import cv2
 
     det = cv2.aruco.ArucoDetector(target.cv_dictionary(), options.parameters())
@@ -284,34 +285,35 @@ def _detect_grid(image, grey: np.ndarray, target: Target, model, options: Detect
     valid = set(target.marker_ids.tolist())
     keep = [k for k, m in enumerate(marker_ids) if int(m) in valid]
     marker_ids, marker_corners = marker_ids[keep], marker_corners[keep]
+    if options.refine != "edges":  # OpenCV refined the corners: all kept, saddle sigma (one pass over the image)
+        if not len(marker_ids):
+            return _empty({}, marker_ids, marker_corners)
+        ids = (4 * marker_ids[:, None] + np.arange(4)).ravel()
+        uv = marker_corners.reshape(-1, 2)
+        return TargetDetection(ids, uv, _saddle_sigma(grey, uv, int(options.win_size)), {}, marker_ids, marker_corners)
     img = np.asarray(grey, dtype=np.float32)
     bits = target.cv_dictionary().markerSize + 2
     ids, uv, sigma, rejected = [], [], [], {}
     for mid, quad in zip(marker_ids, marker_corners):
         fids = 4 * int(mid) + np.arange(4)
-        if options.refine == "edges":
-            quad, s = _refine_quad(img, quad, model=model, bits=bits, min_border_px=options.min_border_px,
-                                   min_aspect=options.min_aspect)
-            if quad is None:
-                rejected.update({int(f): s for f in fids})
-                continue
-
-        else:
-            s = _saddle_sigma(grey, quad, int(options.win_size))
+        quad, s = _refine_quad(img, quad, model=model, bits=bits, min_border_px=options.min_border_px,
+                               min_aspect=options.min_aspect)
+        if quad is None:
+            rejected.update({int(f): s for f in fids})
+            continue
         ids.extend(fids)
         uv.extend(quad)
         sigma.extend(s)
     if not ids:
         return _empty(rejected, marker_ids, marker_corners)
     ids, uv, sigma = np.array(ids), np.array(uv), np.array(sigma)
-    if options.refine == "edges":
-        # a corner far less certain than the image's typical corner is biased (blur, foreshortening)
-        # more than its noise says: reject it rather than weight it
-        limit = min(options.max_sigma_px, options.max_sigma_ratio * float(np.percentile(sigma, 10)))
-        bad = sigma > limit
-        for f, sig in zip(ids[bad], sigma[bad]):
-            rejected[int(f)] = f"predicted sigma too large: {sig:.3f} px > {limit:.3f} px"
-        ids, uv, sigma = ids[~bad], uv[~bad], sigma[~bad]
+    # a corner far less certain than the image's typical corner is biased (blur, foreshortening)
+    # more than its noise says: reject it rather than weight it
+    limit = min(options.max_sigma_px, options.max_sigma_ratio * float(np.percentile(sigma, 10)))
+    bad = sigma > limit
+    for f, sig in zip(ids[bad], sigma[bad]):
+        rejected[int(f)] = f"predicted sigma too large: {sig:.3f} px > {limit:.3f} px"
+    ids, uv, sigma = ids[~bad], uv[~bad], sigma[~bad]
     return TargetDetection(ids, uv, sigma, rejected, marker_ids, marker_corners)
 
 
@@ -393,10 +395,9 @@ def _refine_quad(image: np.ndarray, quad: np.ndarray, iterations: int = 3, model
             if ok.sum() < 3:
                 return None, "low contrast"
             edge = base[ok] + s[ok, None] * n
-            mean = edge.mean(axis=0)
-            _, _, vt = np.linalg.svd(edge - mean)
-            resid = (edge - mean) @ np.array([vt[0, 1], -vt[0, 0]])
-            lines.append((mean, vt[0], edge, resid, float(np.median(contrast[ok]))))
+            mean, u = _fit_line(edge)
+            resid = (edge - mean) @ np.array([u[1], -u[0]])
+            lines.append((mean, u, edge, resid, float(np.median(contrast[ok]))))
             if model is not None:
                 straight.append(_ideal(model, edge))
         new = _intersect(lines)

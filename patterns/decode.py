@@ -262,15 +262,18 @@ class PhaseDecoder:
         else:
             var_i = self._pooled_variance()
         seq = self.sequence
-        xy = np.empty((h, w, 2), np.float32)
-        sig = np.empty((h, w, 2), np.float32)
+        # channel 0 is always x and channel 1 always y; an axis the sequence lacks stays NaN
+        xy = np.full((h, w, 2), np.nan, np.float32)
+        sig = np.full((h, w, 2), np.nan, np.float32)
         post = np.full((h, w, 2), np.nan, np.float32)
         chi2 = np.full((h, w, 2), np.nan, np.float32)
-        xy[..., len(seq.axes):] = sig[..., len(seq.axes):] = np.nan
         axis_ok = np.ones((h, w), bool)
-        for a, axis in enumerate(seq.axes):
+        n_freq = {}
+        for axis in seq.axes:
+            a = "xy".index(axis)
             keys = sorted((k for k in self._groups if k[0] == axis), key=lambda k: k[1])   # coarse to fine
             periods = np.array([k[1] for k in keys], np.float64)
+            n_freq[a] = len(keys)
             length, origin = seq.length[axis], seq.origin[axis]
             lo, hi = -0.5 - origin, seq.extent(axis) - 0.5 - origin
             chi2_max = chdtri(len(keys) - 1, opts.consistency_p) if len(keys) > 1 else math.inf
@@ -285,7 +288,7 @@ class PhaseDecoder:
         noise = np.empty((h, w), np.float32)
         with _kernel_threads(opts.threads):
             _finish(xy, sig, valid, self.saturated(), self._bsum, max(1, len(self._groups)), var_i, modulation, noise)
-        agreement, scatter = _agreement(chi2[..., :len(seq.axes)], len(self._groups) // max(1, len(seq.axes)))
+        agreement, scatter = _agreement(chi2, n_freq)
         return PoseDecoding(xy, sig, valid, modulation, post, noise, agreement=agreement, orientation=_orientation(xy, valid),
                             scatter=scatter)
 
@@ -340,17 +343,18 @@ def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi
 MIN_MEASURED = 100  # pixels (or pixel triples) below which agreement / orientation are not measured
 
 
-def _agreement(chi2: np.ndarray, n_freq: int) -> tuple[float, float]:
-    """(agreement, scatter) of :class:`PoseDecoding` from chi2 (H, W, axes), NaN where a frequency
-    had too little modulation: the lowest over the axes of the fraction of modulated pixels whose
-    chi-square is below its 99 % quantile, and the lowest of median chi-square / its expected median."""
+def _agreement(chi2: np.ndarray, n_freq: dict) -> tuple[float, float]:
+    """(agreement, scatter) of :class:`PoseDecoding` from chi2 (H, W, 2), NaN where a frequency
+    had too little modulation, and ``n_freq`` {channel: frequencies of that axis}: the lowest over
+    the axes of the fraction of modulated pixels whose chi-square is below its 99 % quantile, and
+    the lowest of median chi-square / its expected median (axes with one frequency are skipped)."""
     from scipy.special import chdtri
 
-    if n_freq < 2:
-        return math.nan, math.nan
-    q99, q50 = chdtri(n_freq - 1, 0.01), chdtri(n_freq - 1, 0.5)
     fractions, medians = [], []
-    for a in range(chi2.shape[-1]):
+    for a, count in n_freq.items():
+        if count < 2:
+            continue
+        q99, q50 = chdtri(count - 1, 0.01), chdtri(count - 1, 0.5)
         c = chi2[..., a]
         measured = np.isfinite(c)
         if np.count_nonzero(measured) >= MIN_MEASURED:
@@ -365,7 +369,7 @@ def _orientation(xy: np.ndarray, valid: np.ndarray) -> float:
     the image's smaller side, puts the coordinate change well above the decoding noise."""
     h, w = valid.shape
     k = max(1, round(min(h, w) / 32))
-    if not np.isfinite(xy[..., 1]).any() or min(h, w) <= k:
+    if not (np.isfinite(xy[..., 0]).any() and np.isfinite(xy[..., 1]).any()) or min(h, w) <= k:
         return math.nan
     cell = valid[:-k, :-k] & valid[:-k, k:] & valid[k:, :-k]
     if np.count_nonzero(cell) < MIN_MEASURED:

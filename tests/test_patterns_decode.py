@@ -266,6 +266,27 @@ def test_other_generator_convention(rng):
     np.testing.assert_allclose(dec.screen_xy[dec.valid], truth[dec.valid], atol=0.05)
 
 
+
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_one_axis_sequence_decodes_into_its_own_channel(rng, axis):
+    """A sequence of one axis fills that axis's channel (0 = x, 1 = y) and leaves the other NaN;
+    the y-only case used to write y into channel 0."""
+    seq = make_sequence((640, 480), periods=(1, 8, 32), shifts=8, axes=(axis,))
+    v, u = np.mgrid[:120, :160]
+    truth = np.stack([30 + 3.5 * u + 0.2 * v, 20 + 3.4 * v - 0.1 * u], axis=-1)
+    a = "xy".index(axis)
+    images = []
+    for f in seq.frames:
+        theta = 2 * np.pi * f.periods * truth[..., a] / seq.extent(axis) + f.shift
+        val = 0.5 + 0.4 * np.cos(theta)
+        images.append((f.index, np.clip(np.rint(val * 4000 + rng.normal(0, 4, theta.shape)), 0, 65535).astype(np.uint16)))
+    dec = decode_frames(seq, images)
+    assert dec.valid.mean() > 0.99
+    np.testing.assert_allclose(dec.screen_xy[..., a][dec.valid], truth[..., a][dec.valid], atol=0.05)
+    assert np.isnan(dec.screen_xy[..., 1 - a]).all() and np.isnan(dec.sigma[..., 1 - a]).all()
+    assert np.isfinite(dec.posterior[..., a][dec.valid]).all() and np.isnan(dec.posterior[..., 1 - a]).all()
+    assert dec.agreement > 0.95 and np.isnan(dec.orientation)
+
 def test_decoder_input_errors():
     seq = make_sequence((64, 32), periods=(1, 4), shifts=4)
     dec = PhaseDecoder(seq, (10, 12))

@@ -24,7 +24,7 @@ USER_ERRORS = (ValueError, OSError, KeyError, argparse.ArgumentTypeError)
 #: Modules whose ``register(cli)`` adds commands, in ``--help`` order (add a package's here).
 COMMAND_MODULES = ("rigs.commands", "patterns.commands", "calib.pinhole.commands", "calib.intrinsic_generic.commands",
                    "calib.extrinsic_icp.commands",
-                   "triangulate.commands")
+                   "triangulate.commands", "examples.commands")
 
 
 def progress(iterable=None, **kwargs):

@@ -16,8 +16,9 @@ ALLOWED = {
     "calib.intrinsic_generic": {"rigs", "patterns", "calib.pinhole"},
     "calib.extrinsic_icp": {"rigs"},
     "triangulate": {"rigs"},
+    "examples": {"triangulate", "rigs"},
 }
-TOP = {"rigs", "patterns", "calib", "triangulate", "cli", "raxel_demo"}
+TOP = {"rigs", "patterns", "calib", "triangulate", "examples", "cli", "raxel_demo"}
 
 
 def _package_of(path) -> str:
@@ -52,6 +53,16 @@ def test_import_direction(package):
             if pkg != _package_of(path) and pkg not in allowed and not (pkg == "calib" and package.startswith("calib")):
                 bad.append(f"{path.relative_to(ROOT)}:{line} imports {pkg}")
     assert not bad, "imports against docs/ARCHITECTURE.md:\n" + "\n".join(bad)
+
+
+def test_nothing_but_cli_imports_examples():
+    bad = []
+    for path in sorted(ROOT.rglob("*.py")):
+        rel = path.relative_to(ROOT)
+        if rel.parts[0] in ("examples", "tests", ".venv", "bench") or rel.name == "cli.py" or rel.parts[0].startswith("."):
+            continue
+        bad += [f"{rel}:{line}" for line, pkg in _raxel_imports(path) if pkg == "examples"]
+    assert not bad, "only cli imports examples (docs/ARCHITECTURE.md):\n" + "\n".join(bad)
 
 
 def test_help_imports_no_heavy_library():

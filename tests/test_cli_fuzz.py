@@ -334,11 +334,17 @@ def build(command, data, f, out_dir: Path):
         argv += _opts(data, f, [("--frustum-mm", number(["80"]))])
         ext = P([".png"], ["", ".jpg"], "ext")
         return argv + ["-o", o + ext], Path(o + ext)
+    if command == "example":  # the fast examples only (wire-insertion renders three images: tests/test_examples_*)
+        argv = ["example"] + P([["harness-grasp"], ["live-line"], ["--list"]], [["nope"], [], ["wire-insertion", "--list"]], "name")
+        argv += _opts(data, f, [("--seed", number(["0", "1"])),
+                                ("--trials", (["1", "2"], ["0", "-1", "nan", "abc", "", "1e308", "10001", "9999999999999999999999"]))])
+        return argv + ["-o", o], Path(o)
     raise AssertionError(command)
 
 
 COMMANDS = ["calib generic", "calib extrinsic", "calib pinhole", "calib rig", "calib datasheet", "convert", "decode",
-            "patterns generate", "simulate", "target render", "triangulate", "validate aruco", "info", "show-geometry"]
+            "patterns generate", "simulate", "target render", "triangulate", "validate aruco", "info", "show-geometry",
+            "example"]
 
 
 def test_every_command_is_fuzzed():

@@ -20,7 +20,7 @@ from rigs.pnp import PNP_METHODS, solve_pnp  # noqa: F401  (moved to rigs.pnp; r
 from .pixels import from_pixels
 
 __all__ = ["Curve", "curve_from_keypoints", "curve_through", "end_tangent", "tangent_angles",
-           "wire_end_frame", "grasp_pose", "rotation_between", "solve_pnp", "PNP_METHODS"]
+           "wire_end_frame", "grasp_pose", "grasp_clearance_mm", "rotation_between", "solve_pnp", "PNP_METHODS"]
 
 
 @dataclass(frozen=True)
@@ -161,6 +161,24 @@ def grasp_pose(connector_mm, next_mm, *, base_z=(0.0, 0.0, 1.0), fraction: float
         raise ValueError("the two points are aligned with base z: the grasp direction is undefined")
     x /= np.linalg.norm(x)
     return make_transform(np.column_stack([x, np.cross(z, x), z]), p0 + fraction * v)
+
+
+def grasp_clearance_mm(base_from_grasp, connector_mm, gripper_width_mm: float) -> float:
+    """How far the gripper's jaws stay from the connector point, mm (harness paper's width check).
+
+    The jaws (``gripper_width_mm`` wide along the grasp x axis, i.e. along the harness) are
+    centred on the grasp point; the clearance is the distance along x from the connector point
+    to the nearer jaw edge, ``|x . (connector - grasp)| - gripper_width_mm / 2``. Negative: the
+    jaws would close on the connector - the grasp is too close to it and must be rejected or
+    moved along the harness.
+    """
+    T = np.asarray(base_from_grasp, dtype=float)
+    if T.shape != (4, 4):
+        raise ValueError(f"base_from_grasp must be (4, 4), got {T.shape}")
+    if not gripper_width_mm > 0:
+        raise ValueError(f"gripper_width_mm must be > 0, got {gripper_width_mm}")
+    c = np.asarray(connector_mm, dtype=float).reshape(3)
+    return float(abs(np.dot(T[:3, 0], c - T[:3, 3])) - gripper_width_mm / 2)
 
 
 def rotation_between(a, b) -> np.ndarray:

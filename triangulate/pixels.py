@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Mapping
 
 import numpy as np
@@ -12,7 +13,8 @@ from rigs.transforms import invert, transform_points
 
 from .rays import closest_point, point_covariance
 
-__all__ = ["rays_from_pixels", "from_pixels", "pixel_ray_sigma", "covariance_from_pixels", "expected_rmse_mm"]
+__all__ = ["rays_from_pixels", "from_pixels", "pixel_ray_sigma", "covariance_from_pixels", "expected_rmse_mm",
+           "ViewSelection", "drop_inconsistent_views"]
 
 
 def _checked(rig: Rig, keypoints: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -168,3 +170,68 @@ def expected_rmse_mm(rig: Rig, keypoints: Mapping[str, np.ndarray], points, sigm
         out = np.sqrt(mean_var * (2 * k - 3) / k)
     out[(k < 2) | ~finite] = np.nan
     return out
+
+
+@dataclass(frozen=True)
+class ViewSelection:
+    """Result of :func:`drop_inconsistent_views`.
+
+    points : (N, 3) mm, rig frame, triangulated from ``cameras``
+    rmse : (N,) mm, ray-to-point RMSE of each point
+    cameras : the cameras kept; dropped : the cameras dropped, in the order they were dropped
+    rmse_ratio : RMS of ``rmse`` over RMS of the RMSE the keypoint noise predicts (1 ~ consistent)
+    ratios : {camera set "a+b+c": rmse_ratio} of every set tried
+    """
+
+    points: np.ndarray
+    rmse: np.ndarray
+    cameras: tuple[str, ...]
+    dropped: tuple[str, ...]
+    rmse_ratio: float
+    ratios: dict
+
+
+def _rmse_ratio(rig: Rig, kp: dict, sigma_px: float):
+    points, rmse = from_pixels(rig, kp)
+    expected = expected_rmse_mm(rig, kp, points, sigma_px)
+    ok = np.isfinite(rmse) & np.isfinite(expected)
+    ratio = float(np.sqrt(np.mean(rmse[ok] ** 2) / np.mean(expected[ok] ** 2))) if ok.any() else np.inf
+    return points, rmse, ratio
+
+
+def drop_inconsistent_views(rig: Rig, keypoints: Mapping[str, np.ndarray], sigma_px: float, *,
+                            max_rmse_ratio: float = 5.0, min_cameras: int = 2) -> ViewSelection:
+    """Triangulate keypoints, dropping whole views whose keypoints do not fit the others.
+
+    A view (one camera's detections of every keypoint) is wrong as a whole when its detector
+    failed (the harness paper's low-certainty view). While the RMSE of the points, relative to
+    what ``sigma_px`` of keypoint noise predicts (:func:`expected_rmse_mm`), exceeds
+    ``max_rmse_ratio`` and more than ``min_cameras`` cameras remain, the camera whose removal
+    gives the lowest ratio is dropped. With ``min_cameras`` left the ratio is reported as it is
+    (two views alone cannot say which of them is wrong).
+
+    Parameters
+    ----------
+    rig : calibrated rig
+    keypoints : {camera: uv (N, 2) pixels}, the same N keypoints in every camera
+    sigma_px : keypoint noise, pixels (> 0)
+    """
+    if not max_rmse_ratio > 0 or min_cameras < 2:
+        raise ValueError(f"max_rmse_ratio must be > 0 and min_cameras >= 2, got {max_rmse_ratio} and {min_cameras}")
+    kp = _checked(rig, keypoints)
+    names = list(kp)
+    ratios = {}
+    points, rmse, ratio = _rmse_ratio(rig, kp, sigma_px)
+    ratios["+".join(names)] = ratio
+    dropped = []
+    while ratio > max_rmse_ratio and len(names) > min_cameras:
+        trials = []
+        for name in names:
+            rest = [n for n in names if n != name]
+            p, r, q = _rmse_ratio(rig, {n: kp[n] for n in rest}, sigma_px)
+            ratios["+".join(rest)] = q
+            trials.append((q, name, p, r))
+        ratio, name, points, rmse = min(trials, key=lambda t: t[0])
+        names.remove(name)
+        dropped.append(name)
+    return ViewSelection(points, rmse, tuple(names), tuple(dropped), ratio, ratios)

@@ -8,7 +8,7 @@ The library calls, in order::
                                                      principal_point=c, baseline_mm=b)  # Z = f b / d
     line3d = triangulate.line_from_views(model, model, camera1_from_camera2, line1, line2)  # general
     rvec = triangulate.rotation_between([0, 1, 0], line3d.direction)    # camera y -> conductor
-    camera_from_clamp, _ = triangulate.solve_pnp(model, marker_points, marker_uv, "epnp")
+    camera_from_clamp, _ = triangulate.solve_pnp(model, marker_points, marker_uv, "epnp")  # and "sqpnp"
 
 The masks stand in for the paper's segmentation network: rendered from the true conductor with
 boundary noise, holes, speckle and false-positive blobs (:func:`examples.scenes.conductor_mask`);
@@ -38,7 +38,7 @@ class LiveLineResult:
     lines: list  # Line2D per camera
     parallel: Line3D
     general: Line3D
-    camera_from_clamp: np.ndarray
+    camera_from_clamp: dict  # PnP method -> (4, 4) mm
     marker_uv: np.ndarray
 
 
@@ -48,7 +48,9 @@ def _oriented(d) -> np.ndarray:
 
 
 def run(seed: int = 0, *, scale: float = 0.25, inlier_px: float = 12.0) -> LiveLineResult:
-    """Simulate (seeded), fit both lines, range them both ways, solve the clamp's pose by EPnP.
+    """Simulate (seeded), fit both lines, range them both ways, solve the clamp's pose by EPnP
+    (the paper's) and by SQPnP (raxel's default; with only four points EPnP's seed can leave the
+    Levenberg-Marquardt polish in a wrong local minimum).
 
     ``inlier_px``: RANSAC inlier distance; a 25 mm conductor at >= 1.2 m is at most ~20 px wide
     at scale 0.25, so 12 px (scaled with ``scale``) keeps all of it and little else.
@@ -75,8 +77,8 @@ def run(seed: int = 0, *, scale: float = 0.25, inlier_px: float = 12.0) -> LiveL
     general = line_from_views(cam, cam, scene.camera1_from_camera2, lines[0], lines[1])
     X = scene.marker_points
     uv = cam.project(transform_points(scene.camera_from_marker, X)) + rng.normal(0, MARKER_SIGMA_PX, (4, 2))
-    T, _ = solve_pnp(cam, X, uv, "epnp")
-    return LiveLineResult(scene, masks, lines, parallel, general, T, uv)
+    poses = {m: solve_pnp(cam, X, uv, m)[0] for m in ("epnp", "sqpnp")}
+    return LiveLineResult(scene, masks, lines, parallel, general, poses, uv)
 
 
 def _rotvec_deg(direction) -> np.ndarray:
@@ -98,9 +100,11 @@ def report(result: LiveLineResult) -> dict:
             "rotvec_x_err_deg": rv[0] - truth_rv[0], "rotvec_z_err_deg": rv[2] - truth_rv[2],
             "direction_err_deg": float(np.degrees(np.arccos(min(1.0, abs(float(line.direction @ s.direction)))))),
         }
-    D = invert(s.camera_from_marker) @ result.camera_from_clamp
-    out["epnp"] = {"translation_err_mm": float(np.linalg.norm(result.camera_from_clamp[:3, 3] - s.camera_from_marker[:3, 3])),
-                   "rotation_err_deg": float(np.degrees(np.linalg.norm(matrix_to_rotvec(D[:3, :3]))))}
+    out["pnp"] = {}
+    for method, T in result.camera_from_clamp.items():
+        D = invert(s.camera_from_marker) @ T
+        out["pnp"][method] = {"translation_err_mm": float(np.linalg.norm(T[:3, 3] - s.camera_from_marker[:3, 3])),
+                              "rotation_err_deg": float(np.degrees(np.linalg.norm(matrix_to_rotvec(D[:3, :3]))))}
     out["line_rms_px"] = [line.rms_px for line in result.lines]
     return out
 
@@ -112,9 +116,9 @@ def table(rep: dict) -> list[str]:
     for name, m in rep["methods"].items():
         lines.append(f"  {name:20s} {m['distance_mm']:9.1f} {m['distance_err_mm']:+8.2f} {m['rotvec_x_deg']:7.2f} "
                      f"{m['rotvec_x_err_deg']:+7.3f} {m['rotvec_z_deg']:7.2f} {m['rotvec_z_err_deg']:+7.3f} {m['direction_err_deg']:8.3f}")
-    e = rep["epnp"]
-    lines.append(f"  EPnP on the 4 clamp markers ({MARKER_SIGMA_PX} px noise): translation {e['translation_err_mm']:.2f} mm, "
-                 f"rotation {e['rotation_err_deg']:.2f} deg")
+    for method, e in rep["pnp"].items():
+        lines.append(f"  {method.upper():5s} on the 4 clamp markers ({MARKER_SIGMA_PX} px noise): translation "
+                     f"{e['translation_err_mm']:.2f} mm, rotation {e['rotation_err_deg']:.2f} deg")
     return lines
 
 

@@ -180,7 +180,7 @@ class ConductorScene:
     point, direction : (3,) mm and unit, the conductor's axis in camera 1 (point = the foot of the
         perpendicular from camera 1's centre); radius_mm, half_length_mm : its size
     camera_from_marker : (4, 4) mm, the lead-wire clamp with the four marker points (camera 1)
-    marker_points : (4, 3) mm in the clamp frame
+    marker_points : (4, 3) mm in the clamp frame (a 200 x 120 mm rectangle)
     """
 
     camera: PinholeCamera
@@ -191,7 +191,7 @@ class ConductorScene:
     half_length_mm: float
     camera_from_marker: np.ndarray
     marker_points: np.ndarray = field(default_factory=lambda: np.array(
-        [[-100.0, -60.0, 0.0], [100.0, -60.0, 0.0], [100.0, 60.0, 0.0], [-100.0, 60.0, 30.0]]))
+        [[-100.0, -60.0, 0.0], [100.0, -60.0, 0.0], [100.0, 60.0, 0.0], [-100.0, 60.0, 0.0]]))
 
     @property
     def camera1_from_camera2(self) -> np.ndarray:

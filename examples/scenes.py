@@ -24,6 +24,7 @@ import numpy as np
 
 from rigs import PinholeCamera, Rig, invert, make_transform, rotvec_to_matrix, transform_points
 from rigs.simulate import Sensor
+from triangulate import LABEL_POSITIONS
 
 __all__ = ["WireScene", "wire_scene", "render_wire", "ConductorScene", "conductor_scene", "conductor_mask",
            "HarnessScene", "harness_scene", "pi_hq_pinhole"]
@@ -91,8 +92,6 @@ def wire_scene(rng: np.random.Generator, *, scale: float = 0.25, label: str | No
     """A random wire entering from the left edge, roughly horizontal, its end at 200-260 mm
     (``label`` None: a random one of the four positions). Poses: 0, ``baseline_mm`` and (for
     ``n_poses`` = 3) half of it along camera 0's +y."""
-    from triangulate import LABEL_POSITIONS
-
     cam = pi_hq_pinhole(scale)
     (w, h), f, cx, cy = cam.image_size, cam.K[0, 0], cam.K[0, 2], cam.K[1, 2]
     label = label or str(rng.choice(sorted(LABEL_POSITIONS)))

@@ -2,8 +2,8 @@
 
 The library calls, in order::
 
-    line1 = triangulate.fit_line_ransac(pixels_of(mask1), inlier_px)     # per image: RANSAC + LSQ
-    line2 = triangulate.fit_line_ransac(pixels_of(mask2), inlier_px)
+    line1 = triangulate.fit_line_ransac(pixels_of(mask1), inlier_px, band_bin_px=6)  # RANSAC + LSQ
+    line2 = triangulate.fit_line_ransac(pixels_of(mask2), inlier_px, band_bin_px=6)
     line3d, _ = triangulate.line_from_parallel_views(line1, line2, rows, focal_px=f,
                                                      principal_point=c, baseline_mm=b)  # Z = f b / d
     line3d = triangulate.line_from_views(model, model, camera1_from_camera2, line1, line2)  # general
@@ -63,11 +63,7 @@ def run(seed: int = 0, *, scale: float = 0.25, inlier_px: float = 12.0) -> LiveL
     for k, m in enumerate(masks):
         v, u = np.nonzero(m)
         uv = np.column_stack([u, v]).astype(float)
-        first = fit_line_ransac(uv, thr, rng=rng, iterations=300)
-        # second pass: the band's own width (robust sigma of the inliers' distances) as inlier distance,
-        # so that blobs touching the conductor drop out of the least-squares fit
-        sigma = 1.4826 * float(np.median(np.abs(first.distance(uv[first.inliers]))))
-        lines.append(fit_line_ransac(uv, min(thr, max(1.5, 2.5 * sigma)), rng=rng, iterations=300))
+        lines.append(fit_line_ransac(uv, thr, rng=rng, iterations=300, band_bin_px=6.0))
     cam = scene.camera
     v_lo = max(np.nonzero(m)[0][line.inliers].min() for m, line in zip(masks, lines))
     v_hi = min(np.nonzero(m)[0][line.inliers].max() for m, line in zip(masks, lines))

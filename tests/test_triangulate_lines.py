@@ -65,3 +65,21 @@ def test_line_3d_and_errors(rng):
         line_from_views(CAM, CAM, make_transform(np.eye(3), [100.0, 0, 0]), horizontal, horizontal)
     with pytest.raises(ValueError, match="only 0 rows with positive disparity"):
         line_from_parallel_views(horizontal, horizontal, [1.0, 2.0], focal_px=900.0, principal_point=(0, 0), baseline_mm=1.0)
+
+
+def test_band_fit_leaves_out_a_blob_touching_the_band():
+    """A 12 px wide band (a thick object's mask) with a 30 px blob on one side near its end: the plain
+    refit is pulled towards the blob (0.5 px at the end), the band refit drops the blob's stretch."""
+    vv, uu = np.mgrid[0:600, 0:400].astype(float)
+    band = np.abs(uu - (100 + 0.3 * vv)) <= 6
+    blob = (uu - (100 + 0.3 * 100 + 20)) ** 2 + (vv - 100) ** 2 <= 15**2
+    m = band | blob
+    uv = np.column_stack([uu[m], vv[m]])
+    truth_n = np.array([1.0, -0.3]) / np.hypot(1.0, 0.3)
+    axis = np.array([[100 + 0.3 * v, v] for v in (0.0, 300.0, 600.0)])  # points on the true axis
+    plain = fit_line_ransac(uv, 12.0)
+    banded = fit_line_ransac(uv, 12.0, band_bin_px=6.0)
+    assert np.abs(banded.distance(axis)).max() < 0.1 < 0.3 < np.abs(plain.distance(axis)).max()
+    assert abs(banded.direction @ truth_n) < 2e-4 < 5e-4 < abs(plain.direction @ truth_n)
+    with pytest.raises(ValueError, match="band_bin_px must be > 0"):
+        fit_line_ransac(uv, 12.0, band_bin_px=0.0)

@@ -4,7 +4,9 @@ points, and binocular ranging of a straight object such as an overhead conductor
 RANSAC: ``iterations`` times, two distinct points drawn at random define a line; its inliers
 are the points within ``inlier_px`` of it. The line with most inliers (ties: smaller inlier
 RMS) is refitted by total least squares on its inliers (the principal axis of their scatter),
-the inliers are re-selected against the refit, and the refit repeated once.
+the inliers are re-selected against the refit, and the refit repeated once. For the mask of a
+thick object (``band_bin_px``) the stretches where a false-positive blob touches the band are
+then dropped by their pixel count, and the band refitted at its own width.
 
 Ranging. For a parallel rig (camera 2 at ``(b, 0, 0)`` in camera 1, same orientation, ideal
 pinholes with the same focal length f) the two image lines are intersected with the same image
@@ -86,8 +88,29 @@ def _principal_axis(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     return mean, vt[0], rms
 
 
+def _band_refit(uv: np.ndarray, inl: np.ndarray, point, direction, bin_px: float, min_inliers: int):
+    """Inliers of a thick band without the stretches where a blob touches it, at the band's own width."""
+    normal = np.array([-direction[1], direction[0]])
+    idx = np.flatnonzero(inl)
+    t = (uv[idx] - point) @ direction
+    bins = np.floor((t - t.min()) / bin_px).astype(int)
+    counts = np.bincount(bins).astype(float)
+    k = 5  # neighbours on each side for the local median count
+    local = np.array([np.median(counts[max(0, i - k):i + k + 1]) for i in range(len(counts))])
+    keep = idx[counts[bins] <= 1.3 * local[bins]]
+    if len(keep) < min_inliers:
+        return inl
+    p, d, _ = _principal_axis(uv[keep])
+    n = np.array([-d[1], d[0]])
+    r = np.abs((uv - p) @ n)
+    sigma = 1.4826 * float(np.median(r[keep]))
+    out = np.zeros(len(uv), dtype=bool)
+    out[keep] = r[keep] <= max(1.5, 2.5 * sigma)
+    return out if out.sum() >= min_inliers else inl
+
+
 def fit_line_ransac(uv, inlier_px: float, *, iterations: int = 200, rng: np.random.Generator | None = None,
-                    min_inliers: int = 10) -> Line2D:
+                    min_inliers: int = 10, band_bin_px: float | None = None) -> Line2D:
     """Robust line through pixels (module docstring).
 
     Parameters
@@ -98,6 +121,11 @@ def fit_line_ransac(uv, inlier_px: float, *, iterations: int = 200, rng: np.rand
     iterations : random two-point hypotheses
     rng : random generator (default: seeded with 0, so the fit is repeatable)
     min_inliers : fewer inliers than this raise ``ValueError``
+    band_bin_px : for points that fill a thick band (a mask): after the refit, the inliers are
+        binned along the line in bins of this length; bins holding more than 1.3 times the median
+        count of their 10 neighbours (a blob touching the band) are left out, and the rest is
+        refitted once more with the inlier distance 2.5 robust sigma of the band's own width
+        (1.4826 x the median distance)
     """
     uv = as_pixels(uv)
     uv = uv[np.isfinite(uv).all(axis=1)]
@@ -129,6 +157,11 @@ def fit_line_ransac(uv, inlier_px: float, *, iterations: int = 200, rng: np.rand
         inl = np.abs((uv - point) @ normal) <= inlier_px
         if inl.sum() < min_inliers:
             raise ValueError(f"RANSAC line fit: the refit keeps {int(inl.sum())} points (need {min_inliers})")
+    if band_bin_px is not None:
+        if not band_bin_px > 0:
+            raise ValueError(f"band_bin_px must be > 0, got {band_bin_px}")
+        point, direction, _ = _principal_axis(uv[inl])
+        inl = _band_refit(uv, inl, point, direction, float(band_bin_px), min_inliers)
     point, direction, rms = _principal_axis(uv[inl])
     return Line2D(point, direction, inl, rms)
 

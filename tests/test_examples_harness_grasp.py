@@ -47,3 +47,15 @@ def test_harness_grasp_over_random_bins():
     assert rep["width_check"]["agrees_with_truth"] >= 19 and rep["width_check"]["rejected"] >= 1
     assert rep["position_err_mm"]["max"] < harness_grasp.TOLERANCE_MM
     assert rep["success"]["rate_of_accepted"] == 1.0
+
+
+def test_two_views_are_kept_and_options_checked(rig):
+    scene = harness_scene(rig, np.random.default_rng(4), p_wrong=0.0)
+    two = {n: scene.detections[n] for n in rig.names[:2]}
+    two[rig.names[1]] = two[rig.names[1]] + 20.0  # wrong, but two views cannot say which
+    sel = drop_inconsistent_views(rig, two, harness_grasp.SIGMA_PX)
+    assert sel.dropped == () and sel.rmse_ratio > 5 and sel.cameras == tuple(rig.names[:2])
+    with pytest.raises(ValueError, match="min_cameras >= 2"):
+        drop_inconsistent_views(rig, scene.detections, 0.5, min_cameras=1)
+    with pytest.raises(ValueError, match="sigma_px must be > 0"):
+        drop_inconsistent_views(rig, scene.detections, 0.0)

@@ -60,7 +60,7 @@ def run(seed: int = 0, *, scale: float = 0.25, inlier_px: float = 12.0) -> LiveL
     masks = [conductor_mask(scene, k, rng) for k in (0, 1)]
     thr = inlier_px * scale / 0.25
     lines = []
-    for k, m in enumerate(masks):
+    for m in masks:
         v, u = np.nonzero(m)
         uv = np.column_stack([u, v]).astype(float)
         lines.append(fit_line_ransac(uv, thr, rng=rng, iterations=300, band_bin_px=6.0))

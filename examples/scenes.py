@@ -56,6 +56,7 @@ class WireScene:
         edge to the cut end (last row)
     radius_mm, label, label_span_mm : the tube radius, label position (a key of
         triangulate.LABEL_POSITIONS), and the label's extent along the wire (mm from the end)
+    baseline_mm : the robot's move between poses 0 and 1, mm
     gradient, shadow, band : strengths of the panel gradient, the wire's shadow and the band shadow
     """
 

@@ -90,7 +90,6 @@ def _principal_axis(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
 
 def _band_refit(uv: np.ndarray, inl: np.ndarray, point, direction, bin_px: float, min_inliers: int):
     """Inliers of a thick band without the stretches where a blob touches it, at the band's own width."""
-    normal = np.array([-direction[1], direction[0]])
     idx = np.flatnonzero(inl)
     t = (uv[idx] - point) @ direction
     bins = np.floor((t - t.min()) / bin_px).astype(int)

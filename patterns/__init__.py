@@ -8,6 +8,8 @@ Typical use::
     write_sequence(seq, "frames/")                          # sequence.json + 0000.png ...
     dec = decode_pose_folder("cap/pose_00", load_sequence("frames/sequence.json"))
     dec.screen_xy, dec.sigma, dec.valid                     # (H, W, 2) screen pixels, (H, W)
+    decode_pose_folder("scan1", seq, files="{axis}_p{periods:g}_s{step}.png",   # third-party names,
+                       reader=ReaderOptions(channel="g"))                     # green channel only
 
 The names below are loaded on first use (PEP 562), so that importing ``patterns.commands`` for
 ``raxel --help`` does not load numba and scipy.
@@ -18,7 +20,8 @@ import importlib
 #: public name -> the module of this package that defines it
 _EXPORTS = {
     "DecodeErrors": "accuracy", "decode_errors": "accuracy",
-    "decode_pose_folder": "captures", "frame_files": "captures", "pose_folders": "captures", "read_frame": "captures",
+    "ReaderOptions": "captures", "decode_pose_folder": "captures", "frame_files": "captures", "pose_folders": "captures",
+    "read_frame": "captures", "read_frames": "captures",
     "DecodeOptions": "decode", "PhaseDecoder": "decode", "PoseDecoding": "decode", "decode_frames": "decode",
     "make_sequence": "generate", "render_frame": "generate", "write_sequence": "generate",
     "ShiftDesign": "phase", "fit_group": "phase", "shift_design": "phase",

@@ -33,8 +33,22 @@ def register(cli) -> None:
     t.set_defaults(func=_cmd_patterns_generate)
 
     s = cli.commands.add_parser("decode", help="decode captures of a phase-shift sequence into registration.h5")
-    s.add_argument("capture", help="capture folder holding pose_*/NNNN.{png,tif,dng,npy}")
+    s.add_argument("capture", help="capture folder holding pose_*/NNNN.{png,tif,bmp,jpg,dng,npy,...} folders, or the "
+                                   "frames of one pose directly")
     s.add_argument("--sequence", required=True, help="sequence.json of the displayed frames")
+    s.add_argument("--poses", metavar="GLOB", help="pose folders inside the capture folder (default pose_*, or the "
+                                                   "capture folder itself when it has none)")
+    s.add_argument("--files", metavar="PATTERN",
+                   help="file names of the frames in a pose folder, a pattern over the fields index, kind, axis, "
+                        "periods, step (0-based in its frequency), e.g. '{axis}_p{periods:g}_s{step+1}.bmp' or "
+                        "'I{index}.bmp' (default: the sequence's \"files\", else {index:04d} with any image "
+                        "extension); files it does not name are ignored")
+    s.add_argument("--channel", choices=("grey", "r", "g", "b"), default="grey",
+                   help="colour frames: one channel instead of the luminance; DNG: that colour's photosites only "
+                        "(the others invalid, same image size); default grey (colour: --weights or Rec. 709 "
+                        "0.2126,0.7152,0.0722; DNG: every photosite)")
+    s.add_argument("--weights", metavar="R,G,B", help="colour frames: channel weights, e.g. 0.299,0.587,0.114")
+    s.add_argument("--readers", type=int, default=2, help="threads reading frames ahead of the decoder")
     s.add_argument("--method", choices=("probabilistic", "hierarchical"), default="probabilistic", help="temporal unwrapping")
     s.add_argument("--min-posterior", type=float, default=0.99, help="minimum fringe-order posterior probability")
     s.add_argument("--max-phase-sigma", type=float, default=0.3, help="maximum phase noise of any frequency, radians")
@@ -116,32 +130,55 @@ def _cmd_decode(args, cli) -> int:
               ("--max-phase-sigma", args.max_phase_sigma, lambda v: 0 < v < math.inf, "radians > 0"),
               ("--saturation", args.saturation, lambda v: 0 <= v < math.inf, "a finite level >= 0 in image units"),
               ("--noise", args.noise, lambda v: 0 < v < math.inf, "a finite sigma > 0 in image units"),
-              ("--threads", args.threads, lambda v: v >= 1, "at least 1")]
+              ("--threads", args.threads, lambda v: v >= 1, "at least 1"),
+              ("--readers", args.readers, lambda v: v >= 1, "at least 1")]
     for option, value, ok, expected in checks:
         if value is not None and not ok(value):
             raise ValueError(f"{option}: expected {expected}, got {value}")
     seq = load_sequence(args.sequence)
     options = DecodeOptions(method=args.method, min_posterior=args.min_posterior, max_phase_sigma=args.max_phase_sigma,
                             saturation=args.saturation, noise=args.noise, threads=args.threads)
-    poses = pose_folders(args.capture)
-    for pose in poses:  # check every folder before decoding any (strict, and no half-written output)
-        frame_files(pose, seq)
+    reader = _reader_options(args)
+    poses = pose_folders(args.capture, args.poses)
+    names = [pose.resolve().name or "pose" for pose in poses]   # a flat capture folder: its own name
+    for pose, name in zip(poses, names):  # check every folder before decoding any (strict, and no half-written output)
+        frame_files(pose, seq, args.files)
+        if names.count(name) > 1:
+            raise ValueError(f"{pose}: another pose folder is also named {name!r} (--poses {args.poses!r})")
     if args.plots:
         from .plots import plot_pose
     with RegistrationWriter(args.output, seq) as out, cli.progress(total=len(poses) * len(seq.frames), desc="decode", unit="frame") as bar:
-        for pose in poses:
-            bar.set_postfix_str(pose.name)
-            dec = decode_pose_folder(pose, seq, options, progress=bar.update)
+        for pose, name in zip(poses, names):
+            bar.set_postfix_str(name)
+            dec = decode_pose_folder(pose, seq, options, progress=bar.update, reader=reader, files=args.files)
             _check_pose(dec, pose, seq, args)
-            out.add(pose.name, dec, source=str(pose))
+            out.add(name, dec, source=str(pose))
             if args.plots:
-                plot_pose(dec, Path(args.plots) / f"{pose.name}.png", title=str(pose))
+                plot_pose(dec, Path(args.plots) / f"{name}.png", title=str(pose))
             if warning := _harmonics_warning(dec, seq):
                 bar.write(f"raxel: warning: {pose}: {warning}", file=sys.stderr)
             sigmas = " / ".join(f"{np.nanmedian(dec.sigma[..., 'xy'.index(a)][dec.valid]):.3f}" for a in seq.axes)
-            bar.write(f"{pose.name}: {100 * dec.valid.mean():5.1f} % valid, median sigma {sigmas} screen px ({'/'.join(seq.axes)})")
+            bar.write(f"{name}: {100 * dec.valid.mean():5.1f} % valid, median sigma {sigmas} screen px ({'/'.join(seq.axes)})")
     print(f"{len(poses)} poses -> {args.output}")
     return 0
+
+
+def _reader_options(args):
+    """ReaderOptions from --channel, --weights and --readers (ValueError naming the option)."""
+    from . import ReaderOptions
+
+    weights = None
+    if args.weights is not None:
+        try:
+            weights = tuple(float(v) for v in args.weights.split(","))
+        except ValueError:
+            raise ValueError(f"--weights: expected three numbers R,G,B (e.g. 0.299,0.587,0.114), got {args.weights!r}") from None
+        if args.channel != "grey":
+            raise ValueError(f"--weights: give --channel {args.channel} or --weights, not both")
+    try:
+        return ReaderOptions(channel=args.channel, weights=weights, threads=args.readers, ahead=max(8, 2 * args.readers))
+    except ValueError as err:
+        raise ValueError(f"--weights: {err}") from None
 
 
 #: a pose needs this fraction of valid pixels (an honest partial view of the screen has far more)

@@ -49,8 +49,17 @@ def make_sequence(
 
 
 def render_frame(sequence: PhaseSequence, frame: Frame) -> np.ndarray:
-    """The image (height, width) uint8 or uint16 (``sequence.bit_depth``) of one frame."""
+    """The image (height, width) uint8 or uint16 (``sequence.bit_depth``) of one frame.
+
+    Uses the sequence's mean and amplitude (0.5, 0.5 when it has none), which must then lie in
+    [0, 1] of full scale.
+    """
     w, h = sequence.screen_size
+    mean = 0.5 if sequence.mean is None else sequence.mean
+    amplitude = 0.5 if sequence.amplitude is None else sequence.amplitude
+    if not (0 <= mean - amplitude and mean + amplitude <= 1 and amplitude > 0):
+        raise ValueError(f"cannot render a sequence whose mean +- amplitude ({mean:g} +- {amplitude:g}) is not "
+                         "within [0, 1] of full scale")
     top = 2**sequence.bit_depth - 1
     dtype = np.uint8 if sequence.bit_depth == 8 else np.uint16
     if frame.kind != "phase":
@@ -58,7 +67,7 @@ def render_frame(sequence: PhaseSequence, frame: Frame) -> np.ndarray:
     n = sequence.extent(frame.axis)
     c = np.arange(n, dtype=np.float64) - sequence.origin[frame.axis]
     theta = sequence.sign * 2 * np.pi * frame.periods * c / sequence.length[frame.axis]
-    v = sequence.mean + sequence.amplitude * np.cos(theta + sequence.phase_offset + frame.shift)
+    v = mean + amplitude * np.cos(theta + sequence.phase_offset + frame.shift)
     v = np.clip(v, 0.0, 1.0)
     if sequence.gamma is not None:
         v = v ** (1.0 / sequence.gamma)

@@ -1,5 +1,7 @@
 """Capture folders, frame readers, registration.h5 and `raxel decode`, including full resolution."""
 
+import json
+import math
 import os
 import subprocess
 import sys
@@ -113,8 +115,8 @@ def test_read_frame_formats(tmp_path, rng):
     np.save(tmp_path / "0003.npy", np.zeros((2, 3, 4)))
     with pytest.raises(ValueError, match="0003.npy: NPY frame must be a 2-D"):
         read_frame(tmp_path / "0003.npy")
-    with pytest.raises(ValueError, match="unsupported frame type .jpg"):
-        read_frame(tmp_path / "0004.jpg")
+    with pytest.raises(ValueError, match="unsupported frame type .gif"):
+        read_frame(tmp_path / "0004.gif")
 
 
 def test_read_dng():
@@ -314,3 +316,323 @@ def test_cli_decode_range_checks(captures, tmp_path, capsys, option, value):
     err = capsys.readouterr().err
     assert err.startswith(f"raxel: error: {option}: expected") and len(err.strip().splitlines()) == 1, err
     assert not out.exists()
+
+
+# -- third-party captures: file-name mappings, flat folders, colour channels, other formats ---------
+
+CASE_A_CAMERA, CASE_A_SCREEN = (1024, 768), (1280, 800)
+#: per channel: background and fringe amplitude (DN) and a chromatic offset (x, y) in screen pixels
+CASE_A_COLOUR = {"r": (110, 40, (0.30, -0.20)), "g": (120, 90, (0.0, 0.0)), "b": (90, 30, (-0.50, 0.25))}
+CASE_A_NOISE = 1.0   # DN per channel
+CASE_A_CLIP = (slice(0, 48), slice(0, 48))   # R background 250 there: clipped in R only
+CASE_A_FILES = "{axis}_p{periods:g}_s{step}.png"
+
+
+def _case_a_truth():
+    w, h = CASE_A_CAMERA
+    v, u = np.mgrid[:h, :w].astype(np.float64)
+    return np.stack([100 + 1.0 * u + 0.05 * v, 50 + 0.9 * v - 0.03 * u], axis=-1)
+
+
+@pytest.fixture(scope="module")
+def case_a(tmp_path_factory):
+    """Case A of issue #11: 1024x768 8-bit colour camera, 8 shifts, periods 1/4/16, both axes, files
+    named x_p16_s3.png, one pose in a flat folder beside other files; each colour channel with its own
+    contrast and chromatic offset; R clipped in one corner."""
+    root = tmp_path_factory.mktemp("case_a")
+    seq = make_sequence(CASE_A_SCREEN, periods=(1, 4, 16), shifts=8)
+    seq.save(root / "sequence.json")
+    cap = root / "scan"
+    cap.mkdir()
+    (cap / "notes.txt").write_text("exposure 20 ms")
+    (cap / "0000.png").write_bytes(b"a preview, not a frame of the sequence")
+    truth = _case_a_truth()
+    rng = np.random.default_rng(7)
+    names = seq.file_names(CASE_A_FILES)
+    for f in seq.frames:
+        a = "xy".index(f.axis)
+        planes = []
+        for c in "bgr":   # OpenCV's order
+            background, amplitude, offset = CASE_A_COLOUR[c]
+            bg = np.full(truth.shape[:2], float(background))
+            if c == "r":
+                bg[CASE_A_CLIP] = 250
+            phase = 2 * np.pi * f.periods * (truth[..., a] + offset[a]) / seq.length[f.axis] + f.shift
+            planes.append(bg + amplitude * np.cos(phase) + rng.normal(0, CASE_A_NOISE, bg.shape))
+        cv2.imwrite(str(cap / names[f.index]), np.clip(np.rint(np.stack(planes, -1)), 0, 255).astype(np.uint8))
+    return root, seq, truth
+
+
+def _predicted_offset(weights):
+    """Screen-pixel offset (x, y) of a weighted colour sum: the phasors add, so for small offsets the
+    phase is the mean of the channels' offsets weighted by weight x amplitude."""
+    w = np.array(weights, float)
+    amp = np.array([CASE_A_COLOUR[c][1] for c in "rgb"], float)
+    off = np.array([CASE_A_COLOUR[c][2] for c in "rgb"], float)
+    return (w * amp) @ off / (w * amp).sum()
+
+
+CHANNEL_WEIGHTS = {"grey": (0.2126, 0.7152, 0.0722), "r": (1, 0, 0), "g": (0, 1, 0), "b": (0, 0, 1)}
+
+
+@pytest.mark.parametrize("channel", ["grey", "r", "g", "b", "0.299,0.587,0.114"])
+def test_case_a_colour_capture_through_a_file_mapping(case_a, tmp_path, capsys, monkeypatch, channel):
+    """`raxel decode FOLDER --files '{axis}_p{periods:g}_s{step}.png' --channel C` on the flat folder:
+    the decoded coordinates sit at the truth plus the chosen channels' chromatic offset (closed form);
+    the R-clipped corner is invalid exactly when R is used; no gross error."""
+    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+    root, seq, truth = case_a
+    option = ["--channel", channel] if channel in CHANNEL_WEIGHTS else ["--weights", channel]
+    weights = CHANNEL_WEIGHTS.get(channel) or tuple(float(v) for v in channel.split(","))
+    out = tmp_path / "r.h5"
+    assert _decode_cli(root / "scan", root / "sequence.json", out, "--files", CASE_A_FILES, *option) == 0, capsys.readouterr().err
+    _, poses = read_registration(out)
+    assert list(poses) == ["scan"]
+    pose = poses["scan"]
+    valid = pose["valid"]
+    corner = np.zeros(valid.shape, bool)
+    corner[CASE_A_CLIP] = True
+    assert valid[~corner].mean() > 0.99
+    assert valid[corner].any() == (weights[0] == 0)   # clipped in R only: valid unless R is used
+    error = pose["screen_xy"][valid] - truth[valid]
+    expected = _predicted_offset(weights)
+    sigma = np.median(pose["sigma"][valid], axis=0)
+    np.testing.assert_allclose(np.median(error, axis=0), expected, atol=0.02)
+    assert np.all(np.abs(error - expected).max(axis=0) < 8 * sigma)   # no fringe-order error (period 50-80 px)
+    spread = np.std(error - expected, axis=0)
+    assert np.all((0.7 < spread / sigma) & (spread / sigma < 1.4)), (spread, sigma)
+    print(f"case A, {channel}: median offset {np.median(error, axis=0).round(3)} px (predicted {expected.round(3)}), "
+          f"median sigma {sigma.round(4)} px, valid {100 * valid.mean():.1f} %")
+
+
+def test_case_a_through_the_api_with_the_pattern_in_the_sequence(case_a):
+    """The same names given by the sequence file's "files" field, decoded with ReaderOptions."""
+    import dataclasses
+
+    from patterns import ReaderOptions, decode_pose_folder, load_sequence
+
+    root, seq, truth = case_a
+    named = dataclasses.replace(seq, files=CASE_A_FILES)
+    named.save(root / "named.json")
+    back = load_sequence(root / "named.json")
+    assert back == named and back.files == CASE_A_FILES
+    dec = decode_pose_folder(root / "scan", back, reader=ReaderOptions(channel="g", threads=3, ahead=2))
+    error = dec.screen_xy[dec.valid] - truth[dec.valid]
+    assert dec.valid.mean() > 0.98 and np.abs(np.median(error, axis=0)).max() < 0.02
+
+
+CASE_B_PERIODS, CASE_B_SHIFTS, CASE_B_CAMERA = (64, 58, 53), 4, (1280, 256)   # (the real frames are 1280x1024)
+
+
+def _case_b_sequence_json(frame_order):
+    """A sequence file written by hand for the third-party heterodyne set (no raxel generator)."""
+    frames = [{"index": i + 1, "axis": "x", "periods": p, "shift": 2 * math.pi * k / CASE_B_SHIFTS}
+              for i, (p, k) in enumerate(frame_order)]
+    return {"format": "raxel.phase-sequence", "version": 1, "screen_size": [1920, 1080],
+            "convention": {"phase_offset": -math.pi}, "mean": 128, "amplitude": 100,   # the generator's DN
+            "files": "I{index}.bmp", "frames": frames}
+
+
+def test_case_b_heterodyne_bmp_set_decoded_without_renaming(tmp_path, capsys, monkeypatch):
+    """Case B of issue #11: I1.bmp .. I12.bmp (1280x1024 8-bit; here 256 rows of it), x fringes only, 64 / 58 / 53 periods
+    over 1920 projector columns, 4 shifts, phase offset -pi; one flat folder that also holds the
+    sequence file and other files; `raxel decode` through the sequence's file pattern. Every valid
+    pixel is right (no fringe-order error); coverage is the unwrapping's business."""
+    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+    order = [(p, k) for p in CASE_B_PERIODS for k in range(CASE_B_SHIFTS)]
+    folder = tmp_path / "heterodyne"
+    folder.mkdir()
+    (folder / "sequence.json").write_text(json.dumps(_case_b_sequence_json(order)))
+    (folder / "readme.txt").write_text("captured by another project")
+    w, h = CASE_B_CAMERA
+    v, u = np.mgrid[:h, :w].astype(np.float64)
+    x = 300 + 1.1 * u + 0.02 * v
+    rng = np.random.default_rng(11)
+    for i, (p, k) in enumerate(order):
+        img = 128 + 100 * np.cos(2 * np.pi * p * x / 1920 - np.pi + 2 * np.pi * k / CASE_B_SHIFTS) + rng.normal(0, 1, x.shape)
+        cv2.imwrite(str(folder / f"I{i + 1}.bmp"), np.clip(np.rint(img), 0, 255).astype(np.uint8))
+    out = tmp_path / "r.h5"
+    assert _decode_cli(folder, folder / "sequence.json", out) == 0, capsys.readouterr().err
+    attrs, poses = read_registration(out)
+    assert attrs["sequence"].files == "I{index}.bmp" and attrs["sequence"].mean == 128
+    pose = poses["heterodyne"]
+    valid = pose["valid"]
+    assert valid.sum() > 0 and np.isnan(pose["screen_xy"][~valid]).all()
+    error = pose["screen_xy"][..., 0][valid] - x[valid]
+    assert np.abs(error).max() < 0.5 * 1920 / 64   # no fringe-order error
+    sigma = np.median(pose["sigma"][..., 0][valid])
+    assert np.abs(np.median(error)) < 0.01 and np.percentile(np.abs(error), 99) < 4 * sigma
+    assert np.isnan(pose["screen_xy"][..., 1]).all()
+    print(f"case B: {100 * valid.mean():.1f} % valid, median |error| {np.median(np.abs(error)):.4f} px, sigma {sigma:.4f} px")
+
+
+def test_poses_glob_and_flat_folders(captures, tmp_path, monkeypatch, capsys):
+    """--poses selects folders named otherwise; a capture folder without pose_* folders is one pose."""
+    import shutil
+
+    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+    root, seq = captures
+    for i, pose in enumerate(("pose_00", "pose_01")):
+        shutil.copytree(root / "cap" / "cam0" / pose, tmp_path / "cap" / f"station{i}" / "frames")
+    (tmp_path / "cap" / "station0" / "log.txt").write_text("x")
+    seq_file = root / "frames" / "sequence.json"
+    assert _decode_cli(tmp_path / "cap", seq_file, tmp_path / "a.h5", "--poses", "station*/frames") == 2
+    assert "another pose folder is also named 'frames'" in capsys.readouterr().err
+    assert _decode_cli(tmp_path / "cap", seq_file, tmp_path / "a.h5", "--poses", "station*") == 2
+    assert "station0: missing frame(s) 0000, 0001" in capsys.readouterr().err
+    assert _decode_cli(tmp_path / "cap", seq_file, tmp_path / "a.h5", "--poses", "station*", "--files", "frames/{index:04d}.png") == 0
+    assert list(read_registration(tmp_path / "a.h5")[1]) == ["station0", "station1"]
+    assert _decode_cli(tmp_path / "cap" / "station1" / "frames", seq_file, tmp_path / "b.h5") == 0
+    assert list(read_registration(tmp_path / "b.h5")[1]) == ["frames"]
+    assert _decode_cli(tmp_path / "cap", seq_file, tmp_path / "c.h5", "--poses", "scan_*") == 2
+    assert "no folder matches --poses 'scan_*'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--channel", "g"], r"0000.png: --channel g needs colour frames"),
+    (["--weights", "0.3,0.6,0.1"], r"0000.png: --weights needs colour frames"),
+    (["--weights", "0.3,0.6"], r"--weights: weights must be three finite numbers"),
+    (["--weights", "1,a,0"], r"--weights: expected three numbers R,G,B"),
+    (["--weights=-1,1,1"], r"--weights: weights must be three finite numbers >= 0"),
+    (["--weights", "0,0,0"], r"not all 0"),
+    (["--weights", "1,0,0", "--channel", "r"], r"--weights: give --channel r or --weights, not both"),
+    (["--files", "{axis}_{step}.png"], r"--files: frames 0 and 6 both have the file name 'x_0.png'"),
+    (["--files", "{frame}.png"], r"--files: file-name pattern '\{frame\}.png': unknown field \{frame\}"),
+    (["--files", "{axis}.png"], r"--files: frames 0 and 1 both have the file name 'x.png'"),
+    (["--files", "../{index:04d}.png"], r"--files: file-name pattern must be a relative name"),
+    (["--files", "{periods+1}_{index}.png"], r"missing frame\(s\) 2_0.png"),
+    (["--files", "{axis:d}{index}"], r"--files: file-name pattern '\{axis:d\}\{index\}': Unknown format code"),
+    (["--readers", "0"], r"--readers: expected at least 1"),
+])
+def test_cli_decode_reader_and_mapping_errors(captures, tmp_path, capsys, monkeypatch, argv, message):
+    import re
+
+    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+    root, _ = captures
+    out = tmp_path / "r.h5"
+    assert _decode_cli(root / "cap" / "cam0", root / "frames" / "sequence.json", out, *argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("raxel: error:") and len(err.strip().splitlines()) == 1, err
+    assert re.search(message, err), err
+    assert not out.exists()
+
+
+def test_pattern_field_a_white_frame_lacks(tmp_path):
+    from patterns import frame_files
+
+    seq = make_sequence((64, 32), periods=(1, 4), shifts=4, white_black=True)
+    with pytest.raises(ValueError, match=r"--files: file-name pattern '\{axis\}\{periods\}\{step\}.png': frame 16 \(white\) "
+                                         r"has no axis; give it its own \"file\""):
+        frame_files(tmp_path, seq, "{axis}{periods}{step}.png")
+    data = seq.to_dict()
+    data["files"] = "{axis}_{periods}_{step+1}.tif"
+    data["frames"][16]["file"] = "white.tif"
+    data["frames"][17]["file"] = "dark/black.tif"
+    (tmp_path / "sequence.json").write_text(json.dumps(data))
+    from patterns import load_sequence
+
+    back = load_sequence(tmp_path / "sequence.json")
+    names = back.file_names()
+    assert names[0] == "x_1_1.tif" and names[15] == "y_4_4.tif" and names[16] == "white.tif" and names[17] == "dark/black.tif"
+    for index, name in names.items():
+        (tmp_path / name).parent.mkdir(exist_ok=True)
+        cv2.imwrite(str(tmp_path / name), np.full((4, 6), index, np.uint8))
+    files = frame_files(tmp_path, back)
+    assert [i for i, _ in files] == list(back.indices) and files[17][1] == tmp_path / "dark" / "black.tif"
+    (tmp_path / "y_4_4.tif").unlink()
+    with pytest.raises(ValueError, match=r"missing frame\(s\) y_4_4.tif \(1 of 18; named by the sequence's files"):
+        frame_files(tmp_path, back)
+    data["frames"][3]["file"] = "white.tif"
+    (tmp_path / "sequence.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=r"sequence.json: invalid phase sequence \(frames 3 and 16 both have the file name 'white.tif'"):
+        load_sequence(tmp_path / "sequence.json")
+
+
+def test_read_frame_other_formats_and_channels(tmp_path, rng):
+    from patterns import ReaderOptions
+
+    grey = rng.integers(0, 255, (20, 30), dtype=np.uint8)
+    for ext in ("bmp", "pgm", "jpg", "webp"):   # (WebP stores grey as colour: read back as luminance)
+        cv2.imwrite(str(tmp_path / f"a.{ext}"), grey, [cv2.IMWRITE_WEBP_QUALITY, 101] if ext == "webp" else [])
+        img = read_frame(tmp_path / f"a.{ext}")
+        assert img.shape == (20, 30) and img.dtype == (np.float32 if ext == "webp" else np.uint8)
+        if ext != "jpg":
+            np.testing.assert_allclose(img, grey, atol=1e-4)
+    bgr = rng.integers(0, 250, (20, 30, 3), dtype=np.uint8)
+    bgr[1, 1] = (10, 20, 255)   # R clipped
+    bgr[2, 2] = (255, 20, 30)   # B clipped
+    cv2.imwrite(str(tmp_path / "c.bmp"), bgr)
+    cv2.imwrite(str(tmp_path / "c.ppm"), bgr)
+    for name in ("c.bmp", "c.ppm"):
+        g = read_frame(tmp_path / name, ReaderOptions(channel="g"))
+        assert g.dtype == np.float32 and np.isfinite(g).all()
+        np.testing.assert_array_equal(g, bgr[..., 1])
+        r = read_frame(tmp_path / name, ReaderOptions(channel="r"))
+        assert np.isinf(r[1, 1]) and np.isfinite(r).sum() == r.size - 1
+        ntsc = read_frame(tmp_path / name, ReaderOptions(weights=(0.299, 0.587, 0.114)))
+        assert np.isinf(ntsc[[1, 2], [1, 2]]).all() and np.isfinite(ntsc).sum() == r.size - 2
+        ok = np.isfinite(ntsc)
+        np.testing.assert_allclose(ntsc[ok], (bgr @ np.array([0.114, 0.587, 0.299]))[ok], rtol=1e-5)
+    bgra = np.dstack([bgr, np.full((20, 30), 7, np.uint8)])
+    cv2.imwrite(str(tmp_path / "alpha.png"), bgra)
+    blue = bgr[..., 0].astype(np.float32)
+    blue[2, 2] = np.inf
+    np.testing.assert_array_equal(read_frame(tmp_path / "alpha.png", ReaderOptions(channel="b")), blue)
+    (tmp_path / "broken.bmp").write_bytes(b"BM not really")
+    with pytest.raises(ValueError, match=r"broken.bmp: cannot read image"):
+        read_frame(tmp_path / "broken.bmp")
+    np.save(tmp_path / "grey.npy", grey)
+    with pytest.raises(ValueError, match=r"grey.npy: --channel r needs colour frames"):
+        read_frame(tmp_path / "grey.npy", ReaderOptions(channel="r"))
+    with pytest.raises(ValueError, match="channel must be one of grey, r, g, b"):
+        ReaderOptions(channel="red")
+
+
+hypothesis = pytest.importorskip("hypothesis")
+from hypothesis import given, strategies as st  # noqa: E402
+
+
+@given(weights=st.tuples(*[st.sampled_from([0.0, 0.05, 0.3, 1.0, 2.5])] * 3).filter(any),
+       seed=st.integers(0, 2**16), bits=st.sampled_from([8, 16]))
+def test_colour_weights_and_saturation_property(weights, seed, bits):
+    """Any weights: the frame is the weighted sum of R, G, B, +inf exactly where a channel of non-zero
+    weight is at full scale (a channel that is not used never marks a pixel clipped)."""
+    import tempfile
+
+    from patterns import ReaderOptions
+
+    rng = np.random.default_rng(seed)
+    top = 2**bits - 1
+    dtype = np.uint8 if bits == 8 else np.uint16
+    bgr = rng.integers(0, top, (9, 11, 3), endpoint=True, dtype=dtype)
+    bgr[rng.random((9, 11, 3)) < 0.1] = top
+    with tempfile.TemporaryDirectory() as tmp:
+        cv2.imwrite(f"{tmp}/f.png", bgr)
+        img = read_frame(f"{tmp}/f.png", ReaderOptions(weights=weights))
+    rgb = bgr[..., ::-1].astype(np.float64)
+    used = np.array(weights) != 0
+    clipped = (rgb[..., used] == top).any(axis=-1)
+    np.testing.assert_array_equal(np.isinf(img), clipped)
+    np.testing.assert_allclose(img[~clipped], (rgb @ np.array(weights))[~clipped], rtol=1e-5, atol=1e-3)
+
+
+@given(axes=st.sampled_from([("x",), ("y",), ("x", "y"), ("y", "x")]),
+       periods=st.lists(st.sampled_from([1, 2.5, 4, 16, 53, 58, 64]), min_size=1, max_size=4, unique=True),
+       shifts=st.integers(3, 9), white_black=st.booleans(), first=st.integers(0, 5))
+def test_file_name_pattern_round_trip(axes, periods, shifts, white_black, first):
+    """A pattern naming every field gives each frame a distinct name that reads back as the frame's
+    axis, periods and step (its rank among its group's shifts) and index."""
+    import re
+
+    seq = make_sequence((1920, 1080), periods=periods, shifts=shifts, axes=axes, white_black=white_black)
+    names = seq.file_names("{kind}/{axis}_p{periods:g}_s{step+" + str(first) + ":02d}_i{index}.tif") if not white_black else \
+        dict(seq.file_names("{index:05d}"))
+    assert len(set(names.values())) == len(seq.frames) and list(names) == list(seq.indices)
+    steps = {}
+    for f in seq.frames:
+        if white_black:
+            assert names[f.index] == f"{f.index:05d}"
+            continue
+        m = re.fullmatch(r"phase/([xy])_p([\d.]+)_s(\d+)_i(\d+)\.tif", names[f.index])
+        step = steps[(f.axis, f.periods)] = steps.get((f.axis, f.periods), -1) + 1
+        assert m and (m.group(1), float(m.group(2)), int(m.group(3)) - first, int(m.group(4))) == (f.axis, f.periods, step, f.index)

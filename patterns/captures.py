@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import collections
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
@@ -48,6 +49,8 @@ CHANNELS = ("grey", "r", "g", "b")
 #: Rec. 709 luminance weights (R, G, B): the default for colour frames
 LUMINANCE = (0.2126, 0.7152, 0.0722)
 DEFAULT_POSES = "pose_*"
+#: reader threads by default: the machine's cores, at most 4 (PNG inflating scales with them)
+DEFAULT_READERS = max(1, min(4, os.cpu_count() or 1))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -58,13 +61,14 @@ class ReaderOptions:
         or "r", "g", "b" (colour: that channel; DNG: that colour's photosites, the others NaN)
     weights : (w_R, w_G, w_B) >= 0, not all 0, for colour frames, instead of the luminance
         (e.g. (0.299, 0.587, 0.114)); only with channel "grey"; not for DNG
-    threads : threads reading frames ahead of the decoder (1: read in the decoding thread)
-    ahead : at most this many frames read ahead of the decoder (memory: ``ahead`` frames)
+    threads : threads reading frames ahead of the decoder (1: read in the decoding thread);
+        default :data:`DEFAULT_READERS`
+    ahead : at most this many frames read ahead of the decoder (memory: ``ahead`` + 1 frames)
     """
 
     channel: str = "grey"
     weights: tuple[float, float, float] | None = None
-    threads: int = 2
+    threads: int = DEFAULT_READERS
     ahead: int = 8
 
     def __post_init__(self):
@@ -262,7 +266,9 @@ def frame_files(pose_dir, sequence: PhaseSequence, files: str | None = None) -> 
         how = (f"named by --files {files!r}" if files is not None else f"named by the sequence's files {sequence.files!r}"
                if sequence.files is not None else "NNNN.ext: frame index, any image extension" if default
                else "named by the sequence")
-        raise ValueError(f"{pose_dir}: missing frame(s) {shown} ({len(missing)} of {len(names)}; {how})")
+        hint = ("; no frame of the sequence is here (a capture folder holds pose_* folders, or one pose's frames)"
+                if len(missing) == len(names) else "")
+        raise ValueError(f"{pose_dir}: missing frame(s) {shown} ({len(missing)} of {len(names)}; {how}){hint}")
     return [(f.index, found[f.index]) for f in sequence.frames]
 
 

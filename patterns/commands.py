@@ -48,7 +48,8 @@ def register(cli) -> None:
                         "(the others invalid, same image size); default grey (colour: --weights or Rec. 709 "
                         "0.2126,0.7152,0.0722; DNG: every photosite)")
     s.add_argument("--weights", metavar="R,G,B", help="colour frames: channel weights, e.g. 0.299,0.587,0.114")
-    s.add_argument("--readers", type=int, default=2, help="threads reading frames ahead of the decoder")
+    s.add_argument("--readers", type=int, help="threads reading frames ahead of the decoder (default: the machine's "
+                                                "cores, at most 4)")
     s.add_argument("--method", choices=("probabilistic", "hierarchical"), default="probabilistic", help="temporal unwrapping")
     s.add_argument("--min-posterior", type=float, default=0.99, help="minimum fringe-order posterior probability")
     s.add_argument("--max-phase-sigma", type=float, default=0.3, help="maximum phase noise of any frequency, radians")
@@ -175,8 +176,9 @@ def _reader_options(args):
             raise ValueError(f"--weights: expected three numbers R,G,B (e.g. 0.299,0.587,0.114), got {args.weights!r}") from None
         if args.channel != "grey":
             raise ValueError(f"--weights: give --channel {args.channel} or --weights, not both")
+    readers = {} if args.readers is None else {"threads": args.readers, "ahead": max(8, 2 * args.readers)}
     try:
-        return ReaderOptions(channel=args.channel, weights=weights, threads=args.readers, ahead=max(8, 2 * args.readers))
+        return ReaderOptions(channel=args.channel, weights=weights, **readers)
     except ValueError as err:
         raise ValueError(f"--weights: {err}") from None
 

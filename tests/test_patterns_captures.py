@@ -320,7 +320,7 @@ def test_cli_decode_range_checks(captures, tmp_path, capsys, option, value):
 
 # -- third-party captures: file-name mappings, flat folders, colour channels, other formats ---------
 
-CASE_A_CAMERA, CASE_A_SCREEN = (1024, 768), (1280, 800)
+CASE_A_CAMERA, CASE_A_SCREEN = (512, 384), (1280, 800)   # (the real camera is 1024x768)
 #: per channel: background and fringe amplitude (DN) and a chromatic offset (x, y) in screen pixels
 CASE_A_COLOUR = {"r": (110, 40, (0.30, -0.20)), "g": (120, 90, (0.0, 0.0)), "b": (90, 30, (-0.50, 0.25))}
 CASE_A_NOISE = 1.0   # DN per channel
@@ -336,7 +336,7 @@ def _case_a_truth():
 
 @pytest.fixture(scope="module")
 def case_a(tmp_path_factory):
-    """Case A of issue #11: 1024x768 8-bit colour camera, 8 shifts, periods 1/4/16, both axes, files
+    """Case A of issue #11: 8-bit colour camera (1024x768; here 512x384), 8 shifts, periods 1/4/16, both axes, files
     named x_p16_s3.png, one pose in a flat folder beside other files; each colour channel with its own
     contrast and chromatic offset; R clipped in one corner."""
     root = tmp_path_factory.mktemp("case_a")
@@ -636,3 +636,71 @@ def test_file_name_pattern_round_trip(axes, periods, shifts, white_black, first)
         m = re.fullmatch(r"phase/([xy])_p([\d.]+)_s(\d+)_i(\d+)\.tif", names[f.index])
         step = steps[(f.axis, f.periods)] = steps.get((f.axis, f.periods), -1) + 1
         assert m and (m.group(1), float(m.group(2)), int(m.group(3)) - first, int(m.group(4))) == (f.axis, f.periods, step, f.index)
+
+
+def test_read_ahead_is_ordered_bounded_and_names_a_bad_file(tmp_path, monkeypatch):
+    """read_frames: display order whatever the threads finish first, at most `ahead` frames beyond the
+    consumer, a read error raised at its frame naming the file, the remaining reads cancelled."""
+    import threading
+    import time
+
+    import patterns.captures as captures
+    from patterns import ReaderOptions, read_frames
+
+    files = []
+    for i in range(24):
+        np.save(tmp_path / f"{i:04d}.npy", np.full((3, 4), i, np.uint16))
+        files.append((i, tmp_path / f"{i:04d}.npy"))
+    started, lock = [], threading.Lock()
+    real = captures.read_frame
+
+    def slow_read(path, options):
+        with lock:
+            started.append(path)
+        time.sleep(0.002 * (int(path.stem) % 3))   # later frames may finish first
+        return real(path, options)
+
+    monkeypatch.setattr(captures, "read_frame", slow_read)
+    reader = ReaderOptions(threads=3, ahead=4)
+    consumed = 0
+    for index, img in read_frames(files, reader):
+        assert index == consumed and img[0, 0] == index
+        consumed += 1
+        time.sleep(0.003)
+        with lock:
+            assert len(started) <= consumed + reader.ahead + 1
+    assert consumed == 24
+    (tmp_path / "0010.npy").write_bytes(b"damaged")
+    started.clear()
+    seen = []
+    with pytest.raises(ValueError, match=r"0010.npy: cannot read NPY frame"):
+        for index, _ in read_frames(files, reader):
+            seen.append(index)
+    assert seen == list(range(10))
+    time.sleep(0.05)
+    assert len(started) <= 10 + reader.ahead + 1 + reader.threads   # the reads queued beyond were cancelled
+
+
+def test_outputs_get_the_umask_permissions(captures, tmp_path, monkeypatch):
+    """mkstemp makes 0600 files: registration.h5, sequence.json and its frames, a rigs writer and a
+    raxel output folder must get what a plain open() gives (here umask 027: 0640, folders 0750)."""
+    import os
+
+    from rigs.fileio import atomic_dir, write_json
+
+    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+    root, _seq = captures
+    umask = os.umask(0o027)
+    try:
+        assert cli.main(["patterns", "generate", "--screen", "64x36", "--periods", "1,4", "--shifts", "4", "-o", str(tmp_path / "frames")]) == 0
+        assert _decode_cli(root / "cap" / "cam0", root / "frames" / "sequence.json", tmp_path / "registration.h5") == 0
+        write_json(tmp_path / "report.json", {"a": 1})
+        with atomic_dir(tmp_path / "sim") as tmp:
+            (tmp / "x.txt").write_text("x")
+    finally:
+        os.umask(umask)
+    for path in (tmp_path / "registration.h5", tmp_path / "frames" / "sequence.json", tmp_path / "frames" / "0003.png",
+                 tmp_path / "report.json", tmp_path / "sim" / "x.txt"):
+        assert path.stat().st_mode & 0o777 == 0o640, (path, oct(path.stat().st_mode))
+    for folder in (tmp_path / "frames", tmp_path / "sim"):
+        assert folder.stat().st_mode & 0o777 == 0o750, (folder, oct(folder.stat().st_mode))

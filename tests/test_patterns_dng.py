@@ -65,3 +65,58 @@ def test_registration_writer_leaves_nothing_when_it_fails(tmp_path):
     with RegistrationWriter(tmp_path / "ok.h5", seq):
         pass
     assert [p.name for p in tmp_path.iterdir()] == ["ok.h5"]
+
+
+def _mosaic_frames(seq, shape, rng):
+    """RGGB mosaics of an affine view of the screen: R and B photosites with half the green contrast."""
+    h, w = shape
+    v, u = np.mgrid[:h, :w].astype(np.float64)
+    truth = np.stack([50 + 4.0 * u + 0.1 * v, 30 + 3.0 * v - 0.1 * u], axis=-1)
+    gain = np.where((u % 2 == 1) == (v % 2 == 0), 1.0, 0.5)   # greens at (even row, odd col), (odd row, even col)
+    frames = {}
+    for f in seq.frames:
+        a = "xy".index(f.axis)
+        phase = 2 * np.pi * f.periods * truth[..., a] / seq.length[f.axis] + f.shift
+        dn = BLACK + gain * (1500 + 1200 * np.cos(phase)) + rng.normal(0, 3, u.shape)
+        frames[f.index] = np.clip(np.rint(dn), 0, WHITE).astype(np.uint16)
+    return truth, frames
+
+
+@pytest.mark.parametrize("channel, photosites", [("g", {1, 3}), ("r", {0}), ("b", {2}), ("grey", {0, 1, 2, 3})])
+def test_dng_cfa_channel_keeps_that_colours_photosites(tmp_path, monkeypatch, capsys, channel, photosites):
+    """--channel g on a Bayer DNG: the green photosites decode (the others NaN -> invalid), the image
+    keeps the sensor's size and pixel grid, the noise pooling copes with the holes, the coordinates
+    are right; a photosite clipped in red does not invalidate a green decode."""
+    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+    seq = make_sequence((640, 360), periods=(1, 4, 16), shifts=6)
+    seq.save(tmp_path / "sequence.json")
+    truth, frames = _mosaic_frames(seq, (96, 128), np.random.default_rng(5))
+    for index in frames:
+        frames[index][10, 20] = WHITE      # an R photosite (even row, even column) clipped in every frame
+    pose = tmp_path / "cap" / "pose_00"
+    pose.mkdir(parents=True)
+    for index, mosaic in frames.items():
+        write_dng(pose / f"{index:04d}.dng", mosaic, BLACK, WHITE)
+    out = tmp_path / "r.h5"
+    assert cli.main(["decode", str(tmp_path / "cap"), "--sequence", str(tmp_path / "sequence.json"), "-o", str(out),
+                     "--channel", channel]) == 0, capsys.readouterr().err
+    dec = read_registration(out)[1]["pose_00"]
+    assert dec["valid"].shape == (96, 128)
+    v, u = np.mgrid[:96, :128]
+    colour = np.array([[0, 1], [3, 2]])[v % 2, u % 2]   # RGGB: R, G / G2, B
+    kept = np.isin(colour, list(photosites))
+    assert not dec["valid"][~kept].any()
+    inner = np.zeros(kept.shape, bool)
+    inner[3:-3, 3:-3] = True                             # (the pooling window reaches over the border)
+    assert dec["valid"][kept & inner].mean() > (0.99 if channel != "r" else 0.98)
+    if channel in ("r", "grey"):
+        assert not dec["valid"][10, 20]                                  # clipped
+    if channel in ("g", "grey"):
+        assert dec["valid"][10, 21] and dec["valid"][11, 20]            # its green neighbours are not
+    error = dec["screen_xy"][dec["valid"]] - truth[dec["valid"]]
+    sigma = np.median(dec["sigma"][dec["valid"]], axis=0)
+    assert np.all(np.abs(np.median(error, axis=0)) < sigma) and np.all(np.abs(error).max(axis=0) < 8 * sigma)
+    with pytest.raises(ValueError, match=r"0000.dng: --weights apply to colour frames"):
+        from patterns import ReaderOptions
+
+        read_frame(pose / "0000.dng", ReaderOptions(weights=(1, 1, 1)))

@@ -12,6 +12,11 @@ decoded; every figure is measured in the same run:
   one-time compile time is measured in a child process with an empty cache;
 * fringes (PyPI ``fringes``, run in its own interpreter because it needs a non-headless OpenCV):
   its own 2 x 4 x 12 sequence (periods 1, 4, 16, 64), ``Fringes.decode`` (numba, after warm-up);
+* files: the same frames written as 16-bit PNG (and NPY) into a pose folder and decoded with
+  :func:`patterns.decode_pose_folder` (what ``raxel decode`` runs), reading ahead on 2 threads
+  and in the decoding thread (``--readers 1``, the old behaviour), beside the time to only read
+  the PNGs on those threads; each file run is paired with an in-memory decode just before it,
+  and the median ratio of the pairs is the cost of the files;
 * OpenCV ``cv2.structured_light`` SinusoidalPattern (PSP, 3 shifts, 64 periods per axis, spatial
   unwrapping): its phase is unwrapped spatially, so its constant offset is unknown - we remove
   it with the truth (an advantage no real capture gives it).
@@ -19,6 +24,7 @@ decoded; every figure is measured in the same run:
 Usage::
 
     .venv/bin/python bench/bench_decode.py [--scale 0.5] [--fringes-python /tmp/bench-venv/bin/python]
+    .venv/bin/python bench/bench_decode.py --scale 0.25 --no-peers     # files vs memory at x0.25 (and --scale 1)
 """
 
 from __future__ import annotations
@@ -37,7 +43,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from patterns import DecodeOptions, PhaseDecoder, decode_errors, make_sequence, render_frame  # noqa: E402
+from patterns import (DecodeOptions, PhaseDecoder, ReaderOptions, decode_errors, decode_pose_folder,  # noqa: E402
+                      make_sequence, read_frames, render_frame)
 from rigs import load_rig, load_screen  # noqa: E402
 from rigs.simulate import Sensor, stage_poses, texture_luminance, view_plane  # noqa: E402
 from timing import best_of  # noqa: E402  (bench/timing.py, beside this script)
@@ -115,6 +122,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--fringes-python", default="/tmp/bench-venv/bin/python", help="interpreter with `fringes` installed")
     ap.add_argument("--no-peers", action="store_true", help="floor and raxel only (e.g. at full resolution)")
+    ap.add_argument("--no-files", action="store_true", help="skip decoding from PNG / NPY files")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args(argv)
 
@@ -154,26 +162,32 @@ def main(argv=None) -> int:
         t, dec = best_of(run, args.repeat)
         rows.append((f"raxel probabilistic, {threads} thread{'s' if threads > 1 else ''}", 96, t,
                      accuracy(dec.screen_xy, truth, dec.valid, fine)))
+    if not args.no_files:
+        rows.extend(_from_files(seq, frames, sensor, truth, fine, args.repeat))
     del frames
 
     if not args.no_peers:
         rows.append(_opencv(view, screen, sensor, rng, truth, fine, args.repeat))
         rows.append(_fringes(args.fringes_python, view, screen, sensor, rng, truth, fine))
 
-    print(f"\n{'method':36s} {'frames':>6s} {'s/pose':>8s} {'x floor':>8s} {'|e| med':>8s} {'|e| p95':>8s} "
+    print(f"\n{'method':44s} {'frames':>6s} {'s/pose':>8s} {'x floor':>8s} {'|e| med':>8s} {'|e| p95':>8s} "
           f"{'cover %':>8s} {'gross':>6s} {'off-scr':>7s}")
     results = []
     for name, n, t, acc in rows:
         if t is None:
-            print(f"{name:36s} {'-':>6s}  skipped: {acc}")
+            print(f"{name:44s} {'-':>6s}  skipped: {acc}")
             results.append({"method": name, "skipped": acc})
             continue
         a = acc or {}
         fmt = (lambda k, f: format(a[k], f) if k in a else "-")
-        print(f"{name:36s} {n:6d} {t:8.3f} {t / t_floor:8.1f} {fmt('median_px', '8.4f'):>8s} {fmt('p95_px', '8.4f'):>8s} "
+        print(f"{name:44s} {n:6d} {t:8.3f} {t / t_floor:8.1f} {fmt('median_px', '8.4f'):>8s} {fmt('p95_px', '8.4f'):>8s} "
               f"{fmt('coverage_pct', '8.2f'):>8s} {fmt('gross', 'd'):>6s} {fmt('valid_offscreen', 'd'):>7s}")
         results.append({"method": name, "frames": n, "seconds": t, "ratio_to_floor": t / t_floor, **a})
     print("(errors in screen pixels of the 0.1554 mm monitor; gross = more than half the finest period off)")
+    for name, _, t, acc in rows:
+        if acc and "x_memory" in acc:
+            pairs = ", ".join(f"{r:.2f}" for r in acc["x_memory_pairs"])
+            print(f"({name}: {acc['x_memory']:.2f}x the in-memory decode (2 threads) run just before it; pairs {pairs})")
     for name, _, t, acc in rows:
         if acc and "wrapped_median_px" in acc:
             print(f"({name}: error modulo its fringe, i.e. before spatial unwrapping: median {acc['wrapped_median_px']:.3f} px; "
@@ -182,6 +196,48 @@ def main(argv=None) -> int:
         Path(args.json).write_text(json.dumps({"scale": args.scale, "image": [w, h], "compile_seconds": compile_s,
                                                "rows": results}, indent=1))
     return 0
+
+
+def _from_files(seq, frames, sensor, truth, fine, repeat):
+    """Rows: the in-memory frames written to a pose folder (16-bit PNG, NPY) and decoded from there
+    as ``raxel decode`` does, with 2 reader threads and with 1 (reading in the decoding thread), and
+    only reading the PNGs. Each timing is paired with an in-memory decode run just before it (the
+    machine's load changes between minutes, not between neighbouring runs): ``x_memory`` is the
+    median ratio of the pairs, ``seconds`` the fastest file run."""
+    import cv2
+
+    from patterns import frame_files
+
+    options = DecodeOptions(saturation=sensor.max_dn, threads=2)
+    rows = []
+
+    def paired(name, run):
+        times, ratios, out = [], [], None
+        for _ in range(repeat):
+            t_memory, _ = best_of(lambda: _decode(seq, frames, sensor, 2), 1)
+            t, out = best_of(run, 1)
+            times.append(t)
+            ratios.append(t / t_memory)
+        acc = accuracy(out.screen_xy, truth, out.valid, fine) if hasattr(out, "screen_xy") else {}
+        rows.append((name, 96, min(times), acc | {"x_memory": float(np.median(ratios)), "x_memory_pairs": ratios}))
+
+    with tempfile.TemporaryDirectory(prefix="bench-decode-") as tmp:
+        for ext in ("png", "npy"):
+            pose = Path(tmp) / ext / "pose_00"
+            pose.mkdir(parents=True)
+            for f, img in zip(seq.frames, frames):
+                if ext == "png":
+                    cv2.imwrite(str(pose / f"{f.index:04d}.png"), img)
+                else:
+                    np.save(pose / f"{f.index:04d}.npy", img)
+            for readers in ((2, 1) if ext == "png" else (2,)):
+                reader = ReaderOptions(threads=readers)
+                paired(f"raxel from {ext.upper()} files, {readers} reader{'s' if readers > 1 else ''}",
+                       lambda: decode_pose_folder(pose, seq, options, reader=reader))
+            if ext == "png":
+                files = frame_files(pose, seq)
+                paired("only reading the PNGs, 2 readers", lambda: sum(1 for _ in read_frames(files, ReaderOptions(threads=2))))
+    return rows
 
 
 def _opencv(view, screen, sensor, rng, truth, fine, repeat):

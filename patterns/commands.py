@@ -146,6 +146,8 @@ def _cmd_decode(args, cli) -> int:
         frame_files(pose, seq, args.files)
         if names.count(name) > 1:
             raise ValueError(f"{pose}: another pose folder is also named {name!r} (--poses {args.poses!r})")
+    provenance = {"channel": reader.channel, "weights": list(reader.colour_weights()),
+                  "files": args.files if args.files is not None else seq.files}
     if args.plots:
         from .plots import plot_pose
     with RegistrationWriter(args.output, seq) as out, cli.progress(total=len(poses) * len(seq.frames), desc="decode", unit="frame") as bar:
@@ -153,7 +155,7 @@ def _cmd_decode(args, cli) -> int:
             bar.set_postfix_str(name)
             dec = decode_pose_folder(pose, seq, options, progress=bar.update, reader=reader, files=args.files)
             _check_pose(dec, pose, seq, args)
-            out.add(name, dec, source=str(pose))
+            out.add(name, dec, source=str(pose), reader=provenance)
             if args.plots:
                 plot_pose(dec, Path(args.plots) / f"{name}.png", title=str(pose))
             if warning := _harmonics_warning(dec, seq):

@@ -9,7 +9,7 @@ Layout::
                 /modulation (H, W) float32, intensity units
                 /posterior  (H, W, 2) float32, fringe-order probability per axis
                 /noise      (H, W) float32, intensity noise sigma
-                attrs: image_size [W, H], source
+                attrs: image_size [W, H], source, reader (optional JSON: channel, weights, files)
 
 Datasets are chunked and gzip-compressed. The writer builds the file under a temporary name and
 renames it only when every pose is written.
@@ -57,13 +57,18 @@ class RegistrationWriter:
             self._stack = stack.pop_all()
         return self
 
-    def add(self, name: str, decoding: PoseDecoding, source: str = "") -> None:
-        """Write one pose as group ``name``."""
+    def add(self, name: str, decoding: PoseDecoding, source: str = "", reader: dict | None = None) -> None:
+        """Write one pose as group ``name``; ``reader``: how its frames were read (kept as JSON text,
+        e.g. ``{"channel": "g", "weights": [0, 1, 0], "files": "I{index}.bmp"}``)."""
+        import json
+
         if name in self._h5:
             raise ValueError(f"{self.path}: pose {name!r} written twice")
         g = self._h5.create_group(name)
         h, w = decoding.valid.shape
         g.attrs.update(image_size=[w, h], source=str(source))
+        if reader is not None:
+            g.attrs["reader"] = json.dumps(reader)
         for key in DATASETS:
             data = getattr(decoding, key)
             chunks = (min(h, 256), min(w, 256)) + data.shape[2:]

@@ -388,6 +388,9 @@ def test_case_a_colour_capture_through_a_file_mapping(case_a, tmp_path, capsys, 
     assert _decode_cli(root / "scan", root / "sequence.json", out, "--files", CASE_A_FILES, *option) == 0, capsys.readouterr().err
     _, poses = read_registration(out)
     assert list(poses) == ["scan"]
+    with h5py.File(out) as h5:   # the reading is kept with the result
+        assert json.loads(h5["scan"].attrs["reader"]) == {"channel": channel if channel in CHANNEL_WEIGHTS else "grey",
+                                                          "weights": list(weights), "files": CASE_A_FILES}
     pose = poses["scan"]
     valid = pose["valid"]
     corner = np.zeros(valid.shape, bool)

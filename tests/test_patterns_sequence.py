@@ -162,3 +162,31 @@ def test_cli_generate_range_checks(tmp_path, capsys, argv, message):
     err = capsys.readouterr().err
     assert err.startswith(f"raxel: error: {message}") and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "f").exists()
+
+
+def test_optional_fields_of_version_1(tmp_path):
+    """mean / amplitude may be absent or any other generator's numbers (never used by the decoder);
+    files / file name the captures; a file of an older raxel (no such fields) reads as before."""
+    data = make_sequence((64, 32), periods=(1, 4), shifts=4).to_dict()
+    assert data["mean"] == 0.5 and "files" not in data and all("file" not in f for f in data["frames"])
+    for edit, mean in [(lambda d: (d.pop("mean"), d.pop("amplitude")), None), (lambda d: d.update(mean=128, amplitude=100), 128.0)]:
+        edited = json.loads(json.dumps(data))
+        edit(edited)
+        path = tmp_path / "sequence.json"
+        path.write_text(json.dumps(edited))
+        seq = load_sequence(path)
+        assert seq.mean == mean and seq.file_names()[5] == "0005"
+        if mean is None:
+            assert "mean" not in seq.to_dict() and render_frame(seq, seq.frames[0]).max() == 255   # 0.5 +- 0.5
+        else:
+            with pytest.raises(ValueError, match=r"cannot render a sequence whose mean \+- amplitude \(128 \+- 100\)"):
+                render_frame(seq, seq.frames[0])
+    data["mean"] = "bright"
+    (tmp_path / "bad.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=r"bad.json: invalid phase sequence \(mean must be a finite number or absent"):
+        load_sequence(tmp_path / "bad.json")
+    data["mean"] = 0.5
+    data["files"] = "/abs/{index}.png"
+    (tmp_path / "bad.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=r"bad.json: invalid phase sequence \(files must be a relative name"):
+        load_sequence(tmp_path / "bad.json")

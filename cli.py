@@ -28,13 +28,26 @@ COMMAND_MODULES = ("rigs.commands", "patterns.commands", "calib.pinhole.commands
 
 
 def progress(iterable=None, **kwargs):
-    """A tqdm progress bar on stderr (quiet when stderr is not a terminal and RAXEL_PROGRESS=0)."""
+    """A tqdm progress bar on stderr: shown when stderr is a terminal (``RAXEL_PROGRESS=1`` forces it
+    on, ``RAXEL_PROGRESS=0`` off). Its updates also stop the work after a SIGTERM that the process
+    could not raise where it was (see :func:`_on_sigterm`)."""
     import os
 
     from tqdm import tqdm
 
-    disable = os.environ.get("RAXEL_PROGRESS", "") == "0"
-    return tqdm(iterable, disable=disable, leave=False, dynamic_ncols=True, **kwargs)
+    class Progress(tqdm):
+        def update(self, n=1):
+            _raise_if_terminated()
+            return super().update(n)
+
+        def __iter__(self):
+            for item in super().__iter__():
+                _raise_if_terminated()
+                yield item
+
+    setting = os.environ.get("RAXEL_PROGRESS", "")
+    disable = True if setting == "0" else False if setting == "1" else None   # None: off unless a terminal
+    return Progress(iterable, disable=disable, leave=False, dynamic_ncols=True, **kwargs)
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -167,8 +180,20 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised where the process is (like Ctrl-C), so that every ``finally`` cleans up."""
 
 
+_TERMINATED = threading.Event()
+
+
 def _on_sigterm(signum, frame):
+    """Raise :class:`Terminated` where the main thread is. Python drops an exception raised inside
+    some callbacks (e.g. a garbage-collection callback of numba), so the flag is also set: progress
+    updates raise it again, and :func:`main` reports 143 even if the command ran to its end."""
+    _TERMINATED.set()
     raise Terminated()
+
+
+def _raise_if_terminated() -> None:
+    if _TERMINATED.is_set() and threading.current_thread() is threading.main_thread():
+        raise Terminated()
 
 
 def main(argv=None) -> int:
@@ -176,9 +201,12 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     previous = None
     if threading.current_thread() is threading.main_thread():
+        _TERMINATED.clear()
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        return int(args.func(args, cli) or 0)
+        code = int(args.func(args, cli) or 0)
+        _raise_if_terminated()
+        return code
     except Terminated:
         print("raxel: terminated", file=sys.stderr)
         return 143

@@ -35,7 +35,13 @@ def register(cli) -> None:
     s = cli.commands.add_parser("decode", help="decode captures of a phase-shift sequence into registration.h5")
     s.add_argument("capture", help="capture folder holding pose_*/NNNN.{png,tif,dng,npy}")
     s.add_argument("--sequence", required=True, help="sequence.json of the displayed frames")
-    s.add_argument("--method", choices=("probabilistic", "hierarchical"), default="probabilistic", help="temporal unwrapping")
+    s.add_argument("--method", choices=("probabilistic", "hierarchical"), default="probabilistic",
+                   help="temporal unwrapping: the exact joint posterior of the fringe orders (any period set, "
+                        "heterodyne included), or the classical chain (only when the coarsest fringe spans the screen)")
+    s.add_argument("--fuse", choices=("auto", "all", "finest"), default="auto",
+                   help="frequencies behind the reported coordinate and sigma: all (inverse-variance fusion), finest "
+                        "(the finest alone), auto (all unless the coarser ones are biased against the finest over the "
+                        "image, then finest); the fringe orders use all in every mode")
     s.add_argument("--min-posterior", type=float, default=0.99, help="minimum fringe-order posterior probability")
     s.add_argument("--max-phase-sigma", type=float, default=0.3, help="maximum phase noise of any frequency, radians")
     s.add_argument("--saturation", type=float, help="clipping level in image units (default: detected, pixels piled up at the top value)")
@@ -121,8 +127,10 @@ def _cmd_decode(args, cli) -> int:
         if value is not None and not ok(value):
             raise ValueError(f"{option}: expected {expected}, got {value}")
     seq = load_sequence(args.sequence)
-    options = DecodeOptions(method=args.method, min_posterior=args.min_posterior, max_phase_sigma=args.max_phase_sigma,
-                            saturation=args.saturation, noise=args.noise, threads=args.threads)
+    _check_method(args.method, seq)
+    options = DecodeOptions(method=args.method, fuse=args.fuse, min_posterior=args.min_posterior,
+                            max_phase_sigma=args.max_phase_sigma, saturation=args.saturation, noise=args.noise,
+                            threads=args.threads)
     poses = pose_folders(args.capture)
     for pose in poses:  # check every folder before decoding any (strict, and no half-written output)
         frame_files(pose, seq)
@@ -137,6 +145,8 @@ def _cmd_decode(args, cli) -> int:
             if args.plots:
                 plot_pose(dec, Path(args.plots) / f"{pose.name}.png", title=str(pose))
             if warning := _harmonics_warning(dec, seq):
+                bar.write(f"raxel: warning: {pose}: {warning}", file=sys.stderr)
+            if warning := _bias_warning(dec, seq):
                 bar.write(f"raxel: warning: {pose}: {warning}", file=sys.stderr)
             sigmas = " / ".join(f"{np.nanmedian(dec.sigma[..., 'xy'.index(a)][dec.valid]):.3f}" for a in seq.axes)
             bar.write(f"{pose.name}: {100 * dec.valid.mean():5.1f} % valid, median sigma {sigmas} screen px ({'/'.join(seq.axes)})")
@@ -171,6 +181,35 @@ def _harmonics_warning(dec, seq) -> str | None:
             f"predicts: the fit residuals hold harmonics that {'/'.join(map(str, shifts))} shifts cannot fit (display "
             f"gamma {gamma} in the sequence?), so the sigmas are pessimistic and pixels are lost; generate the frames "
             f"for the display's gamma (raxel patterns generate --gamma 2.2, the default) or with 12 shifts")
+
+
+def _check_method(method: str, seq) -> None:
+    """Refuse ``--method hierarchical`` for period sets it cannot unwrap, before any pose is read."""
+    from .unwrapping import check_method
+
+    for axis in seq.axes:
+        try:
+            check_method(method, [p for a, p in seq.groups() if a == axis], seq.length[axis], seq.extent(axis), axis)
+        except ValueError as err:
+            raise ValueError(f"--method {method}: {err}") from None
+
+
+def _bias_warning(dec, seq) -> str | None:
+    """A warning when coarser frequencies are systematically biased against the finest one."""
+    biased = dec.biased()
+    if not biased:
+        return None
+    parts, fused = [], []
+    for axis, row in biased.items():
+        finest = max(p for a, p in seq.groups() if a == axis)
+        values = ", ".join(f"{p:g} vs {finest:g} periods {v:+.2f}" for p, v in row.items())
+        parts.append(f"{axis}: {values}")
+        if dec.fusion.get(axis) == "all":
+            fused.append(axis)
+    what = (f"fusing them shifts the coordinates of {'/'.join(fused)}; use --fuse finest (or auto, the default)" if fused
+            else "the coordinates come from the finest frequency alone (--fuse auto/finest), with its sigma")
+    return (f"the coarser frequencies are biased against the finest (median normalised difference {'; '.join(parts)}; "
+            f"noise alone gives 0): defocus, a display or camera nonlinearity or sharpening bias coarse fringes; {what}")
 
 
 def _check_pose(dec, pose, seq, args) -> None:

@@ -32,17 +32,25 @@ are swapped). ``raxel decode`` stops on either.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
 
 from .phase import fit_frames, shift_design
 from .sequence import PhaseSequence
-from .unwrapping import METHODS, TWO_PI, unwrap_row
+from .unwrapping import METHODS, TWO_PI, check_method, unwrap_row
 
 __all__ = ["DecodeOptions", "PoseDecoding", "PhaseDecoder", "decode_frames"]
 
+FUSE = ("auto", "all", "finest")
+BIAS_ROWS = 256  # rows of the image (evenly spaced) over which the inter-frequency bias is measured
+#: |median normalised difference| of a coarser frequency against the finest above which the bias
+#: counts as systematic (auto fusion reports the finest frequency alone)
+BIAS_LIMIT = 0.1
+#: valid pixels needed to measure it: the median of n unbiased values scatters by 1.25 / sqrt(n),
+#: so that 4000 put BIAS_LIMIT at 5 standard errors
+BIAS_PIXELS = 4000
 POOL = 5  # side of the neighbourhood over which fit residuals are pooled into a noise estimate
 CLIP_PIXELS = 20  # pixels piled up at the top value that reveal clipping
 
@@ -52,6 +60,11 @@ class DecodeOptions:
     """Options of :class:`PhaseDecoder`.
 
     method : "probabilistic" (joint-likelihood fringe orders with posterior) or "hierarchical"
+        (the classical chain; only when the coarsest fringe spans the screen)
+    fuse : the reported coordinate and sigma per axis: "all" (inverse-variance fusion of every
+        frequency), "finest" (the finest frequency alone), or "auto" (all, unless the coarser
+        frequencies are systematically biased against the finest - see :attr:`PoseDecoding.bias` -
+        then finest); the fringe orders use every frequency in all modes
     min_posterior : minimum posterior probability of the chosen fringe orders
     max_phase_sigma : maximum phase standard deviation of any frequency, radians
     consistency_p : false-rejection probability of the frequencies' consistency test
@@ -63,6 +76,7 @@ class DecodeOptions:
     """
 
     method: str = "probabilistic"
+    fuse: str = "auto"
     min_posterior: float = 0.99
     max_phase_sigma: float = 0.3
     consistency_p: float = 1e-6
@@ -73,6 +87,8 @@ class DecodeOptions:
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.fuse not in FUSE:
+            raise ValueError(f"fuse must be one of {FUSE}, got {self.fuse!r}")
         if not 0 <= self.min_posterior <= 1:
             raise ValueError(f"min_posterior must be in [0, 1], got {self.min_posterior}")
         if not self.max_phase_sigma > 0:
@@ -108,6 +124,13 @@ class PoseDecoding:
         over the axes: 1 when the noise estimate is right; far below 1 when the fit residuals hold
         more than noise (harmonics the shifts cannot fit, e.g. an uncompensated display gamma
         with 4-8 shifts), so that sigma is pessimistic; NaN as agreement
+    bias : {axis: {periods: value}} for every frequency but the finest of each axis: the median,
+        over the valid pixels of ``BIAS_ROWS`` evenly spaced rows, of ``(x_f - x_finest) /
+        sqrt(sigma_f^2 + sigma_finest^2)``; 0 +- 1.25 / sqrt(pixels) when the frequencies measure
+        the same coordinate (noise only), away from 0 when real optics bias the coarse fringes
+        (defocus, display or camera nonlinearity, sharpening); NaN below ``BIAS_PIXELS`` pixels
+    fusion : {axis: "all" or "finest"}, the frequencies behind screen_xy and sigma of each axis
+        (``DecodeOptions.fuse``; "auto" resolved per axis by ``bias``)
     """
 
     screen_xy: np.ndarray
@@ -119,6 +142,13 @@ class PoseDecoding:
     agreement: float = math.nan
     orientation: float = math.nan
     scatter: float = math.nan
+    bias: dict = field(default_factory=dict)
+    fusion: dict = field(default_factory=dict)
+
+    def biased(self) -> dict:
+        """{axis: {periods: value}} of the entries of ``bias`` beyond ``BIAS_LIMIT`` (systematic)."""
+        return {a: {p: v for p, v in row.items() if abs(v) > BIAS_LIMIT} for a, row in self.bias.items()
+                if any(abs(v) > BIAS_LIMIT for v in row.values())}
 
 
 class PhaseDecoder:
@@ -140,6 +170,9 @@ class PhaseDecoder:
         if len(self.shape) != 2 or min(self.shape) < 1:
             raise ValueError(f"image_shape must be (H, W), got {image_shape}")
         self._groups = sequence.groups()
+        for axis in sequence.axes:
+            check_method(options.method, [k[1] for k in self._groups if k[0] == axis], sequence.length[axis],
+                         sequence.extent(axis), axis)
         self._designs = {key: shift_design([f.shift for f in frames]) for key, frames in self._groups.items()}
         self._slot = {}
         for key, frames in self._groups.items():
@@ -268,7 +301,10 @@ class PhaseDecoder:
         post = np.full((h, w, 2), np.nan, np.float32)
         chi2 = np.full((h, w, 2), np.nan, np.float32)
         axis_ok = np.ones((h, w), bool)
-        n_freq = {}
+        saturated = self.saturated()
+        n_freq, bias, fusion = {}, {}, {}
+        every = max(1, -(-h // BIAS_ROWS))   # the rows r % every == 0 measure the bias
+        sampled = np.arange(0, h, every)
         for axis in seq.axes:
             a = "xy".index(axis)
             keys = sorted((k for k in self._groups if k[0] == axis), key=lambda k: k[1])   # coarse to fine
@@ -278,19 +314,34 @@ class PhaseDecoder:
             lo, hi = -0.5 - origin, seq.extent(axis) - 0.5 - origin
             chi2_max = chdtri(len(keys) - 1, opts.consistency_p) if len(keys) > 1 else math.inf
             periodic = bool(np.all(np.abs(periods - np.rint(periods)) < 1e-9))
-            with _kernel_threads(opts.threads):
-                _decode_axis(self._theta, self._factor, var_i, np.array([self._group_slot[k] for k in keys]),
-                             length / periods, float(seq.sign), float(seq.phase_offset), opts.max_phase_sigma,
-                             float(lo), float(hi), float(length), opts.method == "hierarchical", periodic,
-                             opts.min_posterior, float(chi2_max), float(origin), a, xy, sig, post, axis_ok, chi2)
+            z = np.full((len(keys) - 1, len(sampled), w), np.nan, np.float32)
+
+            def run(rows, finest, z_out):
+                with _kernel_threads(opts.threads):
+                    _decode_axis(self._theta, self._factor, var_i, np.array([self._group_slot[k] for k in keys]),
+                                 length / periods, float(seq.sign), float(seq.phase_offset), opts.max_phase_sigma,
+                                 float(lo), float(hi), float(length), opts.method == "hierarchical", periodic,
+                                 opts.min_posterior, float(chi2_max), float(origin), a, finest, rows, every,
+                                 xy, sig, post, axis_ok, chi2, z_out)
+
+            if opts.fuse == "auto":   # measure on the sampled rows first, then decode with the choice
+                run(sampled, False, z)
+                bias[axis] = _bias(z, ~saturated[sampled], periods)
+                finest = any(abs(v) > BIAS_LIMIT for v in bias[axis].values())
+                run(np.arange(h), finest, z[:, :0])
+            else:
+                finest = opts.fuse == "finest"
+                run(np.arange(h), finest, z)
+                bias[axis] = _bias(z, ~saturated[sampled], periods)
+            fusion[axis] = "finest" if finest and len(keys) > 1 else "all"
         valid = axis_ok
         modulation = np.empty((h, w), np.float32)
         noise = np.empty((h, w), np.float32)
         with _kernel_threads(opts.threads):
-            _finish(xy, sig, valid, self.saturated(), self._bsum, max(1, len(self._groups)), var_i, modulation, noise)
+            _finish(xy, sig, valid, saturated, self._bsum, max(1, len(self._groups)), var_i, modulation, noise)
         agreement, scatter = _agreement(chi2, n_freq)
         return PoseDecoding(xy, sig, valid, modulation, post, noise, agreement=agreement, orientation=_orientation(xy, valid),
-                            scatter=scatter)
+                            scatter=scatter, bias=bias, fusion=fusion)
 
 
 class _kernel_threads:
@@ -309,11 +360,17 @@ class _kernel_threads:
 
 @numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)
 def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi, length, hierarchical, periodic,
-                 min_posterior, chi2_max, origin, a, xy, sig, post, axis_ok, chi2_out):
-    """Per image row: the axis's phases and their sigmas, unwrapping, fusion and the validity tests."""
+                 min_posterior, chi2_max, origin, a, finest, rows, every, xy, sig, post, axis_ok, chi2_out, z_out):
+    """Per image row in ``rows``: the axis's phases and their sigmas, unwrapping, the reported
+    coordinate (fused, or the finest frequency's with the chosen order) and the validity tests;
+    on rows ``r % every == 0`` (when ``z_out`` has rows) the valid pixels' normalised differences
+    of each coarser frequency against the finest go to ``z_out[f, r // every]``."""
     n_f = groups.shape[0]
     h, w = var_i.shape
-    for r in numba.prange(h):
+    top = n_f - 1
+    measure = z_out.shape[1] > 0
+    for i in numba.prange(rows.shape[0]):
+        r = rows[i]
         phi, sx = np.empty((n_f, w)), np.empty((n_f, w))
         good = np.ones(w, np.bool_)
         u, s, p, c2 = np.empty(w), np.empty(w), np.empty(w), np.empty(w)
@@ -331,13 +388,37 @@ def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi
                     phi[f, c] = 0.0
                     sx[f, c] = lam[f] / TWO_PI
         unwrap_row(phi, sx, lam, lo, hi, length, hierarchical, periodic, u, s, p, c2)
+        sampled = measure and r % every == 0
         for c in range(w):
-            ok = good[c] & (p[c] >= min_posterior) & (c2[c] <= chi2_max) & (u[c] >= lo - 3 * s[c]) & (u[c] <= hi + 3 * s[c])
-            xy[r, c, a] = u[c] + origin
-            sig[r, c, a] = s[c]
+            x_top = _order_coordinate(phi[top, c], lam[top], u[c])
+            x, sd = (x_top, sx[top, c]) if finest else (u[c], s[c])
+            ok = good[c] & (p[c] >= min_posterior) & (c2[c] <= chi2_max) & (x >= lo - 3 * sd) & (x <= hi + 3 * sd)
+            xy[r, c, a] = x + origin
+            sig[r, c, a] = sd
             post[r, c, a] = p[c]
             axis_ok[r, c] &= ok
             chi2_out[r, c, a] = c2[c] if good[c] and n_f > 1 else np.nan
+            if sampled and ok:
+                for f in range(top):
+                    z_out[f, r // every, c] = ((_order_coordinate(phi[f, c], lam[f], u[c]) - x_top)
+                                               / math.sqrt(sx[f, c] ** 2 + sx[top, c] ** 2))
+
+
+@numba.njit(cache=True, error_model="numpy", nogil=True)
+def _order_coordinate(phi, lam, u):
+    """The coordinate of a frequency (phase phi, fringe lam) at its fringe order nearest to u."""
+    t = phi / TWO_PI
+    return (t + math.floor(u / lam - t + 0.5)) * lam
+
+
+def _bias(z, usable, periods) -> dict:
+    """{periods: median of z[f] over the usable finite entries} (NaN below BIAS_PIXELS) for every
+    frequency but the finest (z: (F - 1, rows, W); usable: (rows, W) bool)."""
+    out = {}
+    for f in range(z.shape[0]):
+        values = z[f][usable & np.isfinite(z[f])]
+        out[float(periods[f])] = float(np.median(values)) if values.size >= BIAS_PIXELS else math.nan
+    return out
 
 
 MIN_MEASURED = 100  # pixels (or pixel triples) below which agreement / orientation are not measured

@@ -2,17 +2,39 @@
 
 Frequency f (``periods[f]`` periods over ``length`` screen pixels, fringe width
 ``lam_f = length / periods[f]``) measures the coordinate ``u`` modulo ``lam_f``:
-``x_f(n) = (phi_f / 2 pi + n) lam_f`` with noise ``sigma_f lam_f / (2 pi)``. Both methods go
-from the coarsest frequency to the finest and fuse the chosen ``x_f`` with inverse-variance weights.
+``x_f(n) = (phi_f / 2 pi + n) lam_f`` with noise ``s_f = sigma_f lam_f / (2 pi)``. A chain of
+fringe orders ``n = (n_0, ..., n_F-1)`` gives the inverse-variance fused estimate
+``u_n = sum_f x_f / s_f^2 / W`` (``W = sum_f 1 / s_f^2``, sd ``1 / sqrt(W)``) and, with a uniform
+prior of ``u`` over the screen extent ``[lo, hi]``, the posterior weight
 
+    P(n | phases) ∝ ∫_lo^hi prod_f N(x_f(n_f); u, s_f^2) du ∝ exp(-chi2_n / 2) P(lo <= U <= hi),  U ~ N(u_n, 1 / W)
+
+(``chi2_n = sum_f (x_f - u_n)^2 / s_f^2``; the Gaussian normalisers are the same for every chain).
+
+* ``probabilistic``: the chain of largest weight, and its **exact** posterior: the weight over the
+  sum over all chains, heterodyne sets (no frequency spanning the screen) included. Most pixels
+  take a vectorised greedy pass (nearest orders level by level, coarse to fine) that proves its
+  chain wins with posterior > 1 - 1e-6 (one coarse order on the screen, every runner-up order
+  >= 14 log units behind); it reports that posterior within 1e-6. Every other pixel is
+  enumerated (:func:`_search`): all coarse orders on the screen (+ ``sqrt(2 PRUNE)`` sigma), then
+  level by level every order within ``sqrt(2 PRUNE)`` predictive sigmas ``sqrt(1 / W_<f + s_f^2)``
+  of each chain. The rest is not guessed but bounded: the orders beyond that window by the
+  Gaussian tail; a chain is dropped only when a bound on everything its completions can weigh -
+  its weight so far times ``prod_g>f sqrt(1 / (W_<g s_g^2) + 1) (1 + sqrt(2 pi) s_g / lam_g)``
+  (each later level's sum over orders, at most one full Gaussian plus its integral over the order
+  spacing) times its window - falls ``PRUNE`` = 40 log units below the best; and every bound is
+  added to the normaliser. If those bounds reach 1e-12 of the kept mass (the leading chains
+  collapsed at a finer level), the search is redone with the first pass's winner (a complete
+  chain, so a lower bound on the best) as the reference, which makes the dropped mass at most
+  ``e^-40`` of the winner per chain. The reported posterior is thus exact to ~1e-12 and never
+  above the truth (the tests check it against an enumeration of every order combination).
 * ``hierarchical``: at each level the fringe order is the one nearest to the previous level's
   coordinate (the classical method); its posterior is the product of the per-level
-  probabilities of that choice against its two neighbours.
-* ``probabilistic``: a beam search for the chain of fringe orders maximising the joint likelihood
-  of all phases (each level scored by its Gaussian predictive density given the fused estimate of
-  the coarser ones), with a uniform prior over the screen extent. Every coarse candidate inside
-  the extent is followed, the few best chains are kept, and the likelihood of every chain dropped
-  on the way is added to the normaliser, so the reported posterior of the winner is a lower bound.
+  probabilities of that choice against its two neighbours, times that of the coarse order
+  against its twins ``u + k lam_0`` on the screen. It never questions the coarsest order, so it
+  needs a coarsest fringe at least as long as the screen: :func:`unwrap` (and the decoder)
+  refuse it otherwise (:func:`check_method`), and its posterior stays <= 2/3 there (1/2 away
+  from the screen edges).
 
 The screen extent matters at the borders: a pixel just inside the first column has a coarse
 phase near 0 that noise may wrap to 2 pi; with integer period counts the fringes of all
@@ -31,12 +53,16 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-__all__ = ["UnwrapResult", "unwrap", "unwrap_row", "METHODS"]
+__all__ = ["UnwrapResult", "unwrap", "unwrap_row", "check_method", "METHODS"]
 
 METHODS = ("probabilistic", "hierarchical")
 TWO_PI = 2 * np.pi
-BEAM = 3
+PRUNE = 40.0  # log-likelihood units below which orders and chains are dropped (their mass bounded)
+_LOG_EXACT = math.log(1e-12)  # bound on the dropped mass / the kept, above which the search is redone
 _LOG2 = math.log(2.0)
+_SQRT_2PI = math.sqrt(2 * math.pi)
+_EXP_PRUNE = math.exp(-PRUNE)
+_NDTR_Z = 0.5 * math.erfc(math.sqrt(PRUNE))  # P(Z > sqrt(2 PRUNE))
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 _EXP_UNDERFLOW = 746.0  # exp(-q) is exactly 0 beyond
 _JIT = dict(cache=True, error_model="numpy", nogil=True)
@@ -105,7 +131,7 @@ def unwrap_row(phi, sx, lam, lo, hi, length, hierarchical, periodic, u, sd, post
     u, sd, posterior, chi2 : (n,) float64, set as in :class:`UnwrapResult`
 
     The probabilistic method runs the greedy chain over all pixels at once (vectorised) and the
-    beam search, one pixel at a time, where the greedy choice is not clear-cut.
+    exact enumeration, one pixel at a time, where the greedy choice is not clear-cut.
     """
     n_f, n = phi.shape
     one = np.empty(n_f)
@@ -118,7 +144,8 @@ def unwrap_row(phi, sx, lam, lo, hi, length, hierarchical, periodic, u, sd, post
         return
     clear = np.empty(n, np.bool_)
     _greedy(phi, sx, lam, lo, hi, u, sd, posterior, chi2, clear)
-    seen = False   # pixels without data all carry the same inputs: their beam result is reused
+    work = np.empty((6, 64))
+    seen = False   # pixels without data all carry the same inputs: their search result is reused
     last = (0.0, 0.0, 0.0, 0.0)
     for j in range(n):
         if clear[j]:
@@ -129,7 +156,8 @@ def unwrap_row(phi, sx, lam, lo, hi, length, hierarchical, periodic, u, sd, post
         if not same:
             one[:] = phi[:, j]
             two[:] = sx[:, j]
-            last = _beam(one, two, lam, lo, hi)
+            uj, sdj, pj, cj, work = _exact(one, two, lam, lo, hi, work)
+            last = (uj, sdj, pj, cj)
             seen = True
         u[j], sd[j], posterior[j], chi2[j] = last
 
@@ -151,6 +179,7 @@ def unwrap(phases, sigmas, periods, length: float, extent: tuple[float, float], 
     periods = np.asarray(periods, dtype=np.float64)
     order = np.argsort(periods)
     periods = periods[order]
+    check_method(method, periods, length, extent[1] - extent[0])
     phi = np.ascontiguousarray(np.mod(np.asarray(phases, dtype=np.float64)[order], TWO_PI))
     lam = length / periods
     sx = np.ascontiguousarray(np.asarray(sigmas, dtype=np.float64)[order] * (lam / TWO_PI)[:, None])
@@ -158,6 +187,22 @@ def unwrap(phases, sigmas, periods, length: float, extent: tuple[float, float], 
     out = np.empty((4, phi.shape[1]))
     _unwrap_chunks(phi, sx, lam, float(extent[0]), float(extent[1]), float(length), method == "hierarchical", periodic, out)
     return UnwrapResult(*out)
+
+
+def check_method(method: str, periods, length: float, extent: float, axis: str = "") -> None:
+    """Raise ValueError when ``method`` cannot unwrap these periods: the hierarchical chain needs a
+    coarsest fringe ``length / min(periods)`` at least as long as the screen ``extent`` (pixels);
+    a shorter one leaves several screen positions with each coarse phase, and the chain would
+    pick one silently (heterodyne sets need the joint likelihood of "probabilistic")."""
+    coarsest = length / float(np.min(periods))
+    if method == "hierarchical" and coarsest < extent * (1 - 1e-9):
+        where = f"axis {axis}: " if axis else ""
+        raise ValueError(f"unwrapping method 'hierarchical' cannot decode {where}its coarsest fringe is "
+                         f"{coarsest:.1f} screen px ({float(np.min(periods)):g} periods over {length:g} px), shorter "
+                         f"than the {extent:g} px screen, so several screen positions share each coarse phase and "
+                         f"the chain would pick one without a warning (heterodyne period sets); use method "
+                         f"'probabilistic' (raxel decode --method probabilistic, the default), which resolves the "
+                         f"fringe orders from all frequencies jointly")
 
 
 @numba.njit(parallel=True, **_JIT)
@@ -225,76 +270,122 @@ def _greedy(phi, sx, lam, lo, hi, u, sd, posterior, chi2, clear):
 
 
 @numba.njit(**_JIT)
-def _beam(phi, sx, lam, lo, hi):
-    # level 0: every fringe order of the coarsest frequency that reaches the extent (+ 5 sigma)
-    margin = 5 * sx[0] + 0.5
-    base = phi[0] / TWO_PI * lam[0]
-    n_min = math.floor((lo - margin - base) / lam[0])
-    count = int(math.ceil((hi - lo) / lam[0])) + 3
-    size = 2 * max(count, BEAM)
-    ll, swx, swxx = np.empty(size), np.empty(size), np.empty(size)
-    nll, nswx, nswxx, score = np.empty(size), np.empty(size), np.empty(size), np.empty(size)
-    w0 = 1.0 / (sx[0] * sx[0])
-    for i in range(count):
-        x = base + (n_min + i) * lam[0]
-        ll[i] = 0.0 if (x >= lo - margin) and (x <= hi + margin) else -math.inf   # data log-likelihood
-        swx[i] = w0 * x
-        swxx[i] = w0 * x * x
-    sw = w0
-    log_rest = -math.inf
-    c = count
-    for f in range(1, phi.shape[0]):
-        wf = 1.0 / (sx[f] * sx[f])
-        s2 = 1.0 / sw + sx[f] ** 2
-        rest = -math.inf
-        for i in range(c):
-            u = swx[i] / sw
-            n0 = math.floor(u / lam[f] - phi[f] / TWO_PI)
-            for d in range(2):
-                xf = (phi[f] / TWO_PI + n0 + d) * lam[f]
-                j = d * c + i
-                nll[j] = ll[i] - (xf - u) ** 2 / (2 * s2)
-                nswx[j] = swx[i] + wf * xf
-                nswxx[j] = swxx[i] + wf * xf * xf
-            # orders beyond the two bracketing ones lie >= lam away: bound their mass
-            rest = _logaddexp(rest, ll[i] - lam[f] ** 2 / (2 * s2) + _LOG2)
-        log_rest = _logaddexp(log_rest, rest)
-        c *= 2
-        sw = sw + wf
-        sd = math.sqrt(1.0 / sw)
-        for j in range(c):
-            score[j] = nll[j] + _log_window(nswx[j] / sw, sd, lo, hi)
-        if c > BEAM:
-            # keep the BEAM best (first index on ties); the dropped ones join the normaliser
-            for b in range(BEAM):
-                best = b
-                for j in range(b + 1, c):
-                    if score[j] > score[best]:
-                        best = j
-                for arr in (score, nll, nswx, nswxx):
-                    arr[b], arr[best] = arr[best], arr[b]
-            dropped = -math.inf
-            for j in range(BEAM, c):
-                dropped = _logaddexp(dropped, score[j])
-            log_rest = _logaddexp(log_rest, dropped)
-            c = BEAM
-        for j in range(c):
-            ll[j], swx[j], swxx[j] = nll[j], nswx[j], nswxx[j]
-    sd = math.sqrt(1.0 / sw)
-    best = 0
-    log_z = -math.inf
-    for j in range(c):
-        score[j] = ll[j] + _log_window(swx[j] / sw, sd, lo, hi)
-        if score[j] > score[best]:
-            best = j
-        log_z = _logaddexp(log_z, score[j])
-    log_z = _logaddexp(log_z, log_rest)
-    posterior = math.exp(score[best] - log_z)
+def _exact(phi, sx, lam, lo, hi, work):
+    """Fringe orders of one pixel by the enumeration of :func:`_search`, redone anchored when the
+    first pass's pruned mass is not negligible. Returns (u, sd, posterior, chi2, work)."""
+    u, sd, best, log_z, log_b, chi2, work = _search(phi, sx, lam, lo, hi, -math.inf, work)
+    if log_b - log_z > _LOG_EXACT:
+        u, sd, best, log_z, log_b, chi2, work = _search(phi, sx, lam, lo, hi, best, work)
+    posterior = math.exp(best - _logaddexp(log_z, log_b))
     if not math.isfinite(posterior):
         posterior = 0.0
-    u_best = swx[best] / sw
-    chi2 = swxx[best] - sw * u_best**2
-    return u_best, sd, posterior, max(chi2, 0.0)
+    return u, sd, posterior, chi2, work
+
+
+@numba.njit(**_JIT)
+def _search(phi, sx, lam, lo, hi, anchor, work):
+    """Depth-first-by-level enumeration of the fringe-order chains of one pixel (coarse to fine).
+
+    A chain's score is ``-chi2 / 2 + log P(lo <= U <= hi)`` (module docstring). Each level keeps
+    every order within ``sqrt(2 PRUNE)`` predictive sigmas of the chain's estimate; a chain whose
+    bound on all its completions falls ``PRUNE`` below the reference is dropped. The reference is
+    ``anchor`` (the score of a complete chain, so a lower bound on the best) or, with
+    ``anchor = -inf``, the best partial score at that level (a heuristic the caller checks).
+    Returns (u, sd, best score, log of the kept chains' total, log of the bound on everything
+    dropped, chi2, work); ``work`` (6, capacity) is scratch, grown when needed.
+    """
+    n_f = phi.shape[0]
+    # chain-independent per level: predictive variance s2[f] = 1 / W_<f + sx_f^2, and log_fut[f],
+    # the log of a bound on what the levels after f can add to any chain (see module docstring)
+    s2 = np.empty(n_f)
+    log_fut = np.zeros(n_f)
+    sw = 1.0 / (sx[0] * sx[0])
+    for f in range(1, n_f):
+        s2[f] = 1.0 / sw + sx[f] * sx[f]
+        sw += 1.0 / (sx[f] * sx[f])
+    for f in range(n_f - 2, -1, -1):
+        g = f + 1
+        log_fut[f] = log_fut[g] + 0.5 * math.log(s2[g]) - math.log(sx[g]) + math.log1p(_SQRT_2PI * sx[g] / lam[g])
+    # level 0: every coarse order within Z sigma of the extent; the ones beyond are bounded
+    z = math.sqrt(2 * PRUNE)
+    base = phi[0] / TWO_PI * lam[0]
+    n_min = math.ceil((lo - z * sx[0] - base) / lam[0])
+    c = max(int(math.floor((hi + z * sx[0] - base) / lam[0]) - n_min) + 1, 0)
+    if work.shape[1] < c:
+        work = np.empty((6, 2 * c))
+    w0 = 1.0 / (sx[0] * sx[0])
+    for i in range(c):
+        x = base + (n_min + i) * lam[0]
+        work[0, i] = 0.0
+        work[1, i] = w0 * x
+        work[2, i] = w0 * x * x
+    log_rest = _LOG2 + _log_ndtr(-z) + math.log1p(2 * sx[0] / (z * lam[0])) + log_fut[0]
+    sw = w0
+    cur, nxt = 0, 3
+    for f in range(n_f):
+        if f > 0:
+            wf = 1.0 / (sx[f] * sx[f])
+            t = phi[f] / TWO_PI
+            r = math.sqrt(2 * PRUNE * s2[f])
+            inv2 = 0.5 / s2[f]
+            # per unit parent mass, the orders beyond r (both sides): <= 2 (g(r) + integral beyond r / lam)
+            log_tail = _LOG2 + math.log(_EXP_PRUNE + math.sqrt(TWO_PI * s2[f]) / lam[f] * _NDTR_Z) + log_fut[f]
+            parents = -math.inf   # their total is bounded by c times the largest (no exp per chain)
+            m = 0
+            for i in range(c):
+                ll, a1, a2 = work[cur, i], work[cur + 1, i], work[cur + 2, i]
+                u = a1 / sw
+                parents = max(parents, ll)
+                first = math.ceil((u - r) / lam[f] - t)
+                last = math.floor((u + r) / lam[f] - t)
+                for n in range(int(first), int(last) + 1):
+                    if m >= work.shape[1]:
+                        grown = np.empty((6, 2 * work.shape[1] + 16))
+                        grown[:, :work.shape[1]] = work
+                        work = grown
+                    xf = (t + n) * lam[f]
+                    work[nxt, m] = ll - (xf - u) * (xf - u) * inv2
+                    work[nxt + 1, m] = a1 + wf * xf
+                    work[nxt + 2, m] = a2 + wf * xf * xf
+                    m += 1
+            if c > 0:
+                log_rest = _logaddexp(log_rest, parents + math.log(c) + log_tail)
+            sw += wf
+            cur, nxt = nxt, cur
+            c = m
+        if f == n_f - 1:
+            break
+        # prune: a chain's completions add at most log_fut[f] to its score (the window is <= 1)
+        sd = math.sqrt(1.0 / sw)
+        ref = anchor
+        if ref == -math.inf:
+            for i in range(c):
+                ref = max(ref, work[cur, i] + _log_window(work[cur + 1, i] / sw, sd, lo, hi))
+        m = 0
+        dropped, worst = 0, -math.inf   # the dropped chains: count and largest bound
+        for i in range(c):
+            bound = work[cur, i] + _log_window(work[cur + 1, i] / sw, sd, lo, hi) + log_fut[f]
+            if bound < ref - PRUNE:
+                dropped += 1
+                worst = max(worst, bound)
+            else:
+                work[cur, m], work[cur + 1, m], work[cur + 2, m] = work[cur, i], work[cur + 1, i], work[cur + 2, i]
+                m += 1
+        if dropped:
+            log_rest = _logaddexp(log_rest, worst + math.log(dropped))
+        c = m
+    sd = math.sqrt(1.0 / sw)
+    best, best_i, log_z = -math.inf, -1, -math.inf
+    for i in range(c):
+        score = work[cur, i] + _log_window(work[cur + 1, i] / sw, sd, lo, hi)
+        log_z = _logaddexp(log_z, score)
+        if score > best:
+            best, best_i = score, i
+    if best_i < 0:
+        return math.nan, sd, -math.inf, -math.inf, log_rest, math.inf, work
+    u = work[cur + 1, best_i] / sw
+    chi2 = max(work[cur + 2, best_i] - sw * u * u, 0.0)
+    return u, sd, best, log_z, log_rest, chi2, work
 
 
 @numba.njit(**_JIT)
@@ -331,8 +422,14 @@ def _hierarchical(phi, sx, lam, lo, hi, length, periodic):
         for shift in (-length, length):
             if _outside(u + shift, lo, hi) < _outside(u, lo, hi):
                 u = u + shift
-        # near the seam both twins may lie on the screen: weigh them by the extent prior
-        here = _log_window(u, sd, lo, hi)
-        twin = max(_log_window(u - length, sd, lo, hi), _log_window(u + length, sd, lo, hi))
-        log_post += here - _logaddexp(here, twin)
+    # the chain never questions the coarsest order: every u + k lam_0 on the screen (at the seam,
+    # or all along it when lam_0 is shorter than the extent) is as likely, weighted by the extent prior
+    here = _log_window(u, sd, lo, hi)
+    twins = here
+    k_lo = math.ceil((lo - 8 * sd - u) / lam[0])
+    k_hi = math.floor((hi + 8 * sd - u) / lam[0])
+    for k in range(int(k_lo), int(k_hi) + 1):
+        if k != 0:
+            twins = _logaddexp(twins, _log_window(u + k * lam[0], sd, lo, hi))
+    log_post += here - twins
     return u, sd, math.exp(log_post), chi2

@@ -142,6 +142,132 @@ def test_ambiguous_order_is_flagged():
     assert r.posterior[0] < 0.9
 
 
+def _brute_posterior(phases, sigmas, periods, length, lo, hi):
+    """Every combination of fringe orders of one pixel, scored ``-chi2 / 2 + log P(lo <= U <= hi)``
+    (both edges): (coordinate of the best, its posterior)."""
+    from scipy.special import log_ndtr, logsumexp
+
+    lam = length / np.asarray(periods, float)
+    sx = np.asarray(sigmas) * lam / (2 * np.pi)
+    orders = []
+    for f in range(len(lam)):   # every order whose coordinate comes within a fringe (+ 12 sigma) of the screen
+        base = np.mod(phases[f], 2 * np.pi) / (2 * np.pi) * lam[f]
+        n = np.arange(np.floor((lo - lam[f] - 12 * sx[f] - base) / lam[f]), np.ceil((hi + lam[f] + 12 * sx[f] - base) / lam[f]) + 1)
+        orders.append(base + n * lam[f])
+    x = np.stack([g.ravel() for g in np.meshgrid(*orders, indexing="ij")])   # (F, combinations)
+    w = 1 / sx**2
+    u = w @ x / w.sum()
+    sd = 1 / np.sqrt(w.sum())
+    chi2 = w @ (x - u) ** 2
+    # a combination well inside the screen scores >= -chi2_in / 2 - 1e-6: the ones beyond chi2_in + 120
+    # weigh < e^-60 of it, so the window (the slow part) is evaluated for the others only
+    deep = (u > lo + 5 * sd) & (u < hi - 5 * sd)
+    if deep.any():
+        keep = chi2 < chi2[deep].min() + 120
+        u, chi2 = u[keep], chi2[keep]
+    inside = np.exp(log_ndtr((hi - u) / sd)) - np.exp(log_ndtr((lo - u) / sd))
+    edge = np.minimum(hi - u, u - lo) / sd
+    window = np.where(edge < -5, log_ndtr(edge), np.log(np.maximum(inside, 1e-300)))   # far outside: the tail
+    score = -chi2 / 2 + window
+    best = np.argmax(score)
+    return u[best], np.exp(score[best] - logsumexp(score))
+
+
+def _check_posterior_against_brute_force(rng, periods, length, n, noise):
+    """Random pixels (borders crowded), per-frequency phase noise ``noise`` x U(0.5, 1.5) radians."""
+    periods = np.asarray(periods, float)
+    x = rng.uniform(-0.5, length - 0.5, n)
+    x[: n // 10] = rng.uniform(-0.5, 2, n // 10)
+    sig = noise * rng.uniform(0.5, 1.5, (len(periods), n))
+    phases = 2 * np.pi * periods[:, None] * x / length + rng.normal(0, 1, sig.shape) * sig
+    r = unwrap(np.mod(phases, 2 * np.pi), sig, periods, length, (-0.5, length - 0.5))
+    brute = np.array([_brute_posterior(phases[:, j], sig[:, j], periods, length, -0.5, length - 0.5) for j in range(n)])
+    # exact; the greedy fast path takes only pixels it proves above 1 - 1e-6, and reports them within 1e-6
+    np.testing.assert_allclose(r.posterior, brute[:, 1], atol=1e-6)
+    hard = brute[:, 1] < 0.999
+    np.testing.assert_allclose(r.posterior[hard], brute[hard, 1], atol=1e-9, rtol=1e-9)
+    sure = brute[:, 1] > 0.6     # below, two chains may tie within rounding
+    np.testing.assert_allclose(r.coordinate[sure], brute[sure, 0], atol=1e-6)
+    return r, brute
+
+
+@pytest.mark.parametrize("periods, length, noise, n", [((1, 4, 16, 64), 1000, 0.05, 150), ((1, 4, 16, 64), 1000, 0.3, 150),
+                                                       ((53, 58, 64), 1920, 0.15, 40), ((53, 58, 64), 1920, 0.25, 40)])
+def test_posterior_is_exact(rng, periods, length, noise, n):
+    """Classic and heterodyne sets against the enumeration of every order combination, at noise
+    levels where posteriors spread over (0, 1): the posterior is exact, not a beam's lower bound
+    (the beam of 3 chains reported 0.6 where the exact value is 0.99+ on heterodyne sets)."""
+    r, brute = _check_posterior_against_brute_force(rng, periods, length, n, noise)
+    assert np.mean(brute[:, 1] < 0.999) > (0 if noise < 0.1 else 0.1)   # the hard cases are there
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31), periods=st.lists(st.floats(1, 24), min_size=2, max_size=3, unique=True),
+       length=st.floats(150, 800), noise=st.floats(0.02, 0.3))
+def test_posterior_is_exact_for_any_period_set(seed, periods, length, noise):
+    _check_posterior_against_brute_force(np.random.default_rng(seed), periods, length, 30, noise)
+
+
+def heterodyne_scene(rng, shape=(256, 320), modulation=(30, 90), noise=2.0):
+    """Case B of issue #11, a quarter of its size: a 1920-column projector seen by an 8-bit camera
+    (1280 x 1024 / 4), vertical fringes of 64, 58 and 53 periods, 4 shifts, phase offset -pi; a
+    perspective view running off both screen edges, modulation 30-90 DN over a mean of 100, read
+    noise 2 DN plus shot noise. Returns (sequence, frames, true x with NaN off the screen)."""
+    periods, shifts = (64.0, 58.0, 53.0), 2 * np.pi * np.arange(4) / 4
+    frames = [Frame(index=4 * g + k, axis="x", periods=p, shift=d) for g, p in enumerate(periods) for k, d in enumerate(shifts)]
+    seq = PhaseSequence(screen_size=(1920, 1080), frames=frames, phase_offset=-np.pi)
+    h, w = shape
+    v, u = np.mgrid[:h, :w] / np.array([h, w])[:, None, None]
+    x = 2011 * (0.02 + 0.96 * u + 0.05 * u * v) / (1 + 0.1 * u) - 40
+    on = (x > -0.5) & (x < 1919.5)
+    A = np.where(on, 100.0, 8.0)
+    B = np.where(on, modulation[0] + (modulation[1] - modulation[0]) * (0.5 + 0.5 * np.cos(3 * u + 2 * v)), 0.0)
+    images = []
+    for f in frames:
+        value = A + B * np.cos(2 * np.pi * f.periods * x / 1920 - np.pi + f.shift)
+        value += rng.normal(0, 1, value.shape) * np.sqrt(noise**2 + 0.05 * value)
+        images.append((f.index, np.clip(np.rint(value), 0, 255).astype(np.uint8)))
+    return seq, images, np.where(on, x, np.nan)
+
+
+def test_heterodyne_coverage(rng):
+    """Case B: after the 53- and 58-period steps several fringe orders are still within ~2 sigma
+    (most two-frequency posteriors < 0.9), the 64-period step rules them out. The exact posterior
+    accepts >= 90 % of the region that passes every other test, without a wrong fringe order."""
+    seq, images, truth = heterodyne_scene(rng)
+    on = np.isfinite(truth)
+    two = PhaseSequence(screen_size=seq.screen_size, frames=[f for f in seq.frames if f.periods != 64], phase_offset=-np.pi)
+    first_steps = decode_frames(two, [(i, im) for i, im in images if i >= 4], DecodeOptions(min_posterior=0))
+    region = decode_frames(seq, images, DecodeOptions(min_posterior=0)).valid & on
+    assert region.sum() > 0.9 * on.sum()
+    assert np.mean(first_steps.posterior[..., 0][region] < 0.9) > 0.5
+    dec = decode_frames(seq, images)
+    ok = dec.valid & on
+    assert ok.sum() >= 0.9 * region.sum() and not (dec.valid & ~on).any()
+    assert np.all(np.abs(dec.screen_xy[ok, 0] - truth[ok]) < 1920 / 64 / 2)   # no gross error
+    assert np.median(np.abs(dec.screen_xy[ok, 0] - truth[ok]) / dec.sigma[ok, 0]) / 0.6745 < 1.2
+
+
+def test_hierarchical_refuses_fringes_shorter_than_the_screen():
+    """The classical chain cannot tell the coarse orders of a heterodyne set apart: it returned
+    answers ~690 px off with posterior 1.0. Refused by name; its kernel's posterior is <= 1/2 there."""
+    from patterns.unwrapping import unwrap_row
+
+    seq = heterodyne_scene(np.random.default_rng(0), shape=(4, 4))[0]
+    with pytest.raises(ValueError, match=r"'hierarchical' cannot decode axis x: its coarsest fringe is 36\.2 screen px.*"
+                                         r"--method probabilistic"):
+        PhaseDecoder(seq, (4, 4), DecodeOptions(method="hierarchical"))
+    periods = np.array([53.0, 58, 64])
+    x = np.array([100.0, 1000.0, 1700.0])
+    phases = np.mod(2 * np.pi * periods[:, None] * x / 1920, 2 * np.pi)
+    with pytest.raises(ValueError, match="hierarchical"):
+        unwrap(phases, np.full((3, 3), 0.01), periods, 1920, (-0.5, 1919.5), "hierarchical")
+    lam = 1920 / periods
+    u, sd, post, chi2 = (np.empty(3) for _ in range(4))
+    unwrap_row(phases, np.full((3, 3), 0.01) * (lam / (2 * np.pi))[:, None], lam, -0.5, 1919.5, 1920.0, True, True, u, sd, post, chi2)
+    assert np.all(post <= 0.5)
+
+
 # ----------------------------------------------------------------------------------------------
 # simulator scenes
 

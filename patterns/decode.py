@@ -44,7 +44,7 @@ from .unwrapping import METHODS, TWO_PI, check_method, unwrap_row
 __all__ = ["DecodeOptions", "PoseDecoding", "PhaseDecoder", "decode_frames"]
 
 FUSE = ("auto", "all", "finest")
-BIAS_ROWS = 256  # rows of the image (evenly spaced) over which the inter-frequency bias is measured
+BIAS_ROWS = 64  # rows of the image (evenly spaced) over which the inter-frequency bias is measured
 #: |median normalised difference| of a coarser frequency against the finest above which the bias
 #: counts as systematic (auto fusion reports the finest frequency alone)
 BIAS_LIMIT = 0.1
@@ -305,6 +305,7 @@ class PhaseDecoder:
         n_freq, bias, fusion = {}, {}, {}
         every = max(1, -(-h // BIAS_ROWS))   # the rows r % every == 0 measure the bias
         sampled = np.arange(0, h, every)
+        usable = ~saturated[sampled]
         for axis in seq.axes:
             a = "xy".index(axis)
             keys = sorted((k for k in self._groups if k[0] == axis), key=lambda k: k[1])   # coarse to fine
@@ -315,25 +316,21 @@ class PhaseDecoder:
             chi2_max = chdtri(len(keys) - 1, opts.consistency_p) if len(keys) > 1 else math.inf
             periodic = bool(np.all(np.abs(periods - np.rint(periods)) < 1e-9))
             z = np.full((len(keys) - 1, len(sampled), w), np.nan, np.float32)
-
-            def run(rows, finest, z_out):
+            groups = np.array([self._group_slot[k] for k in keys])
+            lam = length / periods
+            with _kernel_threads(opts.threads):
+                _decode_axis(self._theta, self._factor, var_i, groups, lam, float(seq.sign), float(seq.phase_offset),
+                             opts.max_phase_sigma, float(lo), float(hi), float(length), opts.method == "hierarchical",
+                             periodic, opts.min_posterior, float(chi2_max), float(origin), a, every, xy, sig, post,
+                             axis_ok, chi2, z)
+            bias[axis] = _bias(z, usable, periods)
+            finest = len(keys) > 1 and (opts.fuse == "finest" or (
+                opts.fuse == "auto" and any(abs(v) > BIAS_LIMIT for v in bias[axis].values())))
+            if finest:
                 with _kernel_threads(opts.threads):
-                    _decode_axis(self._theta, self._factor, var_i, np.array([self._group_slot[k] for k in keys]),
-                                 length / periods, float(seq.sign), float(seq.phase_offset), opts.max_phase_sigma,
-                                 float(lo), float(hi), float(length), opts.method == "hierarchical", periodic,
-                                 opts.min_posterior, float(chi2_max), float(origin), a, finest, rows, every,
-                                 xy, sig, post, axis_ok, chi2, z_out)
-
-            if opts.fuse == "auto":   # measure on the sampled rows first, then decode with the choice
-                run(sampled, False, z)
-                bias[axis] = _bias(z, ~saturated[sampled], periods)
-                finest = any(abs(v) > BIAS_LIMIT for v in bias[axis].values())
-                run(np.arange(h), finest, z[:, :0])
-            else:
-                finest = opts.fuse == "finest"
-                run(np.arange(h), finest, z)
-                bias[axis] = _bias(z, ~saturated[sampled], periods)
-            fusion[axis] = "finest" if finest and len(keys) > 1 else "all"
+                    _report_finest(self._theta, self._factor, var_i, groups[-1], lam[-1], float(seq.sign),
+                                   float(seq.phase_offset), float(origin), a, xy, sig)
+            fusion[axis] = "finest" if finest else "all"
         valid = axis_ok
         modulation = np.empty((h, w), np.float32)
         noise = np.empty((h, w), np.float32)
@@ -360,17 +357,15 @@ class _kernel_threads:
 
 @numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)
 def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi, length, hierarchical, periodic,
-                 min_posterior, chi2_max, origin, a, finest, rows, every, xy, sig, post, axis_ok, chi2_out, z_out):
-    """Per image row in ``rows``: the axis's phases and their sigmas, unwrapping, the reported
-    coordinate (fused, or the finest frequency's with the chosen order) and the validity tests;
-    on rows ``r % every == 0`` (when ``z_out`` has rows) the valid pixels' normalised differences
-    of each coarser frequency against the finest go to ``z_out[f, r // every]``."""
+                 min_posterior, chi2_max, origin, a, every, xy, sig, post, axis_ok, chi2_out, z_out):
+    """Per image row: the axis's phases and their sigmas, unwrapping, fusion and the validity tests;
+    on the rows ``r % every == 0`` the valid pixels' normalised differences of each coarser
+    frequency against the finest (both at the orders nearest the fused coordinate) go to
+    ``z_out[f, r // every]``."""
     n_f = groups.shape[0]
     h, w = var_i.shape
     top = n_f - 1
-    measure = z_out.shape[1] > 0
-    for i in numba.prange(rows.shape[0]):
-        r = rows[i]
+    for r in numba.prange(h):
         phi, sx = np.empty((n_f, w)), np.empty((n_f, w))
         good = np.ones(w, np.bool_)
         u, s, p, c2 = np.empty(w), np.empty(w), np.empty(w), np.empty(w)
@@ -388,20 +383,32 @@ def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi
                     phi[f, c] = 0.0
                     sx[f, c] = lam[f] / TWO_PI
         unwrap_row(phi, sx, lam, lo, hi, length, hierarchical, periodic, u, s, p, c2)
-        sampled = measure and r % every == 0
+        sampled = r % every == 0
         for c in range(w):
-            x_top = _order_coordinate(phi[top, c], lam[top], u[c])
-            x, sd = (x_top, sx[top, c]) if finest else (u[c], s[c])
-            ok = good[c] & (p[c] >= min_posterior) & (c2[c] <= chi2_max) & (x >= lo - 3 * sd) & (x <= hi + 3 * sd)
-            xy[r, c, a] = x + origin
-            sig[r, c, a] = sd
+            ok = good[c] & (p[c] >= min_posterior) & (c2[c] <= chi2_max) & (u[c] >= lo - 3 * s[c]) & (u[c] <= hi + 3 * s[c])
+            xy[r, c, a] = u[c] + origin
+            sig[r, c, a] = s[c]
             post[r, c, a] = p[c]
             axis_ok[r, c] &= ok
             chi2_out[r, c, a] = c2[c] if good[c] and n_f > 1 else np.nan
             if sampled and ok:
+                x_top = _order_coordinate(phi[top, c], lam[top], u[c])
                 for f in range(top):
                     z_out[f, r // every, c] = ((_order_coordinate(phi[f, c], lam[f], u[c]) - x_top)
                                                / math.sqrt(sx[f, c] ** 2 + sx[top, c] ** 2))
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)
+def _report_finest(theta, factor, var_i, g, lam, sign, offset, origin, a, xy, sig):
+    """Replace the fused coordinate and sigma of axis ``a`` by those of the finest frequency
+    (group ``g``, fringe ``lam``) at its fringe order nearest the fused coordinate."""
+    h, w = var_i.shape
+    for r in numba.prange(h):
+        for c in range(w):
+            ph = sign * (np.float64(theta[g, r, c]) - offset)
+            sd = math.sqrt(np.float64(factor[g, r, c]) * np.float64(var_i[r, c]))
+            xy[r, c, a] = _order_coordinate(ph - TWO_PI * math.floor(ph / TWO_PI), lam, xy[r, c, a] - origin) + origin
+            sig[r, c, a] = max(sd, 1e-9) * (lam / TWO_PI)
 
 
 @numba.njit(cache=True, error_model="numpy", nogil=True)

@@ -464,3 +464,104 @@ def test_default_frames_on_a_standard_monitor(tmp_path, rng, shifts):
     for a in range(2):
         ratio = np.median(np.abs(dec.screen_xy[ok, a] - view.screen_xy[ok, a]) / dec.sigma[ok, a]) / 0.6745
         assert 0.7 < ratio < 1.4, (a, ratio)
+
+
+# ----------------------------------------------------------------------------------------------
+# fusion of frequencies under real optics
+
+
+@pytest.fixture(scope="module")
+def tilted_view():
+    """cam1 at 1/8 resolution, a half-size full-HD monitor at 300 mm tilted by 15 / 20 degrees
+    (perspective: the blur kernel covers different screen lengths on its two sides)."""
+    screen = load_screen("monitor-27in-fhd").scaled(0.5)
+    cam = load_rig()["cam1"].model.scaled(0.125)
+    return screen, view_plane(cam, stage_poses(screen, [300.0], tilt_deg=(15.0, -20.0, 3.0))[0], screen)
+
+
+def _optics_captures(seq, screen, view, rng, blur=0.0, lag=0.0, sharpen=0.0):
+    """12-bit captures through a camera defocus (Gaussian ``blur`` sigma, camera px), a display
+    that still shows the fraction ``lag`` of the previous frame (response time), and an
+    unsharp mask of amount ``sharpen`` (radius 1.5 px) applied by the camera."""
+    import cv2
+
+    sensor = Sensor(blur_sigma_px=blur)
+    frames, previous = [], None
+    for f in seq.frames:
+        lum = texture_luminance(render_frame(seq, f), screen)
+        shown = lum if previous is None else (1 - lag) * lum + lag * previous
+        previous = lum
+        img = sensor.capture(view.sample(shown, 0.02), rng).astype(np.float32)
+        if sharpen:
+            img += sharpen * (img - cv2.GaussianBlur(img, (0, 0), 1.5))
+        frames.append((f.index, np.clip(np.rint(img), 0, sensor.max_dn).astype(np.uint16)))
+    return frames
+
+
+def _bias_in_sigma(dec, view):
+    """Per axis: median of (decoded - truth) over the valid pixels / the median reported sigma."""
+    ok = dec.valid & view.hit
+    return np.array([np.median(dec.screen_xy[ok, a] - view.screen_xy[ok, a]) / np.median(dec.sigma[ok, a]) for a in range(2)])
+
+
+@pytest.mark.parametrize("optics", [dict(blur=1.5), dict(blur=2.0), dict(blur=1.5, sharpen=1.0)])
+def test_defocus_leaves_the_default_fusion_unbiased(tilted_view, rng, optics):
+    """Simulated defocus (and a sharpening camera on top): with the default fusion the decoded
+    coordinates stay within 0.1 sigma of the truth (median over the image, per axis), the
+    frequencies show no systematic bias against each other, and sigma is honest."""
+    screen, view = tilted_view
+    seq = make_sequence(screen.resolution, periods=(1, 4, 16), shifts=8, gamma=screen.gamma, bit_depth=16)
+    dec = decode_frames(seq, _optics_captures(seq, screen, view, rng, **optics), DecodeOptions(saturation=4095))
+    assert (dec.valid & view.hit).sum() > 0.98 * view.hit.sum()
+    assert np.all(np.abs(_bias_in_sigma(dec, view)) < 0.1)
+    assert all(abs(v) < 0.1 for row in dec.bias.values() for v in row.values()) and dec.biased() == {}
+    assert dec.fusion == {"x": "all", "y": "all"}
+    ok = dec.valid & view.hit
+    for a in range(2):
+        ratio = np.median(np.abs(dec.screen_xy[ok, a] - view.screen_xy[ok, a]) / dec.sigma[ok, a]) / 0.6745
+        assert 0.8 < ratio < 1.25, (a, ratio)
+
+
+def test_biased_coarse_fringes_switch_auto_fusion_to_the_finest(tilted_view, rng):
+    """A display that lags by 1 % of the previous frame shifts every phase by about the same
+    angle, i.e. the coordinates of coarse fringes by more pixels: the frequencies disagree
+    systematically (median normalised difference ~ -0.5 for every coarser one, 0 +- 0.02 by noise)
+    although each pixel passes the chi-square test. "auto" then reports the finest frequency with
+    its own (larger, honest) sigma, which is less biased than the fusion."""
+    screen, view = tilted_view
+    seq = make_sequence(screen.resolution, periods=(1, 4, 16), shifts=8, gamma=screen.gamma, bit_depth=16)
+    frames = _optics_captures(seq, screen, view, rng, blur=1.0, lag=0.01)
+    auto = decode_frames(seq, frames, DecodeOptions(saturation=4095))
+    fused = decode_frames(seq, frames, DecodeOptions(saturation=4095, fuse="all"))
+    finest = decode_frames(seq, frames, DecodeOptions(saturation=4095, fuse="finest"))
+    assert auto.fusion == finest.fusion == {"x": "finest", "y": "finest"} and fused.fusion == {"x": "all", "y": "all"}
+    assert fused.bias == auto.bias and set(auto.biased()) == {"x", "y"}
+    assert all(v < -0.3 for row in auto.bias.values() for v in row.values())
+    np.testing.assert_array_equal(auto.screen_xy, finest.screen_xy)
+    assert (fused.valid == finest.valid).mean() > 0.999     # the fringe orders use every frequency in all modes
+    ok = fused.valid & finest.valid
+    s_fused, s_finest = np.median(fused.sigma[ok], axis=0), np.median(finest.sigma[ok], axis=0)
+    assert np.all(s_finest > s_fused) and np.all(s_finest < 1.1 * s_fused)   # 1,4,16: fusion gains ~3 %
+    assert np.all(np.abs(_bias_in_sigma(finest, view)) < 0.85 * np.abs(_bias_in_sigma(fused, view)))
+
+
+@pytest.mark.parametrize("fuse", ["auto", "all"])
+def test_cli_decode_warns_of_biased_coarse_fringes(tilted_view, rng, tmp_path, capsys, monkeypatch, fuse):
+    """`raxel decode` names the biased periods, the value and what it did (auto) or what to do."""
+    import cv2
+
+    import cli
+
+    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+    screen, view = tilted_view
+    seq = make_sequence(screen.resolution, periods=(1, 4, 16), shifts=8, gamma=screen.gamma, bit_depth=16)
+    seq.save(tmp_path / "sequence.json")
+    (tmp_path / "cap" / "pose_00").mkdir(parents=True)
+    for i, img in _optics_captures(seq, screen, view, rng, lag=0.01):
+        cv2.imwrite(str(tmp_path / "cap" / "pose_00" / f"{i:04d}.png"), img)
+    assert cli.main(["decode", str(tmp_path / "cap"), "--sequence", str(tmp_path / "sequence.json"), "--saturation", "4095",
+                     "--fuse", fuse, "-o", str(tmp_path / "r.h5")]) == 0
+    err = capsys.readouterr().err
+    assert "raxel: warning: " in err and "the coarser frequencies are biased against the finest" in err, err
+    assert "x: 1 vs 16 periods -0." in err and "4 vs 16 periods -0." in err, err
+    assert ("use --fuse finest" in err) == (fuse == "all") and ("from the finest frequency alone" in err) == (fuse == "auto")

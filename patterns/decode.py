@@ -22,6 +22,15 @@ Validity (each test physically motivated, none tuned to a simulator):
   ``consistency_p`` quantile) - catches mixed pixels at the screen edge, moire and motion;
 * extent: the coordinate lies on the screen (within 3 sigma of [-0.5, size - 0.5]).
 
+Fusion (``DecodeOptions.fuse``): the fringe orders always come from every frequency; the reported
+coordinate is their inverse-variance fusion ("all") or the finest frequency's at its chosen order
+("finest", with its own sigma). "auto" (the default) fuses unless the coarser frequencies are
+biased against the finest over the image: per coarser frequency f, the median over the valid
+pixels of a row subsample of ``(x_f - x_finest) / sqrt(sigma_f^2 + sigma_finest^2)`` (0 +- 1.25 /
+sqrt(n) from noise) beyond ``BIAS_LIMIT``. A phase error common to the frequencies moves
+frequency f by ``eps lam_f / 2 pi`` - coarse fringes by more pixels - while staying far below the
+per-pixel noise that the chi-square test sees; the image-wide median does see it.
+
 Per pose, :class:`PoseDecoding` also reports whether the captures are those of the sequence:
 ``agreement`` (the fraction of modulated pixels whose frequencies pass the consistency test at
 its 99 % quantile - 0.99 by the noise model, ~1 % when the periods differ) and ``orientation``
@@ -127,8 +136,9 @@ class PoseDecoding:
     bias : {axis: {periods: value}} for every frequency but the finest of each axis: the median,
         over the valid pixels of ``BIAS_ROWS`` evenly spaced rows, of ``(x_f - x_finest) /
         sqrt(sigma_f^2 + sigma_finest^2)``; 0 +- 1.25 / sqrt(pixels) when the frequencies measure
-        the same coordinate (noise only), away from 0 when real optics bias the coarse fringes
-        (defocus, display or camera nonlinearity, sharpening); NaN below ``BIAS_PIXELS`` pixels
+        the same coordinate (noise only), away from 0 when the coarse fringes are biased (a phase
+        error common to the frequencies, e.g. a display that lags behind the frames, moves coarse
+        fringes by more pixels); systematic beyond ``BIAS_LIMIT``; NaN below ``BIAS_PIXELS`` pixels
     fusion : {axis: "all" or "finest"}, the frequencies behind screen_xy and sigma of each axis
         (``DecodeOptions.fuse``; "auto" resolved per axis by ``bias``)
     """
@@ -147,8 +157,12 @@ class PoseDecoding:
 
     def biased(self) -> dict:
         """{axis: {periods: value}} of the entries of ``bias`` beyond ``BIAS_LIMIT`` (systematic)."""
-        return {a: {p: v for p, v in row.items() if abs(v) > BIAS_LIMIT} for a, row in self.bias.items()
-                if any(abs(v) > BIAS_LIMIT for v in row.values())}
+        return {a: {p: v for p, v in row.items() if abs(v) > BIAS_LIMIT} for a, row in self.bias.items() if _systematic(row)}
+
+
+def _systematic(row: dict) -> bool:
+    """Whether any entry of one axis's ``PoseDecoding.bias`` exceeds ``BIAS_LIMIT`` (NaN: no)."""
+    return any(abs(v) > BIAS_LIMIT for v in row.values())
 
 
 class PhaseDecoder:
@@ -325,7 +339,7 @@ class PhaseDecoder:
                              axis_ok, chi2, z)
             bias[axis] = _bias(z, usable, periods)
             finest = len(keys) > 1 and (opts.fuse == "finest" or (
-                opts.fuse == "auto" and any(abs(v) > BIAS_LIMIT for v in bias[axis].values())))
+                opts.fuse == "auto" and _systematic(bias[axis])))
             if finest:
                 with _kernel_threads(opts.threads):
                     _report_finest(self._theta, self._factor, var_i, groups[-1], lam[-1], float(seq.sign),

@@ -173,6 +173,9 @@ def unwrap(phases, sigmas, periods, length: float, extent: tuple[float, float], 
     length : screen pixels over which the periods are counted
     extent : (lo, hi), range of u on the screen, screen pixels
     method : "probabilistic" or "hierarchical"
+
+    Raises ValueError for an unknown method and for "hierarchical" with a coarsest fringe shorter
+    than the extent (:func:`check_method`).
     """
     if method not in METHODS:
         raise ValueError(f"unwrapping method must be one of {METHODS}, got {method!r}")

@@ -53,7 +53,7 @@ from .unwrapping import METHODS, TWO_PI, check_method, unwrap_row
 __all__ = ["DecodeOptions", "PoseDecoding", "PhaseDecoder", "decode_frames"]
 
 FUSE = ("auto", "all", "finest")
-BIAS_ROWS = 64  # rows of the image (evenly spaced) over which the inter-frequency bias is measured
+BIAS_ROWS = 32  # rows of the image (evenly spaced) over which the inter-frequency bias is measured
 #: |median normalised difference| of a coarser frequency against the finest above which the bias
 #: counts as systematic (auto fusion reports the finest frequency alone)
 BIAS_LIMIT = 0.1
@@ -397,7 +397,6 @@ def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi
                     phi[f, c] = 0.0
                     sx[f, c] = lam[f] / TWO_PI
         unwrap_row(phi, sx, lam, lo, hi, length, hierarchical, periodic, u, s, p, c2)
-        sampled = r % every == 0
         for c in range(w):
             ok = good[c] & (p[c] >= min_posterior) & (c2[c] <= chi2_max) & (u[c] >= lo - 3 * s[c]) & (u[c] <= hi + 3 * s[c])
             xy[r, c, a] = u[c] + origin
@@ -405,11 +404,14 @@ def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi
             post[r, c, a] = p[c]
             axis_ok[r, c] &= ok
             chi2_out[r, c, a] = c2[c] if good[c] and n_f > 1 else np.nan
-            if sampled and ok:
-                x_top = _order_coordinate(phi[top, c], lam[top], u[c])
-                for f in range(top):
-                    z_out[f, r // every, c] = ((_order_coordinate(phi[f, c], lam[f], u[c]) - x_top)
-                                               / math.sqrt(sx[f, c] ** 2 + sx[top, c] ** 2))
+            good[c] = ok
+        if r % every == 0:
+            for c in range(w):
+                if good[c]:
+                    x_top = _order_coordinate(phi[top, c], lam[top], u[c])
+                    for f in range(top):
+                        z_out[f, r // every, c] = ((_order_coordinate(phi[f, c], lam[f], u[c]) - x_top)
+                                                   / math.sqrt(sx[f, c] ** 2 + sx[top, c] ** 2))
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)

@@ -283,6 +283,7 @@ def build(command, data, f, out_dir: Path):
     if command == "decode":
         argv = ["decode", cap("capture", ("screencap",)), "--sequence", _input(data, f, "sequence.json", label="sequence")]
         argv += _opts(data, f, [("--method", (["probabilistic", "hierarchical"], ["x"])),
+                                ("--fuse", (["auto", "all", "finest"], ["x"])),
                                 ("--min-posterior", number(["0.99"])), ("--max-phase-sigma", number(["0.3"])),
                                 ("--saturation", number(["250"])), ("--noise", number(["1"])), ("--threads", number(["1", "2"]))])
         argv += P([[], ["--plots", str(out_dir / "plots")]], [["--plots", R("cam.json")]], "plots")

@@ -511,15 +511,18 @@ def test_defocus_leaves_the_default_fusion_unbiased(tilted_view, rng, optics):
     frequencies show no systematic bias against each other, and sigma is honest."""
     screen, view = tilted_view
     seq = make_sequence(screen.resolution, periods=(1, 4, 16), shifts=8, gamma=screen.gamma, bit_depth=16)
-    dec = decode_frames(seq, _optics_captures(seq, screen, view, rng, **optics), DecodeOptions(saturation=4095))
+    frames = _optics_captures(seq, screen, view, rng, **optics)
+    dec = decode_frames(seq, frames, DecodeOptions(saturation=4095))
     assert (dec.valid & view.hit).sum() > 0.98 * view.hit.sum()
     assert np.all(np.abs(_bias_in_sigma(dec, view)) < 0.1)
     assert all(abs(v) < 0.1 for row in dec.bias.values() for v in row.values()) and dec.biased() == {}
     assert dec.fusion == {"x": "all", "y": "all"}
-    ok = dec.valid & view.hit
-    for a in range(2):
-        ratio = np.median(np.abs(dec.screen_xy[ok, a] - view.screen_xy[ok, a]) / dec.sigma[ok, a]) / 0.6745
-        assert 0.8 < ratio < 1.25, (a, ratio)
+    finest = decode_frames(seq, frames, DecodeOptions(saturation=4095, fuse="finest"))
+    for d in (dec, finest):   # sigma is honest for what is reported
+        ok = d.valid & view.hit
+        for a in range(2):
+            ratio = np.median(np.abs(d.screen_xy[ok, a] - view.screen_xy[ok, a]) / d.sigma[ok, a]) / 0.6745
+            assert 0.8 < ratio < 1.25, (d.fusion, a, ratio)
 
 
 def test_biased_coarse_fringes_switch_auto_fusion_to_the_finest(tilted_view, rng):

@@ -22,6 +22,15 @@ Validity (each test physically motivated, none tuned to a simulator):
   ``consistency_p`` quantile) - catches mixed pixels at the screen edge, moire and motion;
 * extent: the coordinate lies on the screen (within 3 sigma of [-0.5, size - 0.5]).
 
+Fusion (``DecodeOptions.fuse``): the fringe orders always come from every frequency; the reported
+coordinate is their inverse-variance fusion ("all") or the finest frequency's at its chosen order
+("finest", with its own sigma). "auto" (the default) fuses unless the coarser frequencies are
+biased against the finest over the image: per coarser frequency f, the median over the valid
+pixels of a row subsample of ``(x_f - x_finest) / sqrt(sigma_f^2 + sigma_finest^2)`` (0 +- 1.25 /
+sqrt(n) from noise) beyond ``BIAS_LIMIT``. A phase error common to the frequencies moves
+frequency f by ``eps lam_f / 2 pi`` - coarse fringes by more pixels - while staying far below the
+per-pixel noise that the chi-square test sees; the image-wide median does see it.
+
 Per pose, :class:`PoseDecoding` also reports whether the captures are those of the sequence:
 ``agreement`` (the fraction of modulated pixels whose frequencies pass the consistency test at
 its 99 % quantile - 0.99 by the noise model, ~1 % when the periods differ) and ``orientation``
@@ -32,17 +41,25 @@ are swapped). ``raxel decode`` stops on either.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
 
 from .phase import fit_frames, shift_design
 from .sequence import PhaseSequence
-from .unwrapping import METHODS, TWO_PI, unwrap_row
+from .unwrapping import METHODS, TWO_PI, check_method, unwrap_row
 
 __all__ = ["DecodeOptions", "PoseDecoding", "PhaseDecoder", "decode_frames"]
 
+FUSE = ("auto", "all", "finest")
+BIAS_ROWS = 32  # rows of the image (evenly spaced) over which the inter-frequency bias is measured
+#: |median normalised difference| of a coarser frequency against the finest above which the bias
+#: counts as systematic (auto fusion reports the finest frequency alone)
+BIAS_LIMIT = 0.1
+#: valid pixels needed to measure it: the median of n unbiased values scatters by 1.25 / sqrt(n),
+#: so that 4000 put BIAS_LIMIT at 5 standard errors
+BIAS_PIXELS = 4000
 POOL = 5  # side of the neighbourhood over which fit residuals are pooled into a noise estimate
 CLIP_PIXELS = 20  # pixels piled up at the top value that reveal clipping
 
@@ -52,6 +69,11 @@ class DecodeOptions:
     """Options of :class:`PhaseDecoder`.
 
     method : "probabilistic" (joint-likelihood fringe orders with posterior) or "hierarchical"
+        (the classical chain; only when the coarsest fringe spans the screen)
+    fuse : the reported coordinate and sigma per axis: "all" (inverse-variance fusion of every
+        frequency), "finest" (the finest frequency alone), or "auto" (all, unless the coarser
+        frequencies are systematically biased against the finest - see :attr:`PoseDecoding.bias` -
+        then finest); the fringe orders use every frequency in all modes
     min_posterior : minimum posterior probability of the chosen fringe orders
     max_phase_sigma : maximum phase standard deviation of any frequency, radians
     consistency_p : false-rejection probability of the frequencies' consistency test
@@ -63,6 +85,7 @@ class DecodeOptions:
     """
 
     method: str = "probabilistic"
+    fuse: str = "auto"
     min_posterior: float = 0.99
     max_phase_sigma: float = 0.3
     consistency_p: float = 1e-6
@@ -73,6 +96,8 @@ class DecodeOptions:
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.fuse not in FUSE:
+            raise ValueError(f"fuse must be one of {FUSE}, got {self.fuse!r}")
         if not 0 <= self.min_posterior <= 1:
             raise ValueError(f"min_posterior must be in [0, 1], got {self.min_posterior}")
         if not self.max_phase_sigma > 0:
@@ -108,6 +133,14 @@ class PoseDecoding:
         over the axes: 1 when the noise estimate is right; far below 1 when the fit residuals hold
         more than noise (harmonics the shifts cannot fit, e.g. an uncompensated display gamma
         with 4-8 shifts), so that sigma is pessimistic; NaN as agreement
+    bias : {axis: {periods: value}} for every frequency but the finest of each axis: the median,
+        over the valid pixels of ``BIAS_ROWS`` evenly spaced rows, of ``(x_f - x_finest) /
+        sqrt(sigma_f^2 + sigma_finest^2)``; 0 +- 1.25 / sqrt(pixels) when the frequencies measure
+        the same coordinate (noise only), away from 0 when the coarse fringes are biased (a phase
+        error common to the frequencies, e.g. a display that lags behind the frames, moves coarse
+        fringes by more pixels); systematic beyond ``BIAS_LIMIT``; NaN below ``BIAS_PIXELS`` pixels
+    fusion : {axis: "all" or "finest"}, the frequencies behind screen_xy and sigma of each axis
+        (``DecodeOptions.fuse``; "auto" resolved per axis by ``bias``)
     """
 
     screen_xy: np.ndarray
@@ -119,6 +152,17 @@ class PoseDecoding:
     agreement: float = math.nan
     orientation: float = math.nan
     scatter: float = math.nan
+    bias: dict = field(default_factory=dict)
+    fusion: dict = field(default_factory=dict)
+
+    def biased(self) -> dict:
+        """{axis: {periods: value}} of the entries of ``bias`` beyond ``BIAS_LIMIT`` (systematic)."""
+        return {a: {p: v for p, v in row.items() if abs(v) > BIAS_LIMIT} for a, row in self.bias.items() if _systematic(row)}
+
+
+def _systematic(row: dict) -> bool:
+    """Whether any entry of one axis's ``PoseDecoding.bias`` exceeds ``BIAS_LIMIT`` (NaN: no)."""
+    return any(abs(v) > BIAS_LIMIT for v in row.values())
 
 
 class PhaseDecoder:
@@ -140,6 +184,9 @@ class PhaseDecoder:
         if len(self.shape) != 2 or min(self.shape) < 1:
             raise ValueError(f"image_shape must be (H, W), got {image_shape}")
         self._groups = sequence.groups()
+        for axis in sequence.axes:
+            check_method(options.method, [k[1] for k in self._groups if k[0] == axis], sequence.length[axis],
+                         sequence.extent(axis), axis)
         self._designs = {key: shift_design([f.shift for f in frames]) for key, frames in self._groups.items()}
         self._slot = {}
         for key, frames in self._groups.items():
@@ -268,7 +315,11 @@ class PhaseDecoder:
         post = np.full((h, w, 2), np.nan, np.float32)
         chi2 = np.full((h, w, 2), np.nan, np.float32)
         axis_ok = np.ones((h, w), bool)
-        n_freq = {}
+        saturated = self.saturated()
+        n_freq, bias, fusion = {}, {}, {}
+        every = max(1, -(-h // BIAS_ROWS))   # the rows r % every == 0 measure the bias
+        sampled = np.arange(0, h, every)
+        usable = ~saturated[sampled]
         for axis in seq.axes:
             a = "xy".index(axis)
             keys = sorted((k for k in self._groups if k[0] == axis), key=lambda k: k[1])   # coarse to fine
@@ -278,19 +329,30 @@ class PhaseDecoder:
             lo, hi = -0.5 - origin, seq.extent(axis) - 0.5 - origin
             chi2_max = chdtri(len(keys) - 1, opts.consistency_p) if len(keys) > 1 else math.inf
             periodic = bool(np.all(np.abs(periods - np.rint(periods)) < 1e-9))
+            z = np.full((len(keys) - 1, len(sampled), w), np.nan, np.float32)
+            groups = np.array([self._group_slot[k] for k in keys])
+            lam = length / periods
             with _kernel_threads(opts.threads):
-                _decode_axis(self._theta, self._factor, var_i, np.array([self._group_slot[k] for k in keys]),
-                             length / periods, float(seq.sign), float(seq.phase_offset), opts.max_phase_sigma,
-                             float(lo), float(hi), float(length), opts.method == "hierarchical", periodic,
-                             opts.min_posterior, float(chi2_max), float(origin), a, xy, sig, post, axis_ok, chi2)
+                _decode_axis(self._theta, self._factor, var_i, groups, lam, float(seq.sign), float(seq.phase_offset),
+                             opts.max_phase_sigma, float(lo), float(hi), float(length), opts.method == "hierarchical",
+                             periodic, opts.min_posterior, float(chi2_max), float(origin), a, every, xy, sig, post,
+                             axis_ok, chi2, z)
+            bias[axis] = _bias(z, usable, periods)
+            finest = len(keys) > 1 and (opts.fuse == "finest" or (
+                opts.fuse == "auto" and _systematic(bias[axis])))
+            if finest:
+                with _kernel_threads(opts.threads):
+                    _report_finest(self._theta, self._factor, var_i, groups[-1], lam[-1], float(seq.sign),
+                                   float(seq.phase_offset), float(origin), a, xy, sig)
+            fusion[axis] = "finest" if finest else "all"
         valid = axis_ok
         modulation = np.empty((h, w), np.float32)
         noise = np.empty((h, w), np.float32)
         with _kernel_threads(opts.threads):
-            _finish(xy, sig, valid, self.saturated(), self._bsum, max(1, len(self._groups)), var_i, modulation, noise)
+            _finish(xy, sig, valid, saturated, self._bsum, max(1, len(self._groups)), var_i, modulation, noise)
         agreement, scatter = _agreement(chi2, n_freq)
         return PoseDecoding(xy, sig, valid, modulation, post, noise, agreement=agreement, orientation=_orientation(xy, valid),
-                            scatter=scatter)
+                            scatter=scatter, bias=bias, fusion=fusion)
 
 
 class _kernel_threads:
@@ -309,10 +371,14 @@ class _kernel_threads:
 
 @numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)
 def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi, length, hierarchical, periodic,
-                 min_posterior, chi2_max, origin, a, xy, sig, post, axis_ok, chi2_out):
-    """Per image row: the axis's phases and their sigmas, unwrapping, fusion and the validity tests."""
+                 min_posterior, chi2_max, origin, a, every, xy, sig, post, axis_ok, chi2_out, z_out):
+    """Per image row: the axis's phases and their sigmas, unwrapping, fusion and the validity tests;
+    on the rows ``r % every == 0`` the valid pixels' normalised differences of each coarser
+    frequency against the finest (both at the orders nearest the fused coordinate) go to
+    ``z_out[f, r // every]``."""
     n_f = groups.shape[0]
     h, w = var_i.shape
+    top = n_f - 1
     for r in numba.prange(h):
         phi, sx = np.empty((n_f, w)), np.empty((n_f, w))
         good = np.ones(w, np.bool_)
@@ -338,6 +404,44 @@ def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi
             post[r, c, a] = p[c]
             axis_ok[r, c] &= ok
             chi2_out[r, c, a] = c2[c] if good[c] and n_f > 1 else np.nan
+            good[c] = ok
+        if r % every == 0:
+            for c in range(w):
+                if good[c]:
+                    x_top = _order_coordinate(phi[top, c], lam[top], u[c])
+                    for f in range(top):
+                        z_out[f, r // every, c] = ((_order_coordinate(phi[f, c], lam[f], u[c]) - x_top)
+                                                   / math.sqrt(sx[f, c] ** 2 + sx[top, c] ** 2))
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)
+def _report_finest(theta, factor, var_i, g, lam, sign, offset, origin, a, xy, sig):
+    """Replace the fused coordinate and sigma of axis ``a`` by those of the finest frequency
+    (group ``g``, fringe ``lam``) at its fringe order nearest the fused coordinate."""
+    h, w = var_i.shape
+    for r in numba.prange(h):
+        for c in range(w):
+            ph = sign * (np.float64(theta[g, r, c]) - offset)
+            sd = math.sqrt(np.float64(factor[g, r, c]) * np.float64(var_i[r, c]))
+            xy[r, c, a] = _order_coordinate(ph - TWO_PI * math.floor(ph / TWO_PI), lam, xy[r, c, a] - origin) + origin
+            sig[r, c, a] = max(sd, 1e-9) * (lam / TWO_PI)
+
+
+@numba.njit(cache=True, error_model="numpy", nogil=True)
+def _order_coordinate(phi, lam, u):
+    """The coordinate of a frequency (phase phi, fringe lam) at its fringe order nearest to u."""
+    t = phi / TWO_PI
+    return (t + math.floor(u / lam - t + 0.5)) * lam
+
+
+def _bias(z, usable, periods) -> dict:
+    """{periods: median of z[f] over the usable finite entries} (NaN below BIAS_PIXELS) for every
+    frequency but the finest (z: (F - 1, rows, W); usable: (rows, W) bool)."""
+    out = {}
+    for f in range(z.shape[0]):
+        values = z[f][usable & np.isfinite(z[f])]
+        out[float(periods[f])] = float(np.median(values)) if values.size >= BIAS_PIXELS else math.nan
+    return out
 
 
 MIN_MEASURED = 100  # pixels (or pixel triples) below which agreement / orientation are not measured

@@ -9,7 +9,8 @@ Layout::
                 /modulation (H, W) float32, intensity units
                 /posterior  (H, W, 2) float32, fringe-order probability per axis
                 /noise      (H, W) float32, intensity noise sigma
-                attrs: image_size [W, H], source, reader (optional JSON: channel, weights, files)
+                attrs: image_size [W, H], source, reader (optional JSON: channel, weights, files),
+                       decoding (JSON: agreement, orientation, scatter, fusion and bias per axis)
 
 Datasets are chunked and gzip-compressed. The writer builds the file under a temporary name and
 renames it only when every pose is written.
@@ -69,6 +70,7 @@ class RegistrationWriter:
         g.attrs.update(image_size=[w, h], source=str(source))
         if reader is not None:
             g.attrs["reader"] = json.dumps(reader)
+        g.attrs["decoding"] = json.dumps(_summary(decoding))
         for key in DATASETS:
             data = getattr(decoding, key)
             chunks = (min(h, 256), min(w, 256)) + data.shape[2:]
@@ -77,6 +79,18 @@ class RegistrationWriter:
     def __exit__(self, exc_type, exc, tb):
         # closes the HDF5 file, then renames it onto ``path`` only if no exception is passing
         return self._stack.__exit__(exc_type, exc, tb)
+
+
+def _summary(decoding: PoseDecoding) -> dict:
+    """The pose's decode statistics as JSON-ready values (NaN -> null; periods as text keys)."""
+    import math
+
+    def number(v):
+        return None if not math.isfinite(v) else float(v)
+
+    return {"agreement": number(decoding.agreement), "orientation": number(decoding.orientation),
+            "scatter": number(decoding.scatter), "fusion": dict(decoding.fusion),
+            "bias": {axis: {f"{p:g}": number(v) for p, v in row.items()} for axis, row in decoding.bias.items()}}
 
 
 def read_registration(path, datasets=None) -> tuple[dict, dict[str, dict[str, np.ndarray]]]:

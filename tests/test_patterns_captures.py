@@ -58,6 +58,9 @@ def test_cli_decode_writes_registration(captures, tmp_path):
         assert h5.attrs["format"] == "raxel.registration" and h5.attrs["version"] == 1
         ds = h5["pose_00/screen_xy"]
         assert ds.chunks is not None and ds.compression == "gzip"
+        stats = json.loads(h5["pose_00"].attrs["decoding"])
+    assert stats["agreement"] > 0.9 and stats["orientation"] > 0.99 and stats["fusion"] == {"x": "all", "y": "all"}
+    assert set(stats["bias"]["x"]) == {f"{p:g}" for p in sorted({k[1] for k in seq.groups()})[:-1]}
 
 
 def _copy_captures(src, dst):

@@ -39,7 +39,9 @@ def register(cli) -> None:
     s.add_argument("--min-posterior", type=float, default=0.99, help="minimum fringe-order posterior probability")
     s.add_argument("--max-phase-sigma", type=float, default=0.3, help="maximum phase noise of any frequency, radians")
     s.add_argument("--saturation", type=float, help="clipping level in image units (default: detected, pixels piled up at the top value)")
-    s.add_argument("--noise", type=float, help="intensity noise sigma, image units (default: from the fit residuals)")
+    s.add_argument("--noise", type=float, help="intensity noise sigma, image units (default: from the data's photon-transfer curve)")
+    s.add_argument("--no-shot-noise", action="store_true",
+                   help="plain least-squares fits (default: weighted for shot noise where the data show it)")
     s.add_argument("--threads", type=int, default=2)
     s.add_argument("-o", "--output", required=True, help="registration.h5 to write")
     s.add_argument("--plots", help="folder for one PNG per pose (screen x, y, sigma, modulation per camera pixel)")
@@ -122,7 +124,8 @@ def _cmd_decode(args, cli) -> int:
             raise ValueError(f"{option}: expected {expected}, got {value}")
     seq = load_sequence(args.sequence)
     options = DecodeOptions(method=args.method, min_posterior=args.min_posterior, max_phase_sigma=args.max_phase_sigma,
-                            saturation=args.saturation, noise=args.noise, threads=args.threads)
+                            saturation=args.saturation, noise=args.noise, shot_noise=not args.no_shot_noise,
+                            threads=args.threads)
     poses = pose_folders(args.capture)
     for pose in poses:  # check every folder before decoding any (strict, and no half-written output)
         frame_files(pose, seq)
@@ -155,22 +158,28 @@ MIN_ORIENTATION = 0.5
 
 
 #: below this median chi-square / expected (honest decodes >= 0.80, 12 shifts with an uncompensated
-#: gamma 0.80-0.85; 4 or 8 shifts with an uncompensated gamma 0.002-0.005) the residuals hold harmonics
+#: gamma 0.80-0.85) the residuals hold more than noise; above MAX_SCATTER (honest <= 1.25; 4 shifts
+#: with an uncompensated gamma 2.6: its 3rd harmonic aliases into the phase) the phases are biased
 MIN_SCATTER = 0.1
+MAX_SCATTER = 1.6
 
 
 def _harmonics_warning(dec, seq) -> str | None:
-    """A warning when the fit residuals hold more than noise (sigma pessimistic, pixels lost)."""
+    """A warning when the frequencies agree far better (sigma pessimistic, pixels lost) or far worse
+    (systematic phase errors) than the noise estimate predicts."""
     import math
 
-    if not (math.isfinite(dec.scatter) and dec.scatter < MIN_SCATTER):
+    if not (math.isfinite(dec.scatter) and not MIN_SCATTER <= dec.scatter <= MAX_SCATTER):
         return None
-    shifts = sorted({len(frames) for frames in seq.groups().values()})
+    shifts = "/".join(map(str, sorted({len(frames) for frames in seq.groups().values()})))
     gamma = "not pre-compensated" if seq.gamma in (None, 1.0) else f"pre-compensated for {seq.gamma:g}"
-    return (f"the frequencies agree {1 / math.sqrt(max(dec.scatter, 1e-12)):.0f}x better than the noise estimate "
-            f"predicts: the fit residuals hold harmonics that {'/'.join(map(str, shifts))} shifts cannot fit (display "
-            f"gamma {gamma} in the sequence?), so the sigmas are pessimistic and pixels are lost; generate the frames "
-            f"for the display's gamma (raxel patterns generate --gamma 2.2, the default) or with 12 shifts")
+    fix = (f"(display gamma {gamma} in the sequence?); generate the frames for the display's gamma "
+           f"(raxel patterns generate --gamma 2.2, the default) or with 12 shifts")
+    if dec.scatter < MIN_SCATTER:
+        return (f"the frequencies agree {1 / math.sqrt(max(dec.scatter, 1e-12)):.0f}x better than the noise estimate "
+                f"predicts: the fit residuals hold more than noise, so the sigmas are pessimistic and pixels are lost {fix}")
+    return (f"the frequencies agree {math.sqrt(dec.scatter):.1f}x worse than the noise predicts: harmonics that "
+            f"{shifts} shifts alias into the phase bias it beyond its sigma {fix}")
 
 
 def _check_pose(dec, pose, seq, args) -> None:

@@ -10,13 +10,40 @@ sequence stays near 1.5 GB when frames arrive in display order (groups one after
 frames of the open group are referenced, or copied into arrays reused from group to group); an
 interleaved order holds every open group's frames.
 
+Noise and sigma. One noise model serves the fit's weights and the reported sigma: the
+photon-transfer curve ``var_I(I) = a + I / gain`` (intensity units), fitted robustly
+(:func:`patterns.noise.photon_transfer`) to harmonic-free residual variances measured on a few
+image rows of every group with a residual (:func:`patterns.noise.residual_noise_rows`: the
+residual projections are regressed, in blocks of 21 pixels, on the harmonics that reach them, as
+functions of the fitted phase), and evaluated at each pixel's mean level A. A frequency's phase
+variance is ``q var_I(A)``, ``q`` the fit's variance factor; sigma propagates it through the
+unwrapping and fusion. Where the data show shot noise (the curve rises by 25 % over the image's
+levels) and no harmonics (the energy outside ``A + B cos`` matches the noise within 5 %), the
+finest groups of each axis (>= half its finest periods; the others carry 1/16 of the information
+and less) get one exact weighted least-squares solve of ``A + C cos d + S sin d`` with weights
+``1 / var_I(mu_k)``, ``mu_k`` the plain fit's prediction (within 1.1x of the bound with each
+frame's own shot noise, where the plain fit gives 1.34x at full modulation), and ``q`` is the
+weighted fit's. Otherwise the fit is plain least squares (harmonics up to 3 where 4 residual dof
+remain). What sigma means per number of shifts N:
+
+* N = 3: no residual. The group's noise comes from the curve of the sequence's other groups if
+  any have a residual, else from ``DecodeOptions(noise=...)`` (``raxel decode --noise``); without
+  either the decoder refuses. A 2nd harmonic aliases into the phase (a bias sigma does not hold).
+* N = 4: the one residual direction is the 2nd harmonic (and 6th); regressed out, the noise is
+  the injected one. The 3rd harmonic (an S-shaped response) aliases into the phase: a bias that
+  sigma does not hold - the frequencies then disagree (``scatter`` >> 1, low ``agreement``).
+* N = 8: harmonics 2-5 are regressed out of the 5 residual directions; 7 and 9 alias.
+* N = 12: harmonics 2 and 3 are fitted, 4-7 regressed out of the residual; 11 and 13 alias.
+* ``DecodeOptions(noise=s)`` replaces the curve by the constant ``s``; when no curve fits the
+  data (a bin median 30 % off), the fit residuals pooled over 5 x 5 pixels are the fallback.
+
 Validity (each test physically motivated, none tuned to a simulator):
 
 * modulation against noise: every frequency's phase standard deviation ``sigma_I sqrt(q) <=
-  max_phase_sigma``, with ``sigma_I`` from the fit residuals of all the pixel's groups pooled
-  over its 5 x 5 neighbourhood;
-  the dark background and the bezel have no modulation;
-* saturation: a pixel clipped in any frame (phase or white/black) is invalid;
+  max_phase_sigma``, ``sigma_I`` as above; the dark background and the bezel have no modulation;
+* saturation: a run of samples at the ceiling - at least 2 samples of a group (or of the white /
+  black frames) there, or a single one cut further than the fit's residual explains (see
+  :meth:`PhaseDecoder.saturated`); a sample touching the ceiling once per cycle is valid;
 * fringe order: posterior probability of the chosen orders ``>= min_posterior``;
 * consistency: the frequencies' coordinates agree (chi-square with F - 1 dof below the
   ``consistency_p`` quantile) - catches mixed pixels at the screen edge, moire and motion;
@@ -37,6 +64,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from .noise import WINDOW as NOISE_WINDOW
+from .noise import PhotonTransfer, harmonic_excess, noise_rows, photon_transfer, residual_noise_rows
 from .phase import fit_frames, shift_design
 from .sequence import PhaseSequence
 from .unwrapping import METHODS, TWO_PI, unwrap_row
@@ -45,6 +74,10 @@ __all__ = ["DecodeOptions", "PoseDecoding", "PhaseDecoder", "decode_frames"]
 
 POOL = 5  # side of the neighbourhood over which fit residuals are pooled into a noise estimate
 CLIP_PIXELS = 20  # pixels piled up at the top value that reveal clipping
+SINUSOIDAL = 0.05  # harmonic excess (energy outside the sinusoid over the noise's) below which a group is weighted
+# groups with fewer periods than this share of their axis's finest are not weighted: a group's share of
+# the fused information goes with periods^2 (1/16 for 16 against 64 periods), and weighting costs time
+FINE = 0.5
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -57,8 +90,11 @@ class DecodeOptions:
     consistency_p : false-rejection probability of the frequencies' consistency test
     saturation : intensity at or above which a pixel counts as clipped; None: detected from the
         data (see :meth:`PhaseDecoder.saturated`)
-    noise : intensity noise standard deviation to use instead of the fit residuals (needed when
-        the shifts leave no residual, e.g. 3-step sequences)
+    noise : intensity noise standard deviation to use instead of the one estimated from the data
+        (needed when no group's shifts leave a residual, e.g. 3-step sequences)
+    shot_noise : weight each group's fit for the shot noise of each sample (``1 / var_I(mu_k)``
+        from the photon-transfer curve) where the data show shot noise and no harmonics; False:
+        plain least squares everywhere
     threads : worker threads of the numba kernels (fitting and unwrapping)
     """
 
@@ -68,6 +104,7 @@ class DecodeOptions:
     consistency_p: float = 1e-6
     saturation: float | None = None
     noise: float | None = None
+    shot_noise: bool = True
     threads: int = 2
 
     def __post_init__(self):
@@ -158,29 +195,45 @@ class PhaseDecoder:
         self._rss = np.zeros((h, w), np.float32)
         self._dof = 0
         self._bsum = np.zeros((h, w), np.float32)
+        self._level = np.zeros((h, w), np.float32)  # sum of the groups' mean levels A
         self._peak = None  # per-pixel maximum over all frames, input dtype
+        self._clip = None  # per-pixel clipping evidence (see saturated()), input dtype
+        self._other_top = None  # per-pixel maximum over the white / black frames
         self._dtype = None
+        # harmonic-free residual noise on a few rows (patterns.noise): sums over the groups
+        self._rows = noise_rows(h, w)
+        blocks = (len(self._rows), w // NOISE_WINDOW)
+        self._row_level, self._row_energy, self._row_dof = np.zeros(blocks), np.zeros(blocks), np.zeros(blocks)
+        self._row_groups = 0
+        self._ptc = None  # photon-transfer curve for the weights and the clipping test, once measurable
+        self.weighted: dict = {}  # group key -> whether its fit was weighted for shot noise
+        self._finest = {axis: max(p for a, p in self._groups if a == axis) for axis, _ in self._groups}
 
     # -- frames --------------------------------------------------------------------------------
 
     def saturated(self) -> np.ndarray:
-        """(H, W) bool: pixels clipped in any frame added so far.
+        """(H, W) bool: pixels clipped in the frames added so far.
 
-        With ``options.saturation`` unset: float frames are clipped where a reader marked them +inf;
-        integer frames where they reach the highest value seen, if at least ``CLIP_PIXELS`` pixels
-        (or 1e-4 of the image) pile up exactly there - clipping stacks pixels at one value, an
-        unclipped image has only a few at its maximum - so left- and right-aligned 10-16 bit data
-        both work.
+        Clipping is a run of samples at the ceiling, not one sample touching it: a pixel is clipped
+        when, within one group (or within the white / black frames), at least 2 samples reach the
+        ceiling, or a single one does that the group's fit predicts more than 4 noise sigmas above
+        it (one clipped sample of a coarse group, e.g. 4 shifts; with 3 shifts the fit is exact and
+        only 2 samples tell). Fringes whose peak touches the ceiling once per cycle stay valid.
+        The ceiling is ``options.saturation``; unset, float frames are clipped where a reader
+        marked any sample +inf, and integer frames at the highest value seen if at least
+        ``CLIP_PIXELS`` pixels (or 1e-4 of the image) reach exactly it - clipping stacks pixels at
+        one value, an unclipped image has only a few at its maximum - so that left- and
+        right-aligned 10-16 bit data both work.
         """
-        peak = self._peak
+        peak, evidence = self._peak, self._clip
+        inf = np.isinf(peak) if not np.issubdtype(peak.dtype, np.integer) else np.zeros(peak.shape, bool)
         if self.options.saturation is not None:
-            return peak >= self.options.saturation
+            return (evidence >= self.options.saturation) | inf
         if not np.issubdtype(peak.dtype, np.integer):
-            return np.isinf(peak)
+            return inf
         top = peak.max()
-        at_top = peak == top
-        if at_top.sum() >= max(CLIP_PIXELS, 1e-4 * peak.size):
-            return at_top
+        if np.count_nonzero(peak == top) >= max(CLIP_PIXELS, 1e-4 * peak.size):
+            return evidence >= top
         return np.zeros(peak.shape, bool)
 
     def add(self, index: int, image: np.ndarray, copy: bool = True) -> None:
@@ -203,10 +256,16 @@ class PhaseDecoder:
             self._dtype = image.dtype
             low = np.iinfo(image.dtype).min if np.issubdtype(image.dtype, np.integer) else -np.inf
             self._peak = np.full(self.shape, low, image.dtype)
+            self._clip = np.full(self.shape, low, image.dtype)
         elif image.dtype != self._dtype:
             raise ValueError(f"frame {index} is {image.dtype}, earlier frames are {self._dtype}")
         self._seen.add(index)
-        if index in self._other:
+        if index in self._other:   # white / black: the second-highest of them is their clipping evidence
+            if self._other_top is None:
+                self._other_top = image.copy()
+            else:
+                np.maximum(self._clip, np.minimum(self._other_top, image), out=self._clip)
+                np.maximum(self._other_top, image, out=self._other_top)
             np.maximum(self._peak, image, out=self._peak)
             return
         key, k = self._slot[index]   # phase frames: their maximum is taken by the fit
@@ -225,9 +284,29 @@ class PhaseDecoder:
 
     def _fit(self, key, frames: list) -> None:
         g = self._group_slot[key]
+        design = self._designs[key]
+        shot_offset = None
         with _kernel_threads(self.options.threads):
-            fit_frames(self._designs[key], frames, self._theta[g], self._factor[g], self._rss, self._bsum, self._peak)
-        self._dof += self._designs[key].dof
+            if design.dof > 0:
+                level, energy, dof, orth, modulation = residual_noise_rows(design, frames, self._rows)
+                self._row_level += level
+                self._row_energy += energy
+                self._row_dof += dof
+                self._row_groups += 1
+                if self._ptc is None:
+                    self._ptc = self._photon_transfer()
+                # weighting pays only where the samples follow A + B cos (harmonics, fitted or not,
+                # would leak into the phase through the weights)
+                excess = harmonic_excess(orth, energy, dof, modulation, design.dof + 2 * (design.harmonics - 1))
+                if (self.options.shot_noise and self._ptc is not None and self._ptc.shot and excess < SINUSOIDAL
+                        and key[1] >= FINE * self._finest[key[0]]):
+                    shot_offset = self._ptc.shot_offset
+            ptc = self._ptc
+            fit_frames(design, frames, self._theta[g], self._factor[g], self._rss, self._bsum, self._peak,
+                       level=self._level, clip=self._clip, shot_offset=shot_offset,
+                       clip_noise=None if ptc is None else (ptc.read_variance, 1 / ptc.gain))
+        self.weighted[key] = shot_offset is not None
+        self._dof += design.dof
         ours = [f for f in frames if id(f) in self._copies]
         self._copies.difference_update(id(f) for f in ours)
         self._spare.extend(ours)
@@ -237,6 +316,17 @@ class PhaseDecoder:
     def missing(self) -> list[int]:
         """Sequence indices not added yet."""
         return sorted(set(self.sequence.indices) - self._seen)
+
+    def _photon_transfer(self):
+        """The photon-transfer curve of the harmonic-free residuals measured so far, or None."""
+        if self._row_groups == 0:
+            return None
+        dof = self._row_dof
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ptc = photon_transfer(self._row_level / self._row_groups, self._row_energy / dof, dof)
+        # integer frames carry at least their quantisation noise (a step^2 / 12)
+        floor = (1 / 12 if np.issubdtype(self._dtype, np.integer) else 0.0) + 1e-12
+        return None if ptc is None else PhotonTransfer(max(ptc.read_variance, floor), ptc.gain)
 
     def _pooled_variance(self) -> np.ndarray:
         """Intensity noise variance per pixel: fit residuals pooled over the pixel's groups and its
@@ -254,12 +344,15 @@ class PhaseDecoder:
             raise ValueError(f"missing frames {missing[:10]}{' ...' if len(missing) > 10 else ''} of the sequence")
         opts = self.options
         h, w = self.shape
+        ptc = self._photon_transfer()
         if opts.noise is not None:
             var_i = np.full((h, w), opts.noise**2, np.float32)
+        elif ptc is not None:   # one noise model: the curve at each pixel's mean level
+            var_i = ptc.variance(self._level / np.float32(len(self._groups))).astype(np.float32)
         elif self._dof == 0:
             raise ValueError("the sequence's shifts leave no residual to estimate the noise from "
                              "(e.g. 3-step groups): give DecodeOptions(noise=...)")
-        else:
+        else:   # no photon-transfer curve fits the data: the local residuals
             var_i = self._pooled_variance()
         seq = self.sequence
         # channel 0 is always x and channel 1 always y; an axis the sequence lacks stays NaN

@@ -79,31 +79,36 @@ def shift_design(shifts) -> ShiftDesign:
                        normal_inv[1:3, 1:3].copy())
 
 
-def fit_group(design: ShiftDesign, intensities: np.ndarray):
+def fit_group(design: ShiftDesign, intensities: np.ndarray, shot_offset: float | None = None):
     """Fit one group of frames.
 
     Parameters
     ----------
     design : ShiftDesign of the group's N shifts
     intensities : (N, n) float32, the N frames of n pixels
+    shot_offset : None for plain least squares; else the samples are weighted for Poisson-Gaussian
+        noise, ``var_k = (shot_offset + I_k) / gain`` (``shot_offset`` = read variance x gain,
+        intensity units; see :func:`fit_frames`)
 
     Returns
     -------
     theta : (n,) float32, phase ``atan2(-S, C)`` in (-pi, pi], radians
     modulation : (n,) float32, B, intensity units
-    variance_factor : (n,) float32, phase variance per unit intensity variance, rad^2 / intensity^2
-    rss : (n,) float32, residual sum of squares, intensity^2
+    variance_factor : (n,) float32, phase variance per unit intensity variance at the pixel's mean
+        level, rad^2 / intensity^2
+    rss : (n,) float32, residual sum of squares of the (unweighted) model, intensity^2
     """
     intensities = np.ascontiguousarray(intensities, dtype=np.float32)
     n = intensities.shape[1]
     theta, factor = np.empty((1, n), np.float32), np.empty((1, n), np.float32)
     rss, modulation = np.zeros((1, n), np.float32), np.zeros((1, n), np.float32)
     fit_frames(design, [row[None] for row in intensities], theta, factor, rss, modulation,
-               np.full((1, n), -np.inf, np.float32))
+               np.full((1, n), -np.inf, np.float32), shot_offset=shot_offset)
     return theta[0], modulation[0], factor[0], rss[0]
 
 
-def fit_frames(design: ShiftDesign, frames, theta, factor, rss, modulation, peak) -> None:
+def fit_frames(design: ShiftDesign, frames, theta, factor, rss, modulation, peak, *, level=None, clip=None,
+               shot_offset: float | None = None, clip_noise: tuple[float, float] | None = None) -> None:
     """Fit a group of whole frames in place, each pixel's N samples read once, a row at a time.
 
     frames : N arrays (H, W), C-contiguous, all of one integer or float dtype, in the order of
@@ -111,10 +116,20 @@ def fit_frames(design: ShiftDesign, frames, theta, factor, rss, modulation, peak
     theta, factor : (H, W) float32, set to the phase and variance factor (see :func:`fit_group`)
     rss, modulation : (H, W) float32, the residual sum of squares and B are added to them
     peak : (H, W) of the frames' dtype, raised to each pixel's maximum over the frames
+    level : (H, W) float32 or None, the mean level A is added to it
+    clip : (H, W) of the frames' dtype or None, raised to the group's clipping evidence: its
+        second-highest sample, or its highest when the fit predicts that sample more than 4 sigmas
+        of its residual above it (a single clipped sample)
+    shot_offset : None: plain least squares. Else one exact weighted least-squares solve of
+        ``A + C cos d_k + S sin d_k`` with weights ``1 / (shot_offset + mu_k)``, ``mu_k`` the plain
+        fit's prediction (harmonics are left out of this model: use it where the data show none);
+        the factor is then ``var(theta) / var_I(A)`` for ``var_I = (shot_offset + I) / gain``
+    clip_noise : (a, b): intensity noise variance ``a + b I`` for the single-sample clipping test;
+        None: the pixel's own residual variance
     """
     v = design.cov_cs
     isotropic = abs(v[0, 1]) < 1e-12 * v[0, 0] and abs(v[0, 0] - v[1, 1]) < 1e-12 * v[0, 0]
-    rows = np.vstack([design.fit[1:3], design.null])
+    rows = np.vstack([design.fit[1:3], design.fit[:1], design.null])   # C, S, A, residual space
     # the kernel is compiled per number of frames: pad them to a multiple of 4 with zero-weight
     # repeats of the first frame, so that few variants exist (4, 8, 12, ...)
     n = len(frames)
@@ -122,8 +137,20 @@ def fit_frames(design: ShiftDesign, frames, theta, factor, rss, modulation, peak
     weights = np.zeros((-(-len(rows) // LANES) * LANES, padded), np.float32)
     weights[:len(rows), :n] = rows
     frames = tuple(frames) + (frames[0],) * (padded - n)
-    _fit_kernel(frames, weights, isotropic, np.float32(v[0, 0]), np.float32(v[0, 1]), np.float32(v[1, 1]),
-                theta, factor, rss, modulation, peak)
+    cosd, sind = np.cos(design.shifts).astype(np.float32), np.sin(design.shifts).astype(np.float32)
+    dummy = np.zeros((1, 1), np.float32)
+    a, b = clip_noise if clip_noise is not None else (-1.0, 0.0)
+    _fit_kernel(frames, weights, n, cosd, sind, isotropic, np.float32(v[0, 0]), np.float32(v[0, 1]),
+                np.float32(v[1, 1]), shot_offset is not None, np.float32(shot_offset or 1.0), np.float32(design.dof),
+                np.float32(a), np.float32(b), theta, factor, rss, modulation, peak,
+                dummy if level is None else level, level is not None,
+                np.zeros((1, 1), peak.dtype) if clip is None else clip, clip is not None, _lowest(peak.dtype))
+
+
+def _lowest(dtype):
+    """The lowest value of ``dtype`` (-inf for floats), as a scalar of that dtype."""
+    dtype = np.dtype(dtype)
+    return dtype.type(np.iinfo(dtype).min if np.issubdtype(dtype, np.integer) else -np.inf)
 
 
 LANES = 8  # projections accumulated per pass over a row chunk (weights padded with zero rows)
@@ -131,53 +158,136 @@ CHUNK = 1024  # pixels of a row fitted together: their accumulators stay in L1
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True, fastmath={"contract"})
-def _fit_kernel(frames, weights, isotropic, v00, v01, v11, theta, factor, rss, modulation, peak):
+def _fit_kernel(frames, weights, n_real, cosd, sind, isotropic, v00, v01, v11, weighted, offset, dof, clip_a, clip_b,
+                theta, factor, rss, modulation, peak, level, has_level, clip, track, lowest):
     n = len(frames)
     h, w = theta.shape
-    zero = np.float32(0)
+    zero, one = np.float32(0), np.float32(1)
+    spread = one - np.float32(3) / np.float32(n_real)   # 1 - leverage of a sample in A + C cos + S sin (on average)
+    ptc = clip_a >= 0
+    inv_dof = one / dof if dof > 0 else np.float32(np.inf)
     for r in numba.prange(h):
         a0, a1, a2, a3 = np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32)
         a4, a5, a6, a7 = np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32)
-        c, s, e = np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32)
+        c, s, e, am = np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32)
         top = np.empty(CHUNK, peak.dtype)
+        t2, best = np.empty(CHUNK, peak.dtype), np.empty(CHUNK, np.float32)
+        m0, m1, m2 = np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32)
+        m11, m12, m22 = np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32)
+        q0, q1, q2 = np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32)
+        wk, rk = np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32)
         for c0 in range(0, w, CHUNK):
             size = min(CHUNK, w - c0)
-            top[:size] = frames[0][r, c0:c0 + size]
+            top[:size] = lowest
+            t2[:size] = lowest
             e[:size] = 0
             for p in range(0, weights.shape[0], LANES):
-                first = p == 0   # rows 0, 1 of the first pass are C and S; all others span the residual
+                first = p == 0   # rows 0, 1, 2 of the first pass are C, S and A; all others span the residual
                 a0[:], a1[:], a2[:], a3[:], a4[:], a5[:], a6[:], a7[:] = zero, zero, zero, zero, zero, zero, zero, zero
                 for k in range(n):
                     row = frames[k][r, c0:c0 + size]
                     w0, w1, w2, w3 = weights[p, k], weights[p + 1, k], weights[p + 2, k], weights[p + 3, k]
                     w4, w5, w6, w7 = weights[p + 4, k], weights[p + 5, k], weights[p + 6, k], weights[p + 7, k]
-                    for j in range(size):
-                        value = row[j]
-                        top[j] = max(top[j], value)   # (again in later passes: harmless)
-                        x = np.float32(value)
-                        a0[j] += w0 * x
-                        a1[j] += w1 * x
-                        a2[j] += w2 * x
-                        a3[j] += w3 * x
-                        a4[j] += w4 * x
-                        a5[j] += w5 * x
-                        a6[j] += w6 * x
-                        a7[j] += w7 * x
+                    if first and k < n_real:   # the two highest samples, once
+                        for j in range(size):
+                            value = row[j]
+                            old = top[j]
+                            t2[j] = max(t2[j], min(old, value))
+                            top[j] = max(old, value)
+                            x = np.float32(value)
+                            a0[j] += w0 * x
+                            a1[j] += w1 * x
+                            a2[j] += w2 * x
+                            a3[j] += w3 * x
+                            a4[j] += w4 * x
+                            a5[j] += w5 * x
+                            a6[j] += w6 * x
+                            a7[j] += w7 * x
+                    else:
+                        for j in range(size):
+                            x = np.float32(row[j])
+                            a0[j] += w0 * x
+                            a1[j] += w1 * x
+                            a2[j] += w2 * x
+                            a3[j] += w3 * x
+                            a4[j] += w4 * x
+                            a5[j] += w5 * x
+                            a6[j] += w6 * x
+                            a7[j] += w7 * x
                 for j in range(size):
                     if first:
-                        c[j], s[j] = a0[j], a1[j]
-                    q0 = zero if first else a0[j] * a0[j]
-                    q1 = zero if first else a1[j] * a1[j]
-                    e[j] += (q0 + q1 + a2[j] * a2[j] + a3[j] * a3[j] + a4[j] * a4[j] + a5[j] * a5[j]
+                        c[j], s[j], am[j] = a0[j], a1[j], a2[j]
+                    q_0 = zero if first else a0[j] * a0[j]
+                    q_1 = zero if first else a1[j] * a1[j]
+                    q_2 = zero if first else a2[j] * a2[j]
+                    e[j] += (q_0 + q_1 + q_2 + a3[j] * a3[j] + a4[j] * a4[j] + a5[j] * a5[j]
                              + a6[j] * a6[j] + a7[j] * a7[j])
+            if track:   # the fit's highest prediction among the samples
+                best[:size] = -np.inf
+                for k in range(n_real):
+                    ck, sk = cosd[k], sind[k]
+                    for j in range(size):
+                        best[j] = max(best[j], c[j] * ck + s[j] * sk)
+            if weighted:   # the weighted normal equations (the chunk's samples are in cache)
+                m0[:], m1[:], m2[:], m11[:], m12[:], m22[:], q0[:], q1[:], q2[:] = zero, zero, zero, zero, zero, zero, zero, zero, zero
+                for k in range(n_real):
+                    row = frames[k][r, c0:c0 + size]
+                    ck, sk = cosd[k], sind[k]
+                    cc, cs, ss = ck * ck, ck * sk, sk * sk
+                    for j in range(size):
+                        mu = am[j] + c[j] * ck + s[j] * sk
+                        wt = one / (offset + max(mu, zero))
+                        wk[j] = wt
+                        rk[j] = wt * (np.float32(row[j]) - mu)
+                    for j in range(size):
+                        wt = wk[j]
+                        m0[j] += wt
+                        m1[j] += wt * ck
+                        m2[j] += wt * sk
+                        m11[j] += wt * cc
+                        m12[j] += wt * cs
+                        m22[j] += wt * ss
+                    for j in range(size):
+                        wr = rk[j]
+                        q0[j] += wr
+                        q1[j] += wr * ck
+                        q2[j] += wr * sk
             for j in range(size):
                 cj, sj = c[j], s[j]
                 b2 = cj * cj + sj * sj
-                theta[r, c0 + j] = atan2_f32(-sj, cj)
-                if isotropic:  # e.g. equally spaced shifts: 2 / (N B^2)
-                    factor[r, c0 + j] = v00 / b2
+                if weighted:   # exact 3 x 3 weighted solve, as a correction of the plain fit (float64)
+                    M00, M01, M02 = np.float64(m0[j]), np.float64(m1[j]), np.float64(m2[j])
+                    M11, M12, M22 = np.float64(m11[j]), np.float64(m12[j]), np.float64(m22[j])
+                    k00, k01, k02 = M11 * M22 - M12 * M12, M02 * M12 - M01 * M22, M01 * M12 - M02 * M11
+                    k11, k12, k22 = M00 * M22 - M02 * M02, M01 * M02 - M00 * M12, M00 * M11 - M01 * M01
+                    det = M00 * k00 + M01 * k01 + M02 * k02
+                    r0, r1, r2 = np.float64(q0[j]), np.float64(q1[j]), np.float64(q2[j])
+                    cw = np.float64(cj) + (k01 * r0 + k11 * r1 + k12 * r2) / det
+                    sw = np.float64(sj) + (k02 * r0 + k12 * r1 + k22 * r2) / det
+                    bw2 = cw * cw + sw * sw
+                    theta[r, c0 + j] = atan2_f32(np.float32(-sw), np.float32(cw))
+                    f = (sw * sw * k11 - 2 * sw * cw * k12 + cw * cw * k22) / (det * bw2 * bw2)
+                    factor[r, c0 + j] = f / (offset + max(am[j], zero))
+                    modulation[r, c0 + j] += np.float32(math.sqrt(bw2))
                 else:
-                    factor[r, c0 + j] = (sj * sj * v00 - 2 * sj * cj * v01 + cj * cj * v11) / (b2 * b2)
+                    theta[r, c0 + j] = atan2_f32(-sj, cj)
+                    if isotropic:  # e.g. equally spaced shifts: 2 / (N B^2)
+                        factor[r, c0 + j] = v00 / b2
+                    else:
+                        factor[r, c0 + j] = (sj * sj * v00 - 2 * sj * cj * v01 + cj * cj * v11) / (b2 * b2)
+                    modulation[r, c0 + j] += math.sqrt(b2)
                 rss[r, c0 + j] += e[j]
-                modulation[r, c0 + j] += math.sqrt(b2)
                 peak[r, c0 + j] = max(peak[r, c0 + j], top[j])
+            if has_level:
+                for j in range(size):
+                    level[r, c0 + j] += am[j]
+            if track:
+                # a single sample at the top is clipping when the fit predicts it well above itself
+                # (the highest sample is the one nearest the fitted peak, but for noise among equals);
+                # the residual of one sample against A + C cos + S sin has the variance var (1 - 3 / N)
+                for j in range(size):
+                    hi = np.float32(top[j])
+                    excess = am[j] + best[j] - hi
+                    var = clip_a + clip_b * max(hi, zero) if ptc else e[j] * inv_dof
+                    clipped = (excess > 0) & (excess * excess > 16 * var * spread)
+                    clip[r, c0 + j] = max(clip[r, c0 + j], top[j] if clipped else t2[j])

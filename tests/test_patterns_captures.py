@@ -279,9 +279,10 @@ def test_cli_decode_summary_of_one_axis(captures, tmp_path, capsys, monkeypatch)
 
 
 def test_cli_decode_warns_of_harmonics_it_cannot_fit(tmp_path, capsys, monkeypatch):
-    """Frames without gamma pre-compensation (--gamma 1) on a gamma-2.2 monitor, 4 shifts: the
-    harmonics inflate the residuals (the frequencies agree ~20x better than the sigma says); the
-    decode warns and says what to do. The honest captures of the fixture give no warning."""
+    """Frames without gamma pre-compensation (--gamma 1) on a gamma-2.2 monitor, 4 shifts: the 3rd
+    harmonic aliases into the phase (the frequencies agree 1.6x worse than the noise predicts; the
+    residual harmonics no longer inflate the noise estimate, which made them agree ~20x better);
+    the decode warns and says what to do. The honest captures of the fixture give no warning."""
     monkeypatch.setenv("RAXEL_PROGRESS", "0")
     from patterns import render_frame
 
@@ -294,7 +295,8 @@ def test_cli_decode_warns_of_harmonics_it_cannot_fit(tmp_path, capsys, monkeypat
     assert cli.main(["decode", str(tmp_path / "cap"), "--sequence", str(tmp_path / "frames" / "sequence.json"),
                      "-o", str(tmp_path / "r.h5")]) == 0
     err = capsys.readouterr().err
-    assert "raxel: warning:" in err and "pose_00: the frequencies agree" in err and "--gamma 2.2" in err, err
+    assert "raxel: warning:" in err and "pose_00: the frequencies agree" in err and "worse than the noise" in err, err
+    assert "--gamma 2.2" in err, err
 
 
 def test_cli_decode_no_warning_on_honest_captures(captures, tmp_path, capsys, monkeypatch):

@@ -78,6 +78,7 @@ SINUSOIDAL = 0.05  # harmonic excess (energy outside the sinusoid over the noise
 # groups with fewer periods than this share of their axis's finest are not weighted: a group's share of
 # the fused information goes with periods^2 (1/16 for 16 against 64 periods), and weighting costs time
 FINE = 0.5
+MEASURED = 3  # groups whose harmonic-free residuals make the photon-transfer curve (and any to be weighted)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -286,8 +287,10 @@ class PhaseDecoder:
         g = self._group_slot[key]
         design = self._designs[key]
         shot_offset = None
+        candidate = self.options.shot_noise and key[1] >= FINE * self._finest[key[0]]
         with _kernel_threads(self.options.threads):
-            if design.dof > 0:
+            # the noise rows of the first MEASURED groups make the curve; a group to weight needs its own
+            if design.dof > 0 and (self._row_groups < MEASURED or candidate):
                 level, energy, dof, orth, modulation = residual_noise_rows(design, frames, self._rows)
                 self._row_level += level
                 self._row_energy += energy
@@ -298,8 +301,7 @@ class PhaseDecoder:
                 # weighting pays only where the samples follow A + B cos (harmonics, fitted or not,
                 # would leak into the phase through the weights)
                 excess = harmonic_excess(orth, energy, dof, modulation, design.dof + 2 * (design.harmonics - 1))
-                if (self.options.shot_noise and self._ptc is not None and self._ptc.shot and excess < SINUSOIDAL
-                        and key[1] >= FINE * self._finest[key[0]]):
+                if candidate and self._ptc is not None and self._ptc.shot and excess < SINUSOIDAL:
                     shot_offset = self._ptc.shot_offset
             ptc = self._ptc
             fit_frames(design, frames, self._theta[g], self._factor[g], self._rss, self._bsum, self._peak,

@@ -37,8 +37,8 @@ from .phase import ShiftDesign
 __all__ = ["PhotonTransfer", "photon_transfer", "residual_noise_rows", "noise_rows", "harmonic_excess"]
 
 WINDOW = 21  # pixels along a row over which the harmonic amplitudes are taken as constant
-NOISE_ROWS = 16  # image rows (evenly spread, at least) on which the harmonic-free residuals are measured
-NOISE_BLOCKS = 1200  # ... and at least this many blocks of WINDOW pixels where the image has them
+NOISE_ROWS = 8  # image rows (evenly spread, at least) on which the harmonic-free residuals are measured
+NOISE_BLOCKS = 600  # ... and at least this many blocks of WINDOW pixels where the image has them
 MAX_HARMONIC_SEARCH = 12  # highest harmonic considered for the regression
 REGRESSED = 4  # at most this many harmonics are regressed out of the residual (the lowest ones that reach it)
 DEPENDENT = 1e-9  # a regressor whose part independent of the earlier ones is below this share of it is dropped

@@ -164,8 +164,18 @@ def _fit_kernel(frames, weights, n_real, cosd, sind, isotropic, v00, v01, v11, w
     h, w = theta.shape
     zero, one = np.float32(0), np.float32(1)
     spread = one - np.float32(3) / np.float32(n_real)   # 1 - leverage of a sample in A + C cos + S sin (on average)
+    # noise variance for the clipping test: ca + cb I from the curve, else cr x the pixel's residual energy
     ptc = clip_a >= 0
-    inv_dof = one / dof if dof > 0 else np.float32(np.inf)
+    ca, cb = (clip_a, clip_b) if ptc else (zero, zero)
+    cr = zero if ptc else (one / dof if dof > 0 else np.float32(np.inf))
+    # equally spaced shifts (d0 + 2 pi k / N in any order): the nearest shift to the peak in closed form
+    first_shift = math.atan2(sind[0], cosd[0])
+    equal = True
+    for k in range(n_real):
+        u = (math.atan2(sind[k], cosd[k]) - first_shift) * n_real / (2 * math.pi)
+        equal &= abs(u - math.floor(u + 0.5)) < 1e-4
+    d0 = np.float32(first_shift)
+    per_turn, turn_per = np.float32(n_real / (2 * math.pi)), np.float32(2 * math.pi / n_real)
     for r in numba.prange(h):
         a0, a1, a2, a3 = np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32)
         a4, a5, a6, a7 = np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32)
@@ -222,7 +232,7 @@ def _fit_kernel(frames, weights, n_real, cosd, sind, isotropic, v00, v01, v11, w
                     q_2 = zero if first else a2[j] * a2[j]
                     e[j] += (q_0 + q_1 + q_2 + a3[j] * a3[j] + a4[j] * a4[j] + a5[j] * a5[j]
                              + a6[j] * a6[j] + a7[j] * a7[j])
-            if track:   # the fit's highest prediction among the samples
+            if track and not equal:   # the fit's highest prediction among the samples
                 best[:size] = -np.inf
                 for k in range(n_real):
                     ck, sk = cosd[k], sind[k]
@@ -285,9 +295,18 @@ def _fit_kernel(frames, weights, n_real, cosd, sind, isotropic, v00, v01, v11, w
                 # a single sample at the top is clipping when the fit predicts it well above itself
                 # (the highest sample is the one nearest the fitted peak, but for noise among equals);
                 # the residual of one sample against A + C cos + S sin has the variance var (1 - 3 / N)
+                if equal:   # B cos of the distance from the fitted peak to the nearest shift
+                    for j in range(size):
+                        u = (theta[r, c0 + j] + d0) * per_turn
+                        x = (u - np.floor(u + np.float32(0.5))) * turn_per
+                        x2 = x * x
+                        cosx = one - x2 * (np.float32(0.5) - x2 * (np.float32(1 / 24) - x2 * np.float32(1 / 720)))
+                        best[j] = np.sqrt(c[j] * c[j] + s[j] * s[j]) * cosx
                 for j in range(size):
                     hi = np.float32(top[j])
                     excess = am[j] + best[j] - hi
-                    var = clip_a + clip_b * max(hi, zero) if ptc else e[j] * inv_dof
-                    clipped = (excess > 0) & (excess * excess > 16 * var * spread)
-                    clip[r, c0 + j] = max(clip[r, c0 + j], top[j] if clipped else t2[j])
+                    var = ca + cb * max(hi, zero) + cr * e[j]
+                    best[j] = one if (excess > 0) & (excess * excess > 16 * var * spread) else zero
+                out = clip[r, c0:c0 + size]
+                for j in range(size):
+                    out[j] = max(out[j], top[j] if best[j] > zero else t2[j])

@@ -250,15 +250,13 @@ def _fit_kernel(frames, weights, n_real, cosd, sind, isotropic, v00, v01, v11, w
                         wk[j] = wt
                         rk[j] = wt * (np.float32(row[j]) - mu)
                     for j in range(size):
-                        wt = wk[j]
+                        wt, wr = wk[j], rk[j]
                         m0[j] += wt
                         m1[j] += wt * ck
                         m2[j] += wt * sk
                         m11[j] += wt * cc
                         m12[j] += wt * cs
                         m22[j] += wt * ss
-                    for j in range(size):
-                        wr = rk[j]
                         q0[j] += wr
                         q1[j] += wr * ck
                         q2[j] += wr * sk

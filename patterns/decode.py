@@ -19,8 +19,8 @@ functions of the fitted phase), and evaluated at each pixel's mean level A. A fr
 variance is ``q var_I(A)``, ``q`` the fit's variance factor; sigma propagates it through the
 unwrapping and fusion. With ``DecodeOptions(shot_noise=True)``, where the data show shot noise
 (the curve rises by 25 % over the image's levels) and no harmonics (the energy outside
-``A + B cos`` matches the noise within 5 %), the finest groups of each axis (>= half its finest periods; the others carry 1/16 of the information
-and less) get one exact weighted least-squares solve of ``A + C cos d + S sin d`` with weights
+``A + B cos`` matches the noise within 5 %), the finest groups of each axis (>= half its finest
+periods; the others carry 1/16 of the information and less) get one exact weighted least-squares solve of ``A + C cos d + S sin d`` with weights
 ``1 / var_I(mu_k)``, ``mu_k`` the plain fit's prediction (within 1.1x of the bound with each
 frame's own shot noise, where the plain fit gives 1.34x at full modulation), and ``q`` is the
 weighted fit's. Otherwise the fit is plain least squares (harmonics up to 3 where 4 residual dof
@@ -170,6 +170,8 @@ class PhaseDecoder:
     options : DecodeOptions
 
     Use ``add(index, image)`` for every frame of the sequence, then ``result()``.
+    ``weighted`` maps each fitted group's key (axis, periods) to whether its fit was weighted for
+    shot noise (``DecodeOptions.shot_noise``).
     """
 
     def __init__(self, sequence: PhaseSequence, image_shape: tuple[int, int], options: DecodeOptions = DecodeOptions()):
@@ -218,8 +220,8 @@ class PhaseDecoder:
 
         Clipping is a run of samples at the ceiling, not one sample touching it: a pixel is clipped
         when, within one group (or within the white / black frames), at least 2 samples reach the
-        ceiling, or a single one does that the group's fit predicts more than 4 noise sigmas above
-        it (one clipped sample of a coarse group, e.g. 4 shifts; with 3 shifts the fit is exact and
+        ceiling, or a single one does that the group's fit predicts more than 4 sigmas of its
+        residual above it (one clipped sample of a coarse group, e.g. 4 shifts; with 3 shifts the fit is exact and
         only 2 samples tell). Fringes whose peak touches the ceiling once per cycle stay valid.
         The ceiling is ``options.saturation``; unset, float frames are clipped where a reader
         marked any sample +inf, and integer frames at the highest value seen if at least

@@ -4,8 +4,8 @@ bench_decode's scene (cam0 of the built-in rig in front of the 27-inch 4K monito
 12-bit Poisson-Gaussian sensor, display gamma 2.2, the default 96-frame sequence), frames in
 memory, decoded with ``add(..., copy=False)``:
 
-* ``weighted``: the default decoder (shot-noise weighting where the data allow it);
-* ``plain``: the same code with ``DecodeOptions(shot_noise=False)``;
+* ``weighted``: ``DecodeOptions(shot_noise=True)`` (shot-noise weighting where the data allow it);
+* ``plain``: the same code with the default ``DecodeOptions(shot_noise=False)``;
 * ``baseline`` (optional): the ``patterns`` package of another checkout or commit (e.g.
   ``git archive <commit> patterns | tar -x -C /tmp/base``), run in a child process on the same
   frames (saved to a temporary .npy).

@@ -40,9 +40,9 @@ def register(cli) -> None:
     s.add_argument("--max-phase-sigma", type=float, default=0.3, help="maximum phase noise of any frequency, radians")
     s.add_argument("--saturation", type=float, help="clipping level in image units (default: detected, pixels piled up at the top value)")
     s.add_argument("--noise", type=float, help="intensity noise sigma, image units (default: from the data's photon-transfer curve)")
-    s.add_argument("--no-shot-noise", action="store_true",
-                   help="plain least-squares fits (default: the finest groups' fits weighted for shot noise where "
-                        "the data show it, error 1.04x the shot-noise bound instead of 1.34x)")
+    s.add_argument("--shot-noise", action="store_true",
+                   help="weight the finest groups' fits for shot noise where the data show it (error 1.04x the "
+                        "shot-noise bound instead of 1.34x; about 1.3x the decoding time at full resolution)")
     s.add_argument("--threads", type=int, default=2)
     s.add_argument("-o", "--output", required=True, help="registration.h5 to write")
     s.add_argument("--plots", help="folder for one PNG per pose (screen x, y, sigma, modulation per camera pixel)")
@@ -125,7 +125,7 @@ def _cmd_decode(args, cli) -> int:
             raise ValueError(f"{option}: expected {expected}, got {value}")
     seq = load_sequence(args.sequence)
     options = DecodeOptions(method=args.method, min_posterior=args.min_posterior, max_phase_sigma=args.max_phase_sigma,
-                            saturation=args.saturation, noise=args.noise, shot_noise=not args.no_shot_noise,
+                            saturation=args.saturation, noise=args.noise, shot_noise=args.shot_noise,
                             threads=args.threads)
     poses = pose_folders(args.capture)
     for pose in poses:  # check every folder before decoding any (strict, and no half-written output)

@@ -17,7 +17,7 @@ image rows of every group with a residual (:func:`patterns.noise.residual_noise_
 residual projections are regressed, in blocks of 21 pixels, on the harmonics that reach them, as
 functions of the fitted phase), and evaluated at each pixel's mean level A. A frequency's phase
 variance is ``q var_I(A)``, ``q`` the fit's variance factor; sigma propagates it through the
-unwrapping and fusion. With ``DecodeOptions(shot_noise=True)`` (the default), where the data show shot noise
+unwrapping and fusion. With ``DecodeOptions(shot_noise=True)``, where the data show shot noise
 (the curve rises by 25 % over the image's levels) and no harmonics (the energy outside
 ``A + B cos`` matches the noise within 5 %), the finest groups of each axis (>= half its finest
 periods; the others carry 1/16 of the information and less) get one exact weighted least-squares solve of ``A + C cos d + S sin d`` with weights
@@ -96,7 +96,8 @@ class DecodeOptions:
     shot_noise : weight the finest groups' fits for the shot noise of each sample
         (``1 / var_I(mu_k)`` from the photon-transfer curve) where the data show shot noise and
         no harmonics: the error comes within 1.1x of the shot-noise bound instead of 1.34x, for
-        about 5 % more decoding time; False: plain least squares everywhere
+        1.1-1.2x (x0.5 images) to 1.3x (4056 x 3040) the plain decoding time; False (default):
+        plain least squares everywhere
     threads : worker threads of the numba kernels (fitting and unwrapping)
     """
 
@@ -106,7 +107,7 @@ class DecodeOptions:
     consistency_p: float = 1e-6
     saturation: float | None = None
     noise: float | None = None
-    shot_noise: bool = True
+    shot_noise: bool = False
     threads: int = 2
 
     def __post_init__(self):

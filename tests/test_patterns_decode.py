@@ -207,17 +207,17 @@ def test_simulated_accuracy_and_validity(border_scene, method):
         crb = 1 / np.sqrt(_fisher_x(view, seq, sensor, screen, axis, poisson=False))[inner]
         e = np.abs(dec.screen_xy[inner, a] - xy[inner, a])
         assert np.median(e / crb) < 1.3 * 0.6745, axis               # within 1.3x of the Cramer-Rao bound
-        # frame-by-frame shot noise: the weighted fit of the finest groups comes within 1.1x
-        # (plain least squares: 1.34x, test_shot_noise_weighting_against_plain)
+        # frame-by-frame shot noise: plain least squares (the default) gives up 1.34x at full
+        # modulation; shot_noise=True recovers it (test_shot_noise_weighting_against_plain)
         crb_shot = 1 / np.sqrt(_fisher_x(view, seq, sensor, screen, axis, poisson=True))[inner]
-        assert np.median(e / crb_shot) < 1.1 * 0.6745, axis
+        assert np.median(e / crb_shot) < 1.45 * 0.6745, axis
         ratio = np.median(e / dec.sigma[inner, a]) / 0.6745            # the reported sigma is honest
         assert 0.8 < ratio < 1.25, (axis, ratio)
 
 
 def test_shot_noise_weighting_against_plain(border_scene):
     """The captures fitted plainly (shot_noise=False): 1.34x the bound with each frame's shot noise
-    (the loss of unweighted least squares at full modulation); weighted (the default): within 1.1x;
+    (the loss of unweighted least squares at full modulation; the default); weighted: within 1.1x;
     both sigmas honest."""
     screen, seq, view, sensor, frames = border_scene
     inner = view.hit & np.all((view.screen_xy > 3) & (view.screen_xy < np.array(seq.screen_size) - 3.5), axis=-1)

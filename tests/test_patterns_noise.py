@@ -89,7 +89,7 @@ def test_weighted_fit_is_the_weighted_least_squares(seed, n, offset):
 def test_weighting_falls_back_to_plain_without_shot_noise(rng):
     """Read-noise dominated captures (constant sigma): the photon-transfer curve is flat, no group
     is weighted; with shot noise the finest groups (the others carry 1/16 and less of the fused
-    information) are weighted unless the option turns it off."""
+    information) are weighted when the option asks for it."""
     seq = make_sequence((640, 480), periods=(1, 8, 32), shifts=8)
     xy, hit = _view()
     linear = (lambda v: v)

@@ -113,9 +113,10 @@ def test_dng_cfa_channel_keeps_that_colours_photosites(tmp_path, monkeypatch, ca
         assert not dec["valid"][10, 20]                                  # clipped
     if channel in ("g", "grey"):
         assert dec["valid"][10, 21] and dec["valid"][11, 20]            # its green neighbours are not
-    error = dec["screen_xy"][dec["valid"]] - truth[dec["valid"]]
-    sigma = np.median(dec["sigma"][dec["valid"]], axis=0)
-    assert np.all(np.abs(np.median(error, axis=0)) < sigma) and np.all(np.abs(error).max(axis=0) < 8 * sigma)
+    # per-pixel normalised errors: R and B photosites have half the contrast, so twice the sigma of G
+    z = (dec["screen_xy"][dec["valid"]] - truth[dec["valid"]]) / dec["sigma"][dec["valid"]]
+    assert np.all(np.abs(np.median(z, axis=0)) < 0.2) and np.all(np.abs(z).max(axis=0) < 6)
+    assert np.all(np.abs(np.std(z, axis=0) - 1) < 0.25)
     with pytest.raises(ValueError, match=r"0000.dng: --weights apply to colour frames"):
         from patterns import ReaderOptions
 

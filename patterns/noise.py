@@ -224,9 +224,12 @@ class PhotonTransfer:
         return self.read_variance * self.gain
 
     def variance(self, level):
-        """var_I (intensity^2) at ``level`` (any shape, intensity units; negative levels count as 0)."""
+        """var_I (intensity^2) at ``level`` (any shape, intensity units; negative levels count as 0;
+        a non-finite level - a pixel a reader marked clipped, +inf - gives NaN)."""
         slope = 0.0 if not self.shot else 1.0 / self.gain
-        return self.read_variance + slope * np.maximum(level, 0)
+        level = np.asarray(level)
+        with np.errstate(invalid="ignore"):
+            return np.where(np.isfinite(level), self.read_variance + slope * np.maximum(level, 0), np.nan)
 
 
 def photon_transfer(level, variance, dof, min_rise: float = 0.25):

@@ -64,6 +64,9 @@ def register(cli) -> None:
     s.add_argument("--shot-noise", action="store_true",
                    help="weight the finest groups' fits for shot noise where the data show it (error 1.04x the "
                         "shot-noise bound instead of 1.34x; about 1.3x the decoding time at full resolution)")
+    s.add_argument("--no-model-error", action="store_true",
+                   help="do not add a systematic phase error to sigma when the frequencies disagree beyond the noise "
+                        "(harmonics aliased by few shifts); such pixels then fail the consistency test")
     s.add_argument("--threads", type=int, default=2)
     s.add_argument("-o", "--output", required=True, help="registration.h5 to write")
     s.add_argument("--plots", help="folder for one PNG per pose (screen x, y, sigma, modulation per camera pixel)")
@@ -149,7 +152,8 @@ def _cmd_decode(args, cli) -> int:
     _check_method(args.method, seq)
     options = DecodeOptions(method=args.method, fuse=args.fuse, min_posterior=args.min_posterior,
                             max_phase_sigma=args.max_phase_sigma, saturation=args.saturation, noise=args.noise,
-                            shot_noise=args.shot_noise, threads=args.threads)
+                            shot_noise=args.shot_noise, model_error=not args.no_model_error,
+                            threads=args.threads)
     reader = _reader_options(args)
     poses = pose_folders(args.capture, args.poses)
     names = [pose.resolve().name or "pose" for pose in poses]   # a flat capture folder: its own name
@@ -229,8 +233,11 @@ def _harmonics_warning(dec, seq) -> str | None:
     if dec.scatter < MIN_SCATTER:
         return (f"the frequencies agree {1 / math.sqrt(max(dec.scatter, 1e-12)):.0f}x better than the noise estimate "
                 f"predicts: the fit residuals hold more than noise, so the sigmas are pessimistic and pixels are lost {fix}")
+    eps = max(dec.model_error.values(), default=0.0)
+    held = (f"sigma includes the systematic phase error this implies ({eps:.3f} rad, PoseDecoding.model_error)" if eps > 0
+            else "sigma does not hold it")
     return (f"the frequencies agree {math.sqrt(dec.scatter):.1f}x worse than the noise predicts: harmonics that "
-            f"{shifts} shifts alias into the phase bias it beyond its sigma {fix}")
+            f"{shifts} shifts alias into the phase (an S-shaped camera or display response?) bias it; {held} {fix}")
 
 
 def _check_method(method: str, seq) -> None:

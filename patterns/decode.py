@@ -30,8 +30,9 @@ remain). What sigma means per number of shifts N:
   any have a residual, else from ``DecodeOptions(noise=...)`` (``raxel decode --noise``); without
   either the decoder refuses. A 2nd harmonic aliases into the phase (a bias sigma does not hold).
 * N = 4: the one residual direction is the 2nd harmonic (and 6th); regressed out, the noise is
-  the injected one. The 3rd harmonic (an S-shaped response) aliases into the phase: a bias that
-  sigma does not hold - the frequencies then disagree (``scatter`` >> 1, low ``agreement``).
+  the injected one. The 3rd harmonic (an S-shaped response) aliases into the phase: a bias the
+  noise does not hold - the frequencies then disagree (``scatter`` >> 1), and sigma includes the
+  systematic phase error that disagreement measures (``PoseDecoding.model_error``).
 * N = 8: harmonics 2-5 are regressed out of the 5 residual directions; 7 and 9 alias.
 * N = 12: harmonics 2 and 3 are fitted, 4-7 regressed out of the residual; 11 and 13 alias.
 * ``DecodeOptions(noise=s)`` replaces the curve by the constant ``s``; when no curve fits the
@@ -82,6 +83,12 @@ from .unwrapping import METHODS, TWO_PI, check_method, unwrap_row
 __all__ = ["DecodeOptions", "PoseDecoding", "PhaseDecoder", "decode_frames"]
 
 FUSE = ("auto", "all", "finest")
+#: median chi-square / expected above which an axis's frequencies disagree beyond the noise
+#: (honest decodes 0.8-1.2) and a systematic phase error is estimated
+MODEL_SCATTER = 1.5
+#: largest systematic phase error (radians) that counts as a model error: beyond, the frequencies
+#: disagree like captures of another sequence (wrong periods: ~1.8 rad) and nothing is added
+MAX_MODEL_ERROR = 0.15
 BIAS_ROWS = 32  # rows of the image (evenly spaced) over which the inter-frequency bias is measured
 #: |median normalised difference| of a coarser frequency against the finest above which the bias
 #: counts as systematic (auto fusion reports the finest frequency alone)
@@ -120,6 +127,9 @@ class DecodeOptions:
         no harmonics: the error comes within 1.1x of the shot-noise bound instead of 1.34x, for
         1.1-1.2x (x0.5 images) to 1.3x (4056 x 3040) the plain decoding time; False (default):
         plain least squares everywhere
+    model_error : when an axis's frequencies disagree beyond the noise over the image, add one
+        systematic phase error (the same in radians for every frequency) to their variances, sized
+        so that they agree as the noise model predicts (see :attr:`PoseDecoding.model_error`)
     threads : worker threads of the numba kernels (fitting and unwrapping)
     """
 
@@ -131,6 +141,7 @@ class DecodeOptions:
     saturation: float | None = None
     noise: float | None = None
     shot_noise: bool = False
+    model_error: bool = True
     threads: int = 2
 
     def __post_init__(self):
@@ -169,10 +180,11 @@ class PoseDecoding:
         handedness (det d(x, y)/d(u, v) > 0): 1 for a camera facing the screen, 0 when the
         captures are mirrored or the sequence's axes are swapped against them; NaN with one axis
         or fewer than 100 triples
-    scatter : median chi-square of the frequencies' agreement over its expected median, the lowest
-        over the axes: 1 when the noise estimate is right; far below 1 when the fit residuals hold
-        more than noise (harmonics the shifts cannot fit, e.g. an uncompensated display gamma
-        with 4-8 shifts), so that sigma is pessimistic; NaN as agreement
+    scatter : median chi-square of the frequencies' agreement over its expected median with the
+        noise alone (before ``model_error``), the lowest over the axes: 1 when the noise estimate
+        is right; far below 1 when the fit residuals hold more than noise (sigma pessimistic); far
+        above 1 when harmonics aliased into the phase bias it (then ``model_error`` > 0); NaN as
+        agreement
     bias : {axis: {periods: value}} for every frequency but the finest of each axis: the median,
         over the valid pixels of ``BIAS_ROWS`` evenly spaced rows, of ``(x_f - x_finest) /
         sqrt(sigma_f^2 + sigma_finest^2)``; 0 +- 1.25 / sqrt(pixels) when the frequencies measure
@@ -181,6 +193,13 @@ class PoseDecoding:
         fringes by more pixels); systematic beyond ``BIAS_LIMIT``; NaN below ``BIAS_PIXELS`` pixels
     fusion : {axis: "all" or "finest"}, the frequencies behind screen_xy and sigma of each axis
         (``DecodeOptions.fuse``; "auto" resolved per axis by ``bias``)
+    model_error : {axis: eps} radians, the systematic phase error included in every frequency's
+        sigma of that axis (0: the frequencies agree as the noise predicts). Few shifts alias a
+        display's or camera's harmonics into the phase (4 shifts: the 3rd harmonic of an S-shaped
+        response), a bias of each pixel that depends on its phase; across the image it behaves
+        like noise, and the frequencies' disagreement measures it: eps^2 brings their median
+        chi-square to its expected value, measured on ``BIAS_ROWS`` rows. ``scatter`` is the
+        disagreement before it
     """
 
     screen_xy: np.ndarray
@@ -194,6 +213,7 @@ class PoseDecoding:
     scatter: float = math.nan
     bias: dict = field(default_factory=dict)
     fusion: dict = field(default_factory=dict)
+    model_error: dict = field(default_factory=dict)
 
     def biased(self) -> dict:
         """{axis: {periods: value}} of the entries of ``bias`` beyond ``BIAS_LIMIT`` (systematic)."""
@@ -415,7 +435,7 @@ class PhaseDecoder:
         chi2 = np.full((h, w, 2), np.nan, np.float32)
         axis_ok = np.ones((h, w), bool)
         saturated = self.saturated()
-        n_freq, bias, fusion = {}, {}, {}
+        n_freq, bias, fusion, model_error, raw_scatter = {}, {}, {}, {}, {}
         every = max(1, -(-h // BIAS_ROWS))   # the rows r % every == 0 measure the bias
         sampled = np.arange(0, h, every)
         usable = ~saturated[sampled]
@@ -431,17 +451,21 @@ class PhaseDecoder:
             z = np.full((len(keys) - 1, len(sampled), w), np.nan, np.float32)
             groups = np.array([self._group_slot[k] for k in keys])
             lam = length / periods
+            args = (groups, lam, float(seq.sign), float(seq.phase_offset), opts.max_phase_sigma, float(lo), float(hi),
+                    float(length), opts.method == "hierarchical", periodic, opts.min_posterior, float(chi2_max),
+                    float(origin), a)
+            extra = 0.0
+            if len(keys) > 1:
+                extra, raw_scatter[axis] = self._model_error(var_i, sampled, usable, args, len(keys))
+                model_error[axis] = math.sqrt(extra)
             with _kernel_threads(opts.threads):
-                _decode_axis(self._theta, self._factor, var_i, groups, lam, float(seq.sign), float(seq.phase_offset),
-                             opts.max_phase_sigma, float(lo), float(hi), float(length), opts.method == "hierarchical",
-                             periodic, opts.min_posterior, float(chi2_max), float(origin), a, every, xy, sig, post,
-                             axis_ok, chi2, z)
+                _decode_axis(self._theta, self._factor, var_i, extra, *args, every, xy, sig, post, axis_ok, chi2, z)
             bias[axis] = _bias(z, usable, periods)
             finest = len(keys) > 1 and (opts.fuse == "finest" or (
                 opts.fuse == "auto" and _systematic(bias[axis])))
             if finest:
                 with _kernel_threads(opts.threads):
-                    _report_finest(self._theta, self._factor, var_i, groups[-1], lam[-1], float(seq.sign),
+                    _report_finest(self._theta, self._factor, var_i, extra, groups[-1], lam[-1], float(seq.sign),
                                    float(seq.phase_offset), float(origin), a, xy, sig)
             fusion[axis] = "finest" if finest else "all"
         valid = axis_ok
@@ -449,9 +473,47 @@ class PhaseDecoder:
         noise = np.empty((h, w), np.float32)
         with _kernel_threads(opts.threads):
             _finish(xy, sig, valid, saturated, self._bsum, max(1, len(self._groups)), var_i, modulation, noise)
-        agreement, scatter = _agreement(chi2, n_freq)
+        agreement, _ = _agreement(chi2, n_freq)
+        measured = [v for v in raw_scatter.values() if math.isfinite(v)]
+        scatter = min(measured) if measured else math.nan
         return PoseDecoding(xy, sig, valid, modulation, post, noise, agreement=agreement, orientation=_orientation(xy, valid),
-                            scatter=scatter, bias=bias, fusion=fusion)
+                            scatter=scatter, bias=bias, fusion=fusion, model_error=model_error)
+
+    def _model_error(self, var_i, rows, usable, args, n_freq) -> tuple[float, float]:
+        """(phase variance eps^2 added to every frequency of an axis, rad^2; the frequencies'
+        scatter without it): when they disagree beyond the noise (median chi-square over its
+        expected median above ``MODEL_SCATTER``) - a systematic phase error of every frequency
+        alike, e.g. the 3rd harmonic of an S-shaped response aliased by 4 shifts - eps^2 is the
+        value that brings the median back to 1 (bisection on a few rows); 0 when it is not needed,
+        when the option is off, or when it would exceed ``MAX_MODEL_ERROR`` (then the captures do
+        not match the sequence: the agreement test decides)."""
+        from scipy.special import chdtri
+
+        q50 = chdtri(n_freq - 1, 0.5)
+        theta, factor, var_s = self._theta[:, rows], self._factor[:, rows], np.ascontiguousarray(var_i[rows])
+        h, w = var_s.shape
+
+        def scatter(extra):
+            xy, sig, post = (np.full((h, w, 2), np.nan, np.float32) for _ in range(3))
+            chi2 = np.full((h, w, 2), np.nan, np.float32)
+            ok = np.ones((h, w), bool)
+            z = np.empty((n_freq - 1, h, w), np.float32)
+            with _kernel_threads(self.options.threads):
+                _decode_axis(theta, factor, var_s, extra, *args, 1, xy, sig, post, ok, chi2, z)
+            c = chi2[..., args[-1]][usable]
+            c = c[np.isfinite(c)]
+            return float(np.median(c) / q50) if c.size >= MIN_MEASURED else math.nan
+
+        raw = scatter(0.0)
+        if not self.options.model_error or not (raw > MODEL_SCATTER):
+            return 0.0, raw
+        lo, hi = -12.0, 2 * math.log10(MAX_MODEL_ERROR)
+        if scatter(10.0 ** hi) > 1:
+            return 0.0, raw
+        for _ in range(12):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if scatter(10.0 ** mid) > 1 else (lo, mid)
+        return 10.0 ** hi, raw
 
 
 class _kernel_threads:
@@ -469,7 +531,7 @@ class _kernel_threads:
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)
-def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi, length, hierarchical, periodic,
+def _decode_axis(theta, factor, var_i, extra, groups, lam, sign, offset, max_sd, lo, hi, length, hierarchical, periodic,
                  min_posterior, chi2_max, origin, a, every, xy, sig, post, axis_ok, chi2_out, z_out):
     """Per image row: the axis's phases and their sigmas, unwrapping, fusion and the validity tests;
     on the rows ``r % every == 0`` the valid pixels' normalised differences of each coarser
@@ -486,7 +548,7 @@ def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi
             g = groups[f]
             for c in range(w):
                 ph = sign * (np.float64(theta[g, r, c]) - offset)
-                sd = math.sqrt(np.float64(factor[g, r, c]) * np.float64(var_i[r, c]))
+                sd = math.sqrt(np.float64(factor[g, r, c]) * np.float64(var_i[r, c]) + extra)
                 good[c] &= math.isfinite(sd) & (sd <= max_sd) & math.isfinite(ph)
                 phi[f, c] = ph - TWO_PI * math.floor(ph / TWO_PI)
                 sx[f, c] = max(sd, 1e-9) * (lam[f] / TWO_PI)
@@ -514,14 +576,14 @@ def _decode_axis(theta, factor, var_i, groups, lam, sign, offset, max_sd, lo, hi
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)
-def _report_finest(theta, factor, var_i, g, lam, sign, offset, origin, a, xy, sig):
+def _report_finest(theta, factor, var_i, extra, g, lam, sign, offset, origin, a, xy, sig):
     """Replace the fused coordinate and sigma of axis ``a`` by those of the finest frequency
     (group ``g``, fringe ``lam``) at its fringe order nearest the fused coordinate."""
     h, w = var_i.shape
     for r in numba.prange(h):
         for c in range(w):
             ph = sign * (np.float64(theta[g, r, c]) - offset)
-            sd = math.sqrt(np.float64(factor[g, r, c]) * np.float64(var_i[r, c]))
+            sd = math.sqrt(np.float64(factor[g, r, c]) * np.float64(var_i[r, c]) + extra)
             xy[r, c, a] = _order_coordinate(ph - TWO_PI * math.floor(ph / TWO_PI), lam, xy[r, c, a] - origin) + origin
             sig[r, c, a] = max(sd, 1e-9) * (lam / TWO_PI)
 

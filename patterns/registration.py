@@ -90,6 +90,7 @@ def _summary(decoding: PoseDecoding) -> dict:
 
     return {"agreement": number(decoding.agreement), "orientation": number(decoding.orientation),
             "scatter": number(decoding.scatter), "fusion": dict(decoding.fusion),
+            "model_error": {axis: number(v) for axis, v in decoding.model_error.items()},
             "bias": {axis: {f"{p:g}": number(v) for p, v in row.items()} for axis, row in decoding.bias.items()}}
 
 

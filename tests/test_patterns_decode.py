@@ -588,3 +588,42 @@ def test_cli_decode_warns_of_biased_coarse_fringes(tilted_view, rng, tmp_path, c
     assert "raxel: warning: " in err and "the coarser frequencies are biased against the finest" in err, err
     assert "x: 1 vs 16 periods -0." in err and "4 vs 16 periods -0." in err, err
     assert ("use --fuse finest" in err) == (fuse == "all") and ("from the finest frequency alone" in err) == (fuse == "auto")
+
+
+@pytest.mark.parametrize("steepness", [0.0, 3.0, 6.0])
+def test_heterodyne_s_shaped_response_keeps_coverage_and_honest_sigma(steepness):
+    """Case B of issue #11 with an S-shaped camera response: 4 shifts alias its 3rd harmonic into
+    every phase, the honest noise (0.3 DN here) then makes the frequencies disagree by 5-7x their
+    noise, and the consistency test rejected most pixels (22 % valid at steepness 3). The decoder
+    measures that systematic phase error from the disagreement and carries it in sigma: the
+    coverage stays, no fringe order is wrong, and (decoded - truth) / sigma keeps a spread ~1."""
+    periods, n = (64.0, 58.0, 53.0), 4
+    frames = [Frame(index=i * n + k, axis="x", periods=p, shift=2 * np.pi * k / n)
+              for i, p in enumerate(periods) for k in range(n)]
+    seq = PhaseSequence(screen_size=(1920, 1080), frames=frames, phase_offset=-np.pi)
+    v, u = np.mgrid[:96, :640].astype(np.float64)
+    x = 300 + 2.2 * u + 0.04 * v
+    rng = np.random.default_rng(1)
+
+    def response(val):   # a logistic S-curve mapped onto [0, 1]; steepness 0: linear
+        if steepness == 0:
+            return val
+        s = lambda t: 1 / (1 + np.exp(-steepness * (t - 0.5)))   # noqa: E731
+        return (s(val) - s(0)) / (s(1) - s(0))
+
+    images = []
+    for f in frames:
+        val = 0.5 + 0.4 * np.cos(2 * np.pi * f.periods * x / 1920 - np.pi + f.shift)
+        img = 20 + 220 * response(val) + rng.normal(0, 0.3, x.shape)
+        images.append((f.index, np.clip(np.rint(img), 0, 255).astype(np.uint8)))
+    dec = decode_frames(seq, images)
+    valid = dec.valid
+    err = dec.screen_xy[..., 0] - x
+    assert valid.mean() > 0.95 and dec.agreement > 0.95
+    assert np.abs(err[valid]).max() < 0.5 * 1920 / 64   # no fringe-order error
+    z = err[valid] / dec.sigma[..., 0][valid]
+    assert 0.7 < np.std(z) < 1.3 and abs(np.median(z)) < 0.2
+    if steepness == 0:
+        assert dec.model_error["x"] == 0 and 0.8 < dec.scatter < 1.25
+    else:
+        assert dec.model_error["x"] > 0.01 and dec.scatter > 10   # the disagreement before the term

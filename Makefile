@@ -13,8 +13,10 @@ STAMP := $(VENV)/.installed
 demo: $(STAMP)
 	$(VENV)/bin/raxel demo
 
+# two pytest workers (pytest-xdist): the suite is mostly single-threaded, and a clean clone's
+# numba compilation is spread over both cores (cold: 6.5 min instead of 10)
 test: $(STAMP) test-deps
-	$(VENV)/bin/python -m pytest -q
+	$(VENV)/bin/python -m pytest -q -n 2
 
 test-slow: $(STAMP) test-deps
 	$(VENV)/bin/python -m pytest -q -m slow

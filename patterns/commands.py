@@ -237,7 +237,9 @@ def _harmonics_warning(dec, seq) -> str | None:
     held = (f"sigma includes the systematic phase error this implies ({eps:.3f} rad, PoseDecoding.model_error)" if eps > 0
             else "sigma does not hold it")
     return (f"the frequencies agree {math.sqrt(dec.scatter):.1f}x worse than the noise predicts: harmonics that "
-            f"{shifts} shifts alias into the phase (an S-shaped camera or display response?) bias it; {held} {fix}")
+            f"{shifts} shifts alias into the phase (an S-shaped camera or display response?) bias it; {held}; "
+            f"compensate the response (raxel's own frames: raxel patterns generate --gamma 2.2, the default; this "
+            f"sequence is {gamma}) or capture with 8 or more shifts")
 
 
 def _check_method(method: str, seq) -> None:

@@ -473,7 +473,7 @@ class PhaseDecoder:
         noise = np.empty((h, w), np.float32)
         with _kernel_threads(opts.threads):
             _finish(xy, sig, valid, saturated, self._bsum, max(1, len(self._groups)), var_i, modulation, noise)
-        agreement, _ = _agreement(chi2, n_freq)
+        agreement = _agreement(chi2, n_freq)
         measured = [v for v in raw_scatter.values() if math.isfinite(v)]
         scatter = min(measured) if measured else math.nan
         return PoseDecoding(xy, sig, valid, modulation, post, noise, agreement=agreement, orientation=_orientation(xy, valid),
@@ -608,24 +608,22 @@ def _bias(z, usable, periods) -> dict:
 MIN_MEASURED = 100  # pixels (or pixel triples) below which agreement / orientation are not measured
 
 
-def _agreement(chi2: np.ndarray, n_freq: dict) -> tuple[float, float]:
-    """(agreement, scatter) of :class:`PoseDecoding` from chi2 (H, W, 2), NaN where a frequency
-    had too little modulation, and ``n_freq`` {channel: frequencies of that axis}: the lowest over
-    the axes of the fraction of modulated pixels whose chi-square is below its 99 % quantile, and
-    the lowest of median chi-square / its expected median (axes with one frequency are skipped)."""
+def _agreement(chi2: np.ndarray, n_freq: dict) -> float:
+    """``agreement`` of :class:`PoseDecoding` from chi2 (H, W, 2), NaN where a frequency had too
+    little modulation, and ``n_freq`` {channel: frequencies of that axis}: the lowest over the axes
+    of the fraction of modulated pixels whose chi-square is below its 99 % quantile (axes with one
+    frequency are skipped; ``scatter`` is measured before the model error, in ``_model_error``)."""
     from scipy.special import chdtri
 
-    fractions, medians = [], []
+    fractions = []
     for a, count in n_freq.items():
         if count < 2:
             continue
-        q99, q50 = chdtri(count - 1, 0.01), chdtri(count - 1, 0.5)
         c = chi2[..., a]
         measured = np.isfinite(c)
         if np.count_nonzero(measured) >= MIN_MEASURED:
-            fractions.append(float(np.count_nonzero(c[measured] <= q99) / np.count_nonzero(measured)))
-            medians.append(float(np.median(c[measured]) / q50))
-    return (min(fractions), min(medians)) if fractions else (math.nan, math.nan)
+            fractions.append(float(np.count_nonzero(c[measured] <= chdtri(count - 1, 0.01)) / np.count_nonzero(measured)))
+    return min(fractions) if fractions else math.nan
 
 
 def _orientation(xy: np.ndarray, valid: np.ndarray) -> float:

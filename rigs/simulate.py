@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera import CameraModel
+from .screen_optics import trace_to_emitter
 from .screens import Plane
 from .transforms import invert, make_transform, rotate_vectors, rotvec_to_matrix, transform_points
 
@@ -45,8 +46,10 @@ class PlaneView:
         self-check of the ray tracing against the model's projection (~1e-12 px when consistent)."""
         hit = self.hit
         uv = camera.pixel_grid().reshape(hit.shape + (2,))[hit]
+        if not self.plane.is_ideal:
+            raise ValueError(f"plane {self.plane.name!r} has glass or bow: its pixels are not where a ray meets z = 0")
         xy = self.screen_xy[hit]
-        plane_pts = np.column_stack([xy * self.plane.pitch_mm, np.zeros(len(xy))])
+        plane_pts = np.column_stack([xy * np.array(self.plane.pitch_xy), np.zeros(len(xy))])
         return np.linalg.norm(camera.project(transform_points(self.camera_from_plane, plane_pts)) - uv, axis=1)
 
     def sample(self, texture: np.ndarray, background: float = 0.0) -> np.ndarray:
@@ -118,7 +121,8 @@ def pixel_rays(camera: CameraModel, supersample: int = 1) -> PixelRays:
 
 def _intersect(origins: np.ndarray, directions: np.ndarray, plane_from_camera: np.ndarray, plane: Plane,
                rows_per_chunk: int = 256) -> np.ndarray:
-    """(H, W, 2) plane coordinates (texture pixels) hit by rays (H, W, 3); NaN where they miss."""
+    """(H, W, 2) texture coordinates (pixels) of the emitters rays (H, W, 3) see, through the
+    plane's cover glass and onto its bowed surface (:mod:`rigs.screen_optics`); NaN where they miss."""
     h, w = origins.shape[:2]
     xy = np.full((h, w, 2), np.nan)
     x_max = plane.resolution[0] - 0.5
@@ -127,9 +131,8 @@ def _intersect(origins: np.ndarray, directions: np.ndarray, plane_from_camera: n
         o = transform_points(plane_from_camera, origins[r0 : r0 + rows_per_chunk].reshape(-1, 3))
         d = rotate_vectors(plane_from_camera, directions[r0 : r0 + rows_per_chunk].reshape(-1, 3))
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = -o[:, 2] / d[:, 2]
-            p = (o[:, :2] + t[:, None] * d[:, :2]) / plane.pitch_mm
-            ok = (t > 0) & (p[:, 0] >= -0.5) & (p[:, 0] <= x_max) & (p[:, 1] >= -0.5) & (p[:, 1] <= y_max)
+            p = trace_to_emitter(o, d, pitch_mm=plane.pitch_xy, **plane.optics())
+            ok = (p[:, 0] >= -0.5) & (p[:, 0] <= x_max) & (p[:, 1] >= -0.5) & (p[:, 1] <= y_max)
         p[~ok] = np.nan
         xy[r0 : r0 + rows_per_chunk] = p.reshape(-1, w, 2)
     return xy

@@ -1,7 +1,8 @@
 """Synthetic monitor registrations with known truth, for tests and benchmarks.
 
 Independent of the image simulator: every pixel's true ray is intersected with the screen plane
-in closed form and Gaussian noise of a known sigma (screen pixels) is added - what a decoder at
+in closed form (or traced through the screen's cover glass onto its bowed surface,
+:func:`rigs.screen_optics.trace_to_emitter`) and Gaussian noise of a known sigma (screen pixels) is added - what a decoder at
 that noise level would report. The truth lens can carry what no OpenCV model has: a pupil that
 slides with field angle and a smooth residual distortion.
 """
@@ -14,6 +15,7 @@ import numpy as np
 
 from rigs import CameraModel, PinholeCamera, PupilShiftCamera, Plane, invert, make_transform, rotvec_to_matrix
 from rigs.camera import as_pixels, as_points
+from rigs.screen_optics import trace_to_emitter
 
 __all__ = ["WavyLens", "wavy_pupil_lens", "tilted_poses", "stage_scene_poses", "registration_arrays", "write_registration"]
 
@@ -103,10 +105,9 @@ def registration_arrays(camera: CameraModel, plane: Plane, camera_from_screen, s
     o = o @ T[:3, :3].T + T[:3, 3]
     d = d @ T[:3, :3].T
     with np.errstate(divide="ignore", invalid="ignore"):
-        lam = -o[:, 2] / d[:, 2]
-        xy = (o[:, :2] + lam[:, None] * d[:, :2]) / plane.pitch_mm
+        xy = trace_to_emitter(o, d, pitch_mm=plane.pitch_xy, **plane.optics())
     W, H = plane.resolution
-    valid = (lam > 0) & (xy[:, 0] >= 0) & (xy[:, 0] <= W - 1) & (xy[:, 1] >= 0) & (xy[:, 1] <= H - 1)
+    valid = np.isfinite(xy).all(axis=1) & (xy[:, 0] >= 0) & (xy[:, 0] <= W - 1) & (xy[:, 1] >= 0) & (xy[:, 1] <= H - 1)
     xy = xy + sigma_px * rng.standard_normal(xy.shape)
     xy[~valid] = np.nan
     sigma = np.where(valid[:, None], sigma_px, np.nan)

@@ -18,7 +18,7 @@ from .screen_optics import trace_to_emitter
 from .screens import Plane
 from .transforms import invert, make_transform, rotate_vectors, rotvec_to_matrix, transform_points
 
-__all__ = ["PlaneView", "PixelRays", "Sensor", "pixel_rays", "view_plane", "texture_luminance", "stage_poses", "render"]
+__all__ = ["PlaneView", "PixelRays", "Sensor", "disk_kernel", "pixel_rays", "view_plane", "texture_luminance", "stage_poses", "render"]
 
 
 @dataclass(frozen=True)
@@ -185,6 +185,9 @@ class Sensor:
     black_level_dn : offset added before quantisation, DN
     vignetting : relative loss of light at the image corner (quadratic in radius)
     blur_sigma_px : Gaussian optical blur, pixels (0 = none)
+    defocus_radius_px : radius of a pillbox (disk) defocus PSF, pixels (0 = none): the blur of a
+        lens focused elsewhere (geometric optics; area-weighted at the rim), applied after the
+        Gaussian
     noise : False renders the noise-free expected image (still quantised)
     """
 
@@ -195,6 +198,7 @@ class Sensor:
     black_level_dn: float = 0.0
     vignetting: float = 0.3
     blur_sigma_px: float = 0.0
+    defocus_radius_px: float = 0.0
     noise: bool = True
 
     @property
@@ -212,6 +216,10 @@ class Sensor:
             import cv2
 
             img = cv2.GaussianBlur(img, (0, 0), self.blur_sigma_px, borderType=cv2.BORDER_REFLECT)
+        if self.defocus_radius_px > 0:
+            import cv2
+
+            img = cv2.filter2D(img, -1, disk_kernel(self.defocus_radius_px), borderType=cv2.BORDER_REFLECT)
         return img
 
     def capture(self, luminance: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -228,6 +236,20 @@ class Sensor:
         """Noise standard deviation (DN) expected at mean level ``dn`` (DN above black)."""
         k = self.max_dn / self.full_well_e
         return np.sqrt(np.maximum(dn, 0) * k + (self.read_noise_e * k) ** 2 + 1 / 12)
+
+
+def disk_kernel(radius_px: float, oversample: int = 8) -> np.ndarray:
+    """Pillbox PSF of ``radius_px`` pixels (2r+1 square, float32, sums to 1): each tap is the
+    fraction of its pixel's area inside the disk (``oversample``^2 samples per pixel)."""
+    if not radius_px > 0:
+        raise ValueError(f"defocus radius must be > 0 px, got {radius_px}")
+    n = int(np.ceil(radius_px + 0.5))
+    s = (np.arange(oversample) + 0.5) / oversample - 0.5
+    c = np.arange(-n, n + 1, dtype=float)
+    x = (c[:, None] + s[None, :]).ravel()
+    inside = (x[:, None] ** 2 + x[None, :] ** 2) <= radius_px**2
+    k = inside.reshape(2 * n + 1, oversample, 2 * n + 1, oversample).mean(axis=(1, 3))
+    return (k / k.sum()).astype(np.float32)
 
 
 def _shot_noise(e: np.ndarray, rng: np.random.Generator, exact_below: float = 200.0) -> np.ndarray:

@@ -149,3 +149,15 @@ def test_precomputed_rays_give_the_same_view():
     np.testing.assert_array_equal(a.sample_xy, b.sample_xy)
     with pytest.raises(ValueError, match="supersample must be >= 1"):
         pixel_rays(CAM, 0)
+
+
+def test_disk_kernel_area_and_radius():
+    """The pillbox PSF has the disk's second moment r^2 / 2 per axis and sums to 1."""
+    from rigs.simulate import disk_kernel
+
+    for r in (4.0, 7.5, 12.0):
+        k = disk_kernel(r).astype(float)
+        n = k.shape[0] // 2
+        x = np.arange(-n, n + 1)
+        assert k.sum() == pytest.approx(1.0, abs=1e-6)
+        assert (k * x[None, :] ** 2).sum() == pytest.approx(r * r / 4 + 1 / 12, rel=0.01)  # disk: r^2/4 per axis, + the binning's 1/12

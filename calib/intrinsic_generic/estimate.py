@@ -32,6 +32,7 @@ from .gauge import canonical_from_working, transform_covariance, transform_lines
 from .lines import fit_lines, line_residuals, residual_variance, screen_points
 from .observations import MIN_POSES, Observations
 from .poses import refine_poses
+from .screen_model import ScreenParams
 from .seed import PinholeSeed, max_relative_tilt_deg, pinhole_seed, stage_offsets
 from .smooth import fit_bspline_field
 
@@ -121,6 +122,16 @@ class GenericCalibration:
     seed: PinholeSeed
     recommended: str
     info: dict = field(default_factory=dict)
+    screen: ScreenParams = field(default_factory=ScreenParams)
+
+    def screen_points(self, S: np.ndarray, directions: np.ndarray, pose: int | np.ndarray) -> np.ndarray:
+        """Camera-frame points (n, 3) mm that rays of camera-frame ``directions`` (n, 3) pass
+        through when they see decoded screen points ``S`` (n, 2) (mm, declared pitch) at pose
+        ``pose`` (an index into ``camera_from_screen``, or a (4, 4) camera_from_screen), through
+        this calibration's screen model (glass, bow, pitch)."""
+        T = self.camera_from_screen[pose] if np.ndim(pose) == 0 else np.asarray(pose, dtype=float)
+        d = np.asarray(directions, dtype=float) @ T[:3, :3]  # into the screen frame
+        return self.screen.points(np, np.asarray(S, dtype=float), d) @ T[:3, :3].T + T[:3, 3]
 
     def summary(self) -> dict:
         """JSON-friendly numbers of the calibration (per-pose RMS, variants, seed)."""

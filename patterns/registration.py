@@ -111,7 +111,8 @@ def open_registration(path):
     """Open a registration file for reading pose by pose (to keep memory at one pose).
 
     Yields ``(attrs, poses)``; ``poses(datasets=None)`` iterates ``(name, read)`` in file order,
-    where ``read()`` returns ``{dataset: array}`` of that pose. Format errors raise ValueError
+    where ``read()`` returns ``{dataset: array}`` of that pose and ``read.reader`` is how its frames
+    were read (the JSON attribute, a dict, or None). Format errors raise ValueError
     naming the file.
     """
     import json
@@ -140,6 +141,11 @@ def open_registration(path):
                 if missing:
                     raise ValueError(f"{path}: pose {name!r} lacks {missing}")
                 keys = list(g) if datasets is None else required
-                yield name, (lambda g=g, keys=keys: {k: g[k][()] for k in keys})
+
+                def read(g=g, keys=keys):
+                    return {k: g[k][()] for k in keys}
+
+                read.reader = json.loads(g.attrs["reader"]) if "reader" in g.attrs else None  # how its frames were read
+                yield name, read
 
         yield attrs, poses

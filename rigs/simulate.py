@@ -52,25 +52,34 @@ class PlaneView:
         plane_pts = np.column_stack([xy * np.array(self.plane.pitch_xy), np.zeros(len(xy))])
         return np.linalg.norm(camera.project(transform_points(self.camera_from_plane, plane_pts)) - uv, axis=1)
 
-    def sample(self, texture: np.ndarray, background: float = 0.0) -> np.ndarray:
+    def sample(self, texture: np.ndarray, background: float = 0.0, emitter_offset_px: float = 0.0) -> np.ndarray:
         """Bilinearly sample ``texture`` (h, w) (plane resolution), averaged over each pixel's
         sub-samples; (H, W) float32. Sub-samples that miss the plane see ``background``.
+
+        ``emitter_offset_px``: the x offset of the emitters seen (a colour of an RGB-stripe
+        panel, :func:`rigs.screens.subpixel_offset_px`): the light at texture x comes from the
+        column at ``x - offset``.
         """
         w, h = self.plane.resolution
         texture = np.asarray(texture, dtype=np.float32)
         if texture.shape != (h, w):
             raise ValueError(f"texture must be {(h, w)} for plane {self.plane.name!r}, got {texture.shape}")
-        if not hasattr(self, "_taps"):
-            object.__setattr__(self, "_taps", [_bilinear_taps(xy, w, h) for xy in self.sample_xy])
+        if emitter_offset_px:
+            shift = np.array([emitter_offset_px, 0.0])
+            taps = [_bilinear_taps(xy - shift, w, h) for xy in self.sample_xy]
+        else:
+            if not hasattr(self, "_taps"):
+                object.__setattr__(self, "_taps", [_bilinear_taps(xy, w, h) for xy in self.sample_xy])
+            taps = self._taps
         flat = texture.ravel()
         out = np.zeros(self.screen_xy.shape[:2], dtype=np.float32)
-        for i00, fx, fy, hit in self._taps:
+        for i00, fx, fy, hit in taps:
             top = flat[i00] * (1 - fx) + flat[i00 + 1] * fx
             bottom = flat[i00 + w] * (1 - fx) + flat[i00 + w + 1] * fx
             part = np.full(out.shape, background, dtype=np.float32)
             part[hit] = top * (1 - fy) + bottom * fy
             out += part
-        return out / np.float32(len(self._taps))
+        return out / np.float32(len(taps))
 
 
 def _bilinear_taps(xy: np.ndarray, w: int, h: int):
@@ -262,9 +271,18 @@ def _shot_noise(e: np.ndarray, rng: np.random.Generator, exact_below: float = 20
     return out
 
 
-def render(view: PlaneView, values, sensor: Sensor, rng=None, background: float = 0.02) -> np.ndarray:
-    """What the camera records (H, W) uint16 when the plane shows ``values`` (h, w)."""
-    return sensor.capture(view.sample(texture_luminance(values, view.plane), background), rng)
+def render(view: PlaneView, values, sensor: Sensor, rng=None, background: float = 0.02, channel: str | None = None
+           ) -> np.ndarray:
+    """What the camera records (H, W) uint16 when the plane shows ``values`` (h, w).
+
+    ``channel`` ("r", "g", "b"): what that colour's photosites record of the plane's sub-pixel
+    layout (``Plane.subpixels``; None or "none": the pixel centres)."""
+    offset = 0.0
+    if channel is not None:
+        from .screens import subpixel_offset_px
+
+        offset = subpixel_offset_px(view.plane.subpixels, tuple(float(c == channel) for c in "rgb"))
+    return sensor.capture(view.sample(texture_luminance(values, view.plane), background, offset), rng)
 
 
 def stage_poses(

@@ -46,7 +46,9 @@ def free(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def stage(tmp_path_factory):
-    return scene(tmp_path_factory, "stage", stage_scene_poses(PLANE, POSITIONS), stage_positions_mm=POSITIONS)
+    # the axis as measured (the screen normal); estimating it from the lens: test_stage_axis_*
+    return scene(tmp_path_factory, "stage", stage_scene_poses(PLANE, POSITIONS), stage_positions_mm=POSITIONS,
+                 stage_axis=(0.0, 0.0, 1.0))
 
 
 @pytest.mark.parametrize("which", ["free", "stage"])
@@ -133,7 +135,7 @@ def test_covariance_is_honest(tmp_path):
         path = tmp_path / f"reg{draw}.h5"
         write_registration(path, truth, PLANE, poses, 0.05, seed=100 + draw)
         result = calibrate_generic(read_observations(path, PLANE.pitch_mm),
-                                   GenericOptions(stage_positions_mm=positions, compare=()))
+                                   GenericOptions(stage_positions_mm=positions, stage_axis=(0, 0, 1), compare=()))
         err = ray_errors(result.camera, truth, uv=uv, depths_mm=(z,))
         T = err.truth_from_estimated
         Xe = (X - T[:3, 3]) @ T[:3, :3]  # the true points in the estimated frame

@@ -89,3 +89,23 @@ def test_screen_toml_fields(tmp_path):
                  'glas_mm = 1\n')
     with pytest.raises(ValueError, match="glas_mm"):
         load_screen(p)
+
+
+def test_subpixel_offsets_are_applied_per_channel(tmp_path):
+    """A red-channel registration of an RGB-stripe panel sees columns 1/3 px right of where the
+    emitters sit: read_observations moves them back by the layout's offset."""
+    from calib.intrinsic_generic.observations import read_observations
+    from patterns import PoseDecoding, RegistrationWriter, make_sequence
+
+    path = tmp_path / "r.h5"
+    xy = np.full((4, 5, 2), 100.0, np.float32)
+    z = np.zeros((4, 5), np.float32)
+    with RegistrationWriter(path, make_sequence((1920, 1080))) as out:
+        for k in range(3):
+            out.add(f"pose_{k}", PoseDecoding(xy, np.full(xy.shape, 0.02, np.float32), np.ones((4, 5), bool), z + 1,
+                                              np.ones(xy.shape, np.float32), z), reader={"channel": "r", "weights": [1, 0, 0]})
+    plain = read_observations(path, 0.5)
+    stripe = read_observations(path, 0.5, "rgb-stripe")
+    assert plain.screen_mm[0, 0, 0, 0] == pytest.approx(50.0)
+    assert stripe.screen_mm[0, 0, 0, 0] == pytest.approx((100 - 1 / 3) * 0.5, abs=1e-4)
+    assert stripe.screen_mm[0, 0, 0, 1] == pytest.approx(50.0)

@@ -5,7 +5,7 @@ import pytest
 
 from rigs import PinholeCamera, PupilShiftCamera, load_rig, make_transform, rotvec_to_matrix
 from rigs.screens import Plane, load_screen
-from rigs.simulate import Sensor, pixel_rays, stage_poses, texture_luminance, view_plane
+from rigs.simulate import Sensor, pixel_rays, render, stage_poses, texture_luminance, view_plane
 
 K = np.array([[500.0, 0, 159.5], [0, 505.0, 119.5], [0, 0, 1]])
 CAM = PinholeCamera((320, 240), K)
@@ -161,3 +161,18 @@ def test_disk_kernel_area_and_radius():
         x = np.arange(-n, n + 1)
         assert k.sum() == pytest.approx(1.0, abs=1e-6)
         assert (k * x[None, :] ** 2).sum() == pytest.approx(r * r / 4 + 1 / 12, rel=0.01)  # disk: r^2/4 per axis, + the binning's 1/12
+
+
+def test_rgb_stripe_channels_see_emitters_a_third_of_a_pixel_apart():
+    """On a horizontal ramp, the red channel of an RGB-stripe panel reads the ramp 1/3 px further
+    right than the green (its emitters sit 1/3 px left), the blue 1/3 px less."""
+    plane = Plane("stripe", (400, 300), 0.5, gamma=1.0, black=0.0, subpixels="rgb-stripe")
+    cam = PinholeCamera((64, 48), np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]]))
+    view = view_plane(cam, make_transform(np.eye(3), np.array([-100.0, -75.0, 300.0])), plane)
+    ramp = np.tile(np.arange(400, dtype=float) / 400, (300, 1))
+    sensor = Sensor(noise=False, vignetting=0.0, bit_depth=16)
+    level = {c: render(view, ramp, sensor, channel=c, background=0).astype(float) for c in "rgb"}
+    step = sensor.exposure * sensor.max_dn / 400  # DN per texture column
+    inner = np.s_[5:-5, 5:-5]
+    assert np.median((level["r"] - level["g"])[inner]) == pytest.approx(step / 3, rel=0.02)
+    assert np.median((level["b"] - level["g"])[inner]) == pytest.approx(-step / 3, rel=0.02)

@@ -22,7 +22,12 @@ def register(cli) -> None:
     s.add_argument("--screen", metavar="NAME|TOML", help="shipped screen name or screens TOML (gives the pitch)")
     s.add_argument("--stage-positions-mm", metavar="S0,S1,...",
                    help="linear stage: position of every pose in the registration's order, mm (larger = screen farther)")
-    s.add_argument("--stage-axis", metavar="AX,AY,AZ", help="stage direction in the screen frame (default 0,0,1: the screen normal)")
+    s.add_argument("--stage-axis", metavar="AX,AY,AZ",
+                   help="stage direction in the screen frame as measured (default: estimated from the lens's radial symmetry, "
+                        "refused when that cannot determine it)")
+    s.add_argument("--fit-screen", metavar="LIST", default="auto",
+                   help="screen parameters estimated with the poses: auto (default: glass and bow where the poses determine "
+                        "them, kept when they differ from the declared values), none, or a comma list of glass, bow, pitch")
     variant = s.add_mutually_exclusive_group()
     variant.add_argument("--central", action="store_true", help="write the central variant (all rays through one point)")
     variant.add_argument("--smooth", action="store_true", help="write the smooth (B-spline) variant")
@@ -45,16 +50,24 @@ def _numbers(text: str, option: str, source, count: int | None = None) -> tuple[
     return values
 
 
-def _pitch(args, source) -> float:
+def _screen(args, source):
+    """The declared screen: (pitch (x, y) mm, ScreenParams or None for a bare --pitch-mm, sub-pixel layout)."""
     if args.pitch_mm is not None and args.screen is not None:
         raise ValueError(f"{source}: give the screen pitch once: --pitch-mm or --screen, not both")
     if args.screen is not None:
         from rigs import load_screen
 
+        from .screen_model import ScreenParams
+
         try:
-            return load_screen(args.screen).pitch_mm
+            plane = load_screen(args.screen)
         except ValueError as err:
             raise ValueError(f"{source}: --screen: {err}") from None
+        return plane.pitch_xy, ScreenParams.from_plane(plane), plane.subpixels
+    return _pitch(args, source), None, "none"
+
+
+def _pitch(args, source) -> float:
     if args.pitch_mm is None:
         raise ValueError(f"{source}: the screen pixel pitch is missing: give --pitch-mm P or --screen NAME|TOML")
     import math
@@ -70,7 +83,7 @@ def _options(args, source):
     positions = None if args.stage_positions_mm is None else _numbers(args.stage_positions_mm, "--stage-positions-mm", source)
     if args.stage_axis is not None and positions is None:
         raise ValueError(f"{source}: --stage-axis needs --stage-positions-mm")
-    axis = (0.0, 0.0, 1.0) if args.stage_axis is None else _numbers(args.stage_axis, "--stage-axis", source, 3)
+    axis = None if args.stage_axis is None else _numbers(args.stage_axis, "--stage-axis", source, 3)
     variant = "central" if args.central else "smooth" if args.smooth else "per-pixel"
     compare = () if args.no_compare else tuple(v for v in VARIANTS if v not in ("per-pixel", variant))
     if args.knot_spacing_px is not None:
@@ -82,8 +95,10 @@ def _options(args, source):
     if not args.outlier_sigma > 0:
         raise ValueError(f"{source}: --outlier-sigma {args.outlier_sigma:g}: must be positive")
     try:
+        fit = args.fit_screen.strip()
+        fit = "auto" if fit == "auto" else () if fit == "none" else tuple(f.strip() for f in fit.split(",") if f.strip())
         return GenericOptions(stage_positions_mm=positions, stage_axis=axis, variant=variant, compare=compare,
-                              knot_spacing_px=args.knot_spacing_px, outlier_sigma=args.outlier_sigma)
+                              knot_spacing_px=args.knot_spacing_px, outlier_sigma=args.outlier_sigma, fit_screen=fit)
     except ValueError as err:
         raise ValueError(f"{source}: {err}") from None
 
@@ -133,17 +148,39 @@ def _print_report(path, obs, result, depths, approx, approx_depths, variant: str
 
     w, h = obs.image_size
     stage = result.info.get("stage_misfit") is not None
-    print(f"{path}: {obs.n_poses} poses of {w}x{h} pixels, screen pitch {obs.pitch_mm:g} mm, "
+    print(f"{path}: {obs.n_poses} poses of {w}x{h} pixels, screen pitch {' x '.join(f'{p:g}' for p in np.atleast_1d(obs.pitch_mm))} mm, "
           + ("linear stage (poses known from the positions)" if stage else "free (tilted) poses"))
     print(f"seed: OpenCV 12-coefficient pinhole, RMS {result.seed.rms_px:.4f} px")
     info = result.info
     if stage:
         print(f"stage: positions follow the seed's depths within {100 * info['stage_misfit']:.2f} %")
+        ax = info.get("stage_axis", {})
+        if ax.get("estimated"):
+            (a, b), (sa, sb) = ax["angles_deg"], ax["angles_deg_sigma"]
+            print(f"stage axis (estimated from the lens's radial symmetry): {a:+.3f} +- {sa:.3f} deg toward +x, "
+                  f"{b:+.3f} +- {sb:.3f} deg toward +y from the screen normal (lens fit {ax['lens_fit_rms_px']:.3f} px; "
+                  f"{ax['lens_fit_rms_px_along_normal']:.3f} px along the normal)")
+        elif ax:
+            print("stage axis: as given, (" + ", ".join(f"{v:.4f}" for v in ax["axis"]) + ") in the screen frame")
     else:
         print(f"poses: largest relative tilt {info.get('max_relative_tilt_deg', float('nan')):.1f} deg; "
               f"variable projection {info.get('pose_steps')} steps "
               f"({'converged' if bool(info.get('pose_converged')) else 'NOT converged'}), "
               f"cost {float(info.get('pose_cost_initial', np.nan)):.6g} -> {float(info.get('pose_cost', np.nan)):.6g}")
+    scr = info.get("screen")
+    if scr is not None:
+        if scr["fitted"]:
+            parts = []
+            if "glass" in scr["fitted"]:
+                parts.append(f"cover glass {scr['glass_mm']:.3f} +- {scr['glass_mm_sigma']:.3f} mm (index {scr['glass_index']:g})")
+            if "bow" in scr["fitted"]:
+                (bx, by), (sx, sy) = scr["bow_mm"], scr["bow_mm_sigma"]
+                parts.append(f"bow {bx:.3f} +- {sx:.3f} / {by:.3f} +- {sy:.3f} mm (x / y)")
+            print("screen: estimated " + "; ".join(parts))
+        else:
+            print(f"screen: as declared (glass {scr['glass_mm']:g} mm, bow {scr['bow_mm'][0]:g} / {scr['bow_mm'][1]:g} mm)"
+                  + ("; auto tried " + ", ".join(info["screen_auto"]["tried"]) + ": none differs from the declared "
+                     "values beyond the noise" if info.get("screen_auto") else ""))
     extra = [f"noise scale {float(info['noise_scale']):.3f}"] if "noise_scale" in info else []
     if "central_pose_steps" in info:
         extra.append(f"central solve {info['central_pose_steps']} steps")
@@ -197,12 +234,21 @@ def _cmd_calib_generic(args, cli) -> int:
         raise ValueError(f"{out}: the raxel model is an HDF5 file: give -o NAME.h5")
     report = Path(args.plots) if args.plots else out.with_name(out.stem + "-report")
     check_outputs((out, "-o", "file"), (report, "--plots" if args.plots else "-o (its report folder)", "folder"))
-    pitch = _pitch(args, source)
+    pitch, declared, subpixels = _screen(args, source)
     options = _options(args, source)
     if not source.is_file():
         raise FileNotFoundError(f"{source}: no such registration file")
 
-    obs = read_observations(source, pitch)
+    obs = read_observations(source, pitch, subpixels)
+    if declared is not None:
+        from dataclasses import replace
+
+        plane = args.screen
+        size = tuple(int(round(2 * h / p)) for h, p in zip(declared.half_size_mm, pitch))
+        if obs.screen_size is not None and size != tuple(obs.screen_size):
+            raise ValueError(f"{source}: --screen {plane}: a {size[0]}x{size[1]} screen, but the registration was "
+                             f"decoded from a {obs.screen_size[0]}x{obs.screen_size[1]} sequence")
+        options = replace(options, screen=declared)
     bars = _Bars(cli.progress)
     try:
         result = calibrate_generic(obs, options, progress=bars)
@@ -220,7 +266,7 @@ def _cmd_calib_generic(args, cli) -> int:
     summary = dict(result.summary(), registration=str(source), model=str(out), variant=options.variant,
                    image_size=list(obs.image_size), pitch_mm=obs.pitch_mm,
                    stage_positions_mm=None if options.stage_positions_mm is None else list(options.stage_positions_mm),
-                   stage_axis=list(options.stage_axis) if options.stage_positions_mm is not None else None,
+                   stage_axis=result.info.get("stage_axis"),
                    pose_depths_mm=[float(d) for d in depths],
                    pose_valid_pixels=[int(v) for v in obs.valid.reshape(obs.n_poses, -1).sum(axis=1)],
                    camera_from_screen=result.camera_from_screen.tolist(),

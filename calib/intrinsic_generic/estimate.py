@@ -32,11 +32,28 @@ from .gauge import canonical_from_working, transform_covariance, transform_lines
 from .lines import fit_lines, line_residuals, residual_variance, screen_points
 from .observations import MIN_POSES, Observations
 from .poses import refine_poses
-from .screen_model import ScreenParams
-from .seed import PinholeSeed, max_relative_tilt_deg, pinhole_seed, stage_offsets
+from .screen_model import FITTABLE, ScreenParams
+from .pose_uncertainty import Modes, lateral, line_changes, rigid_point_changes
+from .seed import PinholeSeed, axis_from_angles, fit_stage_axis, max_relative_tilt_deg, pinhole_seed, stage_offsets
 from .smooth import fit_bspline_field
 
-__all__ = ["GenericOptions", "VariantFit", "GenericCalibration", "calibrate_generic", "VARIANTS"]
+__all__ = ["GenericOptions", "VariantFit", "GenericCalibration", "calibrate_generic", "VARIANTS", "OBSERVABLE"]
+
+#: what each pose configuration determines (see the README: "The screen as a physical object")
+OBSERVABLE = {
+    "free": {"glass": "yes: the refraction's part beyond a plane shift grows with tan^3 of the incidence angle, "
+                      "which differs between tilted poses",
+             "bow": "yes: a curved target cannot be fitted by rigid poses of a flat one (mrcal's calobject_warp)",
+             "pitch": "no: with free poses a common pitch scale is a similarity of the whole solution (ray "
+                      "directions do not change, distances scale with it); the declared pitch sets the scale"},
+    "stage": {"glass": "no: on parallel poses a pixel's ray meets the glass at the same angle every time, so "
+                       "the refraction shifts all its points alike and moves only the ray's origin",
+              "bow": "yes: a pixel sees different parts of the panel at different distances",
+              "pitch": "no: on parallel poses scaling x and y of every point maps lines to lines (a focal "
+                       "length/pitch trade-off no lens model can tell apart); record a tilted pose",
+              "axis": "from the lens's radial symmetry (a shear moves the principal point, not the "
+                      "distortion's centre), refused when its sigma exceeds max_axis_sigma_deg"},
+}
 
 _TRIU = np.triu_indices(4)
 
@@ -49,7 +66,14 @@ class GenericOptions:
 
     stage_positions_mm : positions of the poses on a linear stage, in the registration's pose
         order (only differences matter; larger = screen farther from the camera); None = free poses
-    stage_axis : stage direction in the screen frame (default the screen's +z normal, away from the viewer)
+    stage_axis : stage direction in the screen frame (+z: the screen's normal, away from the viewer);
+        None (default): estimated from the lens's radial symmetry (:func:`.seed.fit_stage_axis`)
+    screen : the declared screen model (:class:`~.screen_model.ScreenParams`; None: an ideal flat
+        screen of the observations' pitch)
+    fit_screen : screen parameters estimated with the poses: a tuple of ``glass``, ``bow``,
+        ``pitch``, or ``"auto"`` (default: glass and bow where the poses determine them, each
+        kept only when it differs from the declared value by more than ``screen_significance``
+        sigmas); ``()`` fits none. What each pose configuration determines: :data:`OBSERVABLE`
     variant : the model returned as ``camera``: 'per-pixel', 'central' or 'smooth'
     knot_spacing_px : B-spline knot spacing of the smooth variant (None: image width / 40, >= 8)
     outlier_sigma : observations beyond this many robust sigmas are rejected
@@ -60,7 +84,11 @@ class GenericOptions:
     """
 
     stage_positions_mm: tuple[float, ...] | None = None
-    stage_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    stage_axis: tuple[float, float, float] | None = None
+    screen: ScreenParams | None = None
+    fit_screen: tuple[str, ...] | str = "auto"
+    screen_significance: float = 4.0
+    max_axis_sigma_deg: float = 0.05
     variant: str = "per-pixel"
     knot_spacing_px: float | None = None
     outlier_sigma: float = 5.0
@@ -74,9 +102,13 @@ class GenericOptions:
         for v in (self.variant, *self.compare):
             if v not in VARIANTS:
                 raise ValueError(f"unknown variant {v!r} (known: {', '.join(VARIANTS)})")
-        a = np.asarray(self.stage_axis, dtype=float)
-        if a.shape != (3,) or not np.isfinite(a).all() or np.linalg.norm(a) == 0:
-            raise ValueError(f"stage_axis must be a non-zero 3-vector, got {self.stage_axis}")
+        if self.stage_axis is not None:
+            a = np.asarray(self.stage_axis, dtype=float)
+            if a.shape != (3,) or not np.isfinite(a).all() or np.linalg.norm(a) == 0:
+                raise ValueError(f"stage_axis must be a non-zero 3-vector, got {self.stage_axis}")
+        if self.fit_screen != "auto":
+            if isinstance(self.fit_screen, str) or any(f not in FITTABLE for f in self.fit_screen):
+                raise ValueError(f"fit_screen must be 'auto' or a tuple of {', '.join(FITTABLE)}, got {self.fit_screen!r}")
         if self.stage_positions_mm is not None:
             s = np.asarray(self.stage_positions_mm, dtype=float)
             if s.ndim != 1 or not np.isfinite(s).all():
@@ -156,6 +188,7 @@ class _Field:
         self.chi2 = self.dof = self.pred = self.n = 0.0
         self.pose_sq = np.zeros(k)
         self.pose_n = np.zeros(k)
+        self.cov_pose = None  # (h * w, 10) float32: the poses' and screen's part (already scaled)
 
 
 def _chunks(n: int, size: int):
@@ -163,15 +196,29 @@ def _chunks(n: int, size: int):
         yield np.arange(start, min(n, start + size))
 
 
-def _fit_chunk(obs: Observations, idx, R, t, scale, outlier_sigma, centre, fixed_lines, masks):
+def model_points(S: np.ndarray, R: np.ndarray, t: np.ndarray, screen: ScreenParams | None, slopes) -> np.ndarray:
+    """Working-frame points (K, n, 3) mm the rays of n pixels pass through when they see the
+    screen points ``S`` (K, n, 2) mm at poses ``R``, ``t``, through ``screen``; ``slopes`` (n, 2)
+    the rays' current ``(a, b)`` (None: along the working z; the refraction needs a direction)."""
+    if screen is None or screen.is_ideal:
+        return screen_points(S, R, t)
+    n = S.shape[1]
+    D = np.column_stack([np.zeros((n, 2)) if slopes is None else np.nan_to_num(slopes), np.ones(n)])
+    d = np.einsum("kji,nj->kni", R, D)  # into each screen's frame
+    return np.einsum("kij,knj->kni", R, screen.points(np, S, d)) + t[:, None, :]
+
+
+def _fit_chunk(obs: Observations, idx, R, t, scale, outlier_sigma, centre, fixed_lines, masks, screen):
     """One chunk of :func:`_fit_field`: lines (or residuals of fixed lines) of pixels ``idx``."""
     S, sig, m = obs.flat(idx)
     if masks is not None:
         m &= masks[:, idx]
-    P = screen_points(np.nan_to_num(S), R, t)
+    S = np.nan_to_num(S)
+    P = model_points(S, R, t, screen, None)
     cov = None
     if fixed_lines is not None:
         L = fixed_lines[idx]
+        P = model_points(S, R, t, screen, L[:, 2:])
         var = residual_variance(R, sig, L[:, 2:])
         m &= np.isfinite(L).all(axis=1)[None]
         _, dist, chi2 = line_residuals(L, P, var, m)
@@ -179,8 +226,9 @@ def _fit_chunk(obs: Observations, idx, R, t, scale, outlier_sigma, centre, fixed
         dof = 2 * m.sum(axis=0)
     else:
         fit = fit_lines(P, residual_variance(R, sig, None), m, centre)
-        for _ in range(4):  # weights from the current slopes; reject outliers; refit until none
+        for _ in range(4):  # weights (and refraction) from the current slopes; reject outliers; refit until none
             var = residual_variance(R, sig, fit.lines[:, 2:])
+            P = model_points(S, R, t, screen, fit.lines[:, 2:])
             fit = fit_lines(P, var, m, centre)
             with np.errstate(invalid="ignore"):
                 out_obs = (np.abs(fit.normalized) > outlier_sigma * scale).any(axis=2) & m
@@ -206,7 +254,7 @@ def _fit_chunk(obs: Observations, idx, R, t, scale, outlier_sigma, centre, fixed
 
 
 def _fit_field(obs: Observations, R, t, *, scale: float, outlier_sigma: float, centre=None, fixed_lines=None,
-               masks=None, chunk: int, progress=None) -> _Field:
+               masks=None, chunk: int, progress=None, screen: ScreenParams | None = None) -> _Field:
     """Per-pixel lines (or residuals of ``fixed_lines`` (H*W, 4)) over the whole image, in chunks
     on all cores (numpy releases the GIL in the array work)."""
     import os
@@ -214,7 +262,7 @@ def _fit_field(obs: Observations, R, t, *, scale: float, outlier_sigma: float, c
 
     w, h = obs.image_size
     out = _Field(h, w, obs.n_poses)
-    work = lambda idx: _fit_chunk(obs, idx, R, t, scale, outlier_sigma, centre, fixed_lines, masks)  # noqa: E731
+    work = lambda idx: _fit_chunk(obs, idx, R, t, scale, outlier_sigma, centre, fixed_lines, masks, screen)  # noqa: E731
     with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:
         for idx, ok, L, cov, rms, m, sums, pose_sq, pose_n in pool.map(work, _chunks(h * w, chunk)):
             good = idx[ok]
@@ -242,6 +290,8 @@ def _variant(name: str, fld: _Field, obs: Observations, meta: dict, with_cov: bo
         rms_um = float(np.sqrt(fld.pose_sq.sum() / max(fld.pose_n.sum(), 1)) * 1e3)
     s2 = fld.chi2 / max(fld.dof, 1)
     cov = fld.cov.reshape(h, w, 10) * np.float32(max(s2, 1.0)) if with_cov else None
+    if cov is not None and fld.cov_pose is not None:
+        cov = cov + fld.cov_pose.reshape(h, w, 10)
     meta = dict(meta, variant=name, per_pose_rms_um=[float(x) for x in per_pose], rms_um=rms_um,
                 normalized_rms=float(np.sqrt(s2)))
     camera = RaxelCamera(fld.lines.reshape(h, w, 4), valid, fld.rms.reshape(h, w), cov, meta)
@@ -292,6 +342,128 @@ def _check_stage(obs: Observations, positions, seed: PinholeSeed) -> float:
     return misfit
 
 
+def _flat_plane(obs: Observations):
+    from rigs import Plane
+
+    if obs.screen_size is None:
+        raise ValueError(f"{obs.source}: the screen size is unknown: give the declared screen (GenericOptions.screen)")
+    px, py = np.broadcast_to(np.asarray(obs.pitch_mm, dtype=float), (2,))
+    return Plane("declared", obs.screen_size, float(px), pitch_y_mm=float(py))
+
+
+def _screen_request(request, mode: str, source) -> tuple[str, ...]:
+    """The screen parameters to estimate ("auto" or a tuple), refused where the poses cannot
+    determine them (:data:`OBSERVABLE`)."""
+    if request == "auto":
+        return tuple(n for n in ("glass", "bow") if OBSERVABLE[mode][n].startswith("yes"))
+    for name in request:
+        why = OBSERVABLE[mode][name]
+        if why.startswith("no"):
+            what = "free (tilted) poses" if mode == "free" else "a linear stage (parallel poses)"
+            raise ValueError(f"{source}: --fit-screen {name}: {what} cannot determine it - {why[4:]}")
+    return tuple(request)
+
+
+def _stage_axis(obs: Observations, opts: GenericOptions, seed: PinholeSeed, info: dict) -> np.ndarray:
+    """The stage direction (3,) in the screen frame: given, or estimated (refused when the lens
+    prior cannot determine it); also refuses positions that no stage geometry fits (wrong unit)."""
+    if opts.stage_axis is not None:
+        a = np.asarray(opts.stage_axis, dtype=float)
+        info["stage_axis"] = {"axis": (a / np.linalg.norm(a)).tolist(), "estimated": False}
+        return a / np.linalg.norm(a)
+    est = fit_stage_axis(obs, opts.stage_positions_mm, seed, rng_seed=opts.seed)
+    info["stage_axis"] = {"axis": est.axis.tolist(), "angles_deg": est.angles_deg.tolist(),
+                          "angles_deg_sigma": est.sigma_deg.tolist(), "estimated": True, "lens_fit_rms_px": est.rms_px,
+                          "lens_fit_rms_px_along_normal": est.rms_normal_px}
+    planar = seed.planar_rms_px or 0.0
+    if est.rms_px > 3 * planar + 0.2 or np.abs(est.angles_deg).max() > 10:
+        raise ValueError(f"{obs.source}: the stage positions do not fit the poses: a lens fitted to the stage's 3D "
+                         f"target leaves {est.rms_px:.2f} px RMS where each pose alone leaves {planar:.2f} px, with the "
+                         f"stage axis {est.angles_deg[0]:+.1f}, {est.angles_deg[1]:+.1f} deg off the screen normal. Check "
+                         "--stage-positions-mm: their unit is mm (not cm or m), their order the registration's pose order")
+    if not (est.sigma_deg.max() <= opts.max_axis_sigma_deg):
+        raise ValueError(f"{obs.source}: the stage axis cannot be determined from this lens (sigma "
+                         f"{est.sigma_deg.max():.3f} deg > {opts.max_axis_sigma_deg} deg; the estimate "
+                         f"{est.angles_deg[0]:+.3f}, {est.angles_deg[1]:+.3f} deg from the normal): give the measured "
+                         "axis with --stage-axis AX,AY,AZ (screen frame), or add a tilted pose")
+    return est.axis
+
+
+def _solve_poses(S, sig, m, R, t, screen: ScreenParams, fit_screen, stage: bool, opts: GenericOptions, info: dict):
+    """Poses (free) and screen parameters on the subsample, with a robust rejection round and,
+    for ``fit_screen="auto"``, only the parameters the data shows to differ from the declared."""
+    fixed = None if stage else 0
+    scale_mm = float(np.median(np.linalg.norm(t, axis=1)))
+
+    def lines(R, t, screen, slopes=None):
+        var = residual_variance(R, sig, slopes)
+        fit = fit_lines(model_points(S, R, t, screen, slopes), var, m)
+        var = residual_variance(R, sig, fit.lines[:, 2:])
+        return fit_lines(model_points(S, R, t, screen, fit.lines[:, 2:]), var, m), var
+
+    def solve(R, t, screen, wanted):
+        fit, var = lines(R, t, screen)
+        if stage and not wanted:
+            return R, t, screen, None
+        D = np.column_stack([np.nan_to_num(fit.lines[:, 2:]), np.ones(len(fit.lines))])
+        sol = refine_poses(S, var, m & (fit.n_obs >= MIN_POSES)[None], R, t, fixed=fixed, scale_mm=scale_mm,
+                           screen=screen, directions=D, fit_screen=wanted)
+        return sol.R, sol.t, (sol.screen if wanted else screen), sol
+
+    R0, t0, declared = R, t, screen
+    scale = 1.0
+    for _ in range(2):  # solve, reject outliers on the subsample, solve again
+        R, t, screen, sol = solve(R0 if stage else R, t0 if stage else t, declared if stage else screen, fit_screen)
+        if sol is not None and fit_screen:  # refraction from the solved lines: once more from there
+            R, t, screen, sol = solve(R, t, screen, fit_screen)
+        fit, _ = lines(R, t, screen)
+        scale = _robust_scale(fit.normalized, fit.dof, fit.n_obs)
+        with np.errstate(invalid="ignore"):
+            bad = (np.abs(fit.normalized) > opts.outlier_sigma * scale).any(axis=2)
+        if not bad.any():
+            break
+        m = m & ~bad
+    if opts.fit_screen == "auto" and fit_screen:
+        keep = tuple(n for n in fit_screen if _significant(screen, declared, n, opts.screen_significance))
+        info["screen_auto"] = {"tried": list(fit_screen), "kept": list(keep), "estimates": screen.to_summary(1.0)}
+        if keep != fit_screen:
+            R, t, screen, sol = solve(R, t, declared.with_values(
+                **{f: getattr(screen, f) for f in ("glass_mm", "bow_mm") if f[:-3].rstrip("_") in keep}), keep)
+            if sol is not None and keep:
+                R, t, screen, sol = solve(R, t, screen, keep)
+    if sol is not None:
+        info.update(pose_steps=sol.steps, pose_cost_initial=sol.initial_cost, pose_cost=sol.cost,
+                    pose_converged=sol.converged)
+        # once more from the solution, for the parameters' covariance (1-2 steps)
+        wanted = tuple(screen.fitted)
+        fit, var = lines(R, t, screen)
+        D = np.column_stack([np.nan_to_num(fit.lines[:, 2:]), np.ones(len(fit.lines))])
+        sol = refine_poses(S, var, m & (fit.n_obs >= MIN_POSES)[None], R, t, fixed=fixed, scale_mm=scale_mm,
+                           screen=screen, directions=D, fit_screen=wanted, covariance=True)
+        R, t = sol.R, sol.t
+        if wanted:
+            screen = sol.screen
+    return R, t, screen, scale, m, sol
+
+
+def _axis_modes(opts: GenericOptions, info: dict) -> list:
+    """1-sigma changes (K, 3) of the stage offsets along each estimated axis angle (working frame)."""
+    ax = info.get("stage_axis") or {}
+    if not ax.get("estimated"):
+        return []
+    th, sd = np.radians(ax["angles_deg"]), np.radians(ax["angles_deg_sigma"])
+    base = stage_offsets(opts.stage_positions_mm, axis_from_angles(th))
+    return [stage_offsets(opts.stage_positions_mm, axis_from_angles(th + sd[i] * np.eye(2)[i])) - base for i in (0, 1)]
+
+
+def _significant(est: ScreenParams, declared: ScreenParams, name: str, nsig: float) -> bool:
+    if name == "glass":
+        return abs(est.glass_mm - declared.glass_mm) > nsig * est.sigma["glass"]
+    if name == "bow":
+        return any(abs(a - b) > nsig * s for a, b, s in zip(est.bow_mm, declared.bow_mm, est.sigma["bow"]))
+    return any(abs(a - b) > nsig * s for a, b, s in zip(est.pitch_scale, declared.pitch_scale, est.sigma["pitch"]))
+
+
 def _regauge(fld: _Field, R, t, h: int, w: int, chunk: int):
     """Fix the gauge on the final lines of every pixel (the solve used a subsample): move the
     lines, their covariances and the poses into that frame; returns the new poses."""
@@ -304,24 +476,75 @@ def _regauge(fld: _Field, R, t, h: int, w: int, chunk: int):
         C[:, triu[1], triu[0]] = fld.cov[ok]
         fld.cov[ok] = transform_covariance(fld.lines[ok], C, G)[:, triu[0], triu[1]]
         fld.lines[ok] = transform_lines(fld.lines[ok], G)
-    return G[:3, :3] @ R, t @ G[:3, :3].T + G[:3, 3]
+    return G[:3, :3] @ R, t @ G[:3, :3].T + G[:3, 3], G
 
 
-def _central(obs, per_pixel: _Field, sub, R, t, stage: bool, scale, opts, meta, progress):
+def _unpack(packed: np.ndarray) -> np.ndarray:
+    C = np.zeros((len(packed), 4, 4))
+    C[:, _TRIU[0], _TRIU[1]] = packed
+    C[:, _TRIU[1], _TRIU[0]] = packed
+    return C
+
+
+def _mode_lines(obs, fld: _Field, idx, R, t, screen, modes: Modes):
+    """Line changes (m, n, 4) of pixels ``idx`` along the modes, and (6, n, 4) along rigid motions."""
+    S, sig, _ = obs.flat(idx)
+    S = np.nan_to_num(S)
+    L = fld.lines[idx]
+    m = fld.used[:, idx] & np.isfinite(L).all(axis=1)[None]
+    P = model_points(S, R, t, screen, L[:, 2:])
+    var = residual_variance(R, sig, L[:, 2:])
+    C = _unpack(fld.cov[idx].astype(float))
+    D = np.column_stack([np.nan_to_num(L[:, 2:]), np.ones(len(idx))])
+    dP = modes.point_changes(S, D)
+    return line_changes(P, var, m, L, C, dP), line_changes(P, var, m, L, C, rigid_point_changes(P))
+
+
+def _add_pose_covariance(fld: _Field, obs, R, t, screen, modes: Modes, chunk: int, rng) -> dict:
+    """Every ray's covariance gains the poses' and screen's modes minus their rigid part."""
+    if modes.count == 0:
+        return {"modes": 0}
+    ok = np.flatnonzero(np.isfinite(fld.lines).all(axis=1))
+    grid = np.sort(rng.choice(ok, min(len(ok), 4000), replace=False))
+    dL, dR = _mode_lines(obs, fld, grid, R, t, screen, modes)
+    X = lateral(dR).T  # (n * 4, 6)
+    xi = np.linalg.lstsq(X, lateral(dL).T, rcond=None)[0]  # (6, m)
+    fld.cov_pose = np.zeros_like(fld.cov)
+    med = []
+    step = max(1000, int(chunk * 6 / max(modes.count * obs.n_poses, 1)))  # (m, K, n, 3) stays ~ chunk * 18 floats
+    for idx in _chunks(len(fld.lines), step):
+        idx = idx[np.isfinite(fld.lines[idx]).all(axis=1)]
+        if not len(idx):
+            continue
+        dL, dR = _mode_lines(obs, fld, idx, R, t, screen, modes)
+        dL = dL - np.einsum("km,kni->mni", xi, dR)
+        C = np.einsum("mni,mnj->nij", dL, dL)
+        fld.cov_pose[idx] = C[:, _TRIU[0], _TRIU[1]]
+        med.append(np.sqrt(np.maximum(C[:, 0, 0] + 2 * 600 * C[:, 0, 2] + 600**2 * C[:, 2, 2], 0)))
+    return {"modes": modes.count, "x_sigma_um_at_600mm_median": float(np.median(np.concatenate(med)) * 1e3)}
+
+
+def _central(obs, per_pixel: _Field, sub, R, t, stage: bool, scale, opts, meta, progress, screen):
     """Central variant: the poses (free poses only) and one centre re-solved on the subsample,
     then every pixel's direction through the centre, which becomes the camera-frame origin."""
     S, sig, m = obs.flat(sub)
     m &= per_pixel.used[:, sub]
     m &= (m.sum(axis=0) >= MIN_POSES)[None]
     var = residual_variance(R, sig, per_pixel.lines[sub, 2:])
+    D = np.column_stack([np.nan_to_num(per_pixel.lines[sub, 2:]), np.ones(len(sub))])
     sol = refine_poses(np.nan_to_num(S), var, m, R, t, fixed=None if stage else 0, central=True,
-                       centre0=np.zeros(3), scale_mm=float(np.median(np.linalg.norm(t, axis=1))))
-    fld = _fit_field(obs, sol.R, sol.t - sol.centre[None], scale=scale, outlier_sigma=opts.outlier_sigma,
-                     centre=np.zeros(3), chunk=opts.chunk_pixels, progress=progress)
-    return _variant("central", fld, obs, dict(meta, centre_in_per_pixel_frame_mm=sol.centre.tolist()), True), sol.steps
+                       centre0=np.zeros(3), scale_mm=float(np.median(np.linalg.norm(t, axis=1))),
+                       screen=screen, directions=D)
+    t_c = sol.t - sol.centre[None]
+    fld = _fit_field(obs, sol.R, t_c, scale=scale, outlier_sigma=opts.outlier_sigma,
+                     centre=np.zeros(3), chunk=opts.chunk_pixels, progress=progress, screen=screen)
+    poses = np.repeat(np.eye(4)[None], len(t_c), axis=0)
+    poses[:, :3, :3], poses[:, :3, 3] = sol.R, t_c
+    meta = dict(meta, centre_in_per_pixel_frame_mm=sol.centre.tolist(), camera_from_screen=poses.tolist())
+    return _variant("central", fld, obs, meta, True), sol.steps
 
 
-def _smooth(obs, per_pixel: _Field, R, t, scale, opts, meta, progress):
+def _smooth(obs, per_pixel: _Field, R, t, scale, opts, meta, progress, screen):
     """Smooth variant: a B-spline surface per line parameter, weighted by each line's precision
     at the poses' median depth; its residuals against the per-pixel fit's inlier observations."""
     w, h = obs.image_size
@@ -336,7 +559,7 @@ def _smooth(obs, per_pixel: _Field, R, t, scale, opts, meta, progress):
     lines = spline.evaluate_grid().reshape(-1, 4)
     lines[~seen] = np.nan
     fld = _fit_field(obs, R, t, scale=scale, outlier_sigma=opts.outlier_sigma, fixed_lines=lines,
-                     masks=per_pixel.used | ~good[None], chunk=opts.chunk_pixels, progress=progress)
+                     masks=per_pixel.used | ~good[None], chunk=opts.chunk_pixels, progress=progress, screen=screen)
     return _variant("smooth", fld, obs, dict(meta, knot_spacing_px=knots), False)
 
 
@@ -351,14 +574,21 @@ def calibrate_generic(obs: Observations, options: GenericOptions = GenericOption
     rng = np.random.default_rng(opts.seed)
     w, h = obs.image_size
     K = obs.n_poses
-    stage = None if opts.stage_positions_mm is None else stage_offsets(opts.stage_positions_mm, opts.stage_axis)
-    if stage is not None and len(stage) != K:
-        raise ValueError(f"{obs.source}: {len(stage)} stage positions for {K} poses "
-                         f"({', '.join(obs.pose_names)}); give one position per pose, in that order")
-    seed = pinhole_seed(obs, stage_offsets_mm=stage, seed=opts.seed)
+    screen = opts.screen if opts.screen is not None else ScreenParams.from_plane(_flat_plane(obs))
+    mode = "free" if opts.stage_positions_mm is None else "stage"
+    fit_screen = _screen_request(opts.fit_screen, mode, obs.source)
     info: dict = {}
-    if stage is not None:
+    stage = None
+    if mode == "stage":
+        if len(opts.stage_positions_mm) != K:
+            raise ValueError(f"{obs.source}: {len(opts.stage_positions_mm)} stage positions for {K} poses "
+                             f"({', '.join(obs.pose_names)}); give one position per pose, in that order")
+        seed = pinhole_seed(obs, stage_offsets_mm=stage_offsets(opts.stage_positions_mm, (0.0, 0.0, 1.0)), seed=opts.seed)
         info["stage_misfit"] = _check_stage(obs, opts.stage_positions_mm, seed)
+        axis = _stage_axis(obs, opts, seed, info)
+        stage = stage_offsets(opts.stage_positions_mm, axis)
+    else:
+        seed = pinhole_seed(obs, seed=opts.seed)
     sub = _subsample(obs, opts.pose_pixels, rng)
     S, sig, m = obs.flat(sub)
     S = np.nan_to_num(S)
@@ -373,37 +603,20 @@ def calibrate_generic(obs: Observations, options: GenericOptions = GenericOption
                              f"{opts.min_tilt_deg} deg): their poses cannot be estimated from the rays. Give the stage "
                              "positions (--stage-positions-mm) or record tilted poses")
         R, t = seed.R, seed.t
-        scale = 1.0
-        for _ in range(2):  # solve, reject outliers on the subsample, solve again
-            var = residual_variance(R, sig, None)
-            fit = fit_lines(screen_points(S, R, t), var, m)
-            var = residual_variance(R, sig, fit.lines[:, 2:])
-            sol = refine_poses(S, var, m & (fit.n_obs >= MIN_POSES)[None], R, t, fixed=0,
-                               scale_mm=float(np.median(np.linalg.norm(t, axis=1))))
-            R, t = sol.R, sol.t
-            fit = fit_lines(screen_points(S, R, t), var, m)
-            scale = _robust_scale(fit.normalized, fit.dof, fit.n_obs)
-            with np.errstate(invalid="ignore"):
-                bad = (np.abs(fit.normalized) > opts.outlier_sigma * scale).any(axis=2)
-            if not bad.any():
-                break
-            m &= ~bad
-        info.update(pose_steps=sol.steps, pose_cost_initial=sol.initial_cost, pose_cost=sol.cost,
-                    pose_converged=sol.converged)
     else:
         R = np.repeat(np.eye(3)[None], K, axis=0)
         t = stage.copy()
-        fit = fit_lines(screen_points(S, R, t), residual_variance(R, sig, None), m)
-        fit = fit_lines(screen_points(S, R, t), residual_variance(R, sig, fit.lines[:, 2:]), m)
-        scale = _robust_scale(fit.normalized, fit.dof, fit.n_obs)
+    R, t, screen, scale, m, pose_sol = _solve_poses(S, sig, m, R, t, screen, fit_screen, stage is not None, opts, info)
+    axis_modes = _axis_modes(opts, info)
     info["noise_scale"] = scale
 
     # the camera frame from the rays of a coarse grid
     step = max(1, int(np.sqrt(w * h / 20000)))
     grid = np.arange(0, h, step)[:, None] * w + np.arange(0, w, step)[None, :]
     Sg, sg, mg = obs.flat(grid.ravel())
-    Pg = screen_points(np.nan_to_num(Sg), R, t)
-    fg = fit_lines(Pg, residual_variance(R, sg, None), mg)
+    Sg = np.nan_to_num(Sg)
+    fg = fit_lines(model_points(Sg, R, t, screen, None), residual_variance(R, sg, None), mg)
+    fg = fit_lines(model_points(Sg, R, t, screen, fg.lines[:, 2:]), residual_variance(R, sg, fg.lines[:, 2:]), mg)
     G = canonical_from_working(fg.lines.reshape(grid.shape + (4,)))
     R = G[:3, :3] @ R
     t = t @ G[:3, :3].T + G[:3, 3]
@@ -420,12 +633,15 @@ def calibrate_generic(obs: Observations, options: GenericOptions = GenericOption
 
     meta = {"registration": obs.source, "registration_sha256": obs.digest, "pitch_mm": obs.pitch_mm,
             "poses": list(obs.pose_names), "stage_positions_mm": None if stage is None else list(map(float, opts.stage_positions_mm)),
-            "stage_axis": list(map(float, opts.stage_axis)) if stage is not None else None,
+            "stage_axis": info.get("stage_axis", {}).get("axis") if stage is not None else None,
+            "screen": screen.to_summary(obs.pitch_mm),
             "options": {"outlier_sigma": opts.outlier_sigma, "pose_pixels": opts.pose_pixels},
             "gauge": "origin at the rays' least-squares centre, z the mean viewing direction, x along image rows"}
     per_pixel = _fit_field(obs, R, t, scale=scale, outlier_sigma=opts.outlier_sigma, chunk=opts.chunk_pixels,
-                           progress=bar("per-pixel rays"))
-    R, t = _regauge(per_pixel, R, t, h, w, opts.chunk_pixels)
+                           progress=bar("per-pixel rays"), screen=screen)
+    R, t, G2 = _regauge(per_pixel, R, t, h, w, opts.chunk_pixels)
+    info["pose_uncertainty"] = _add_pose_covariance(per_pixel, obs, R, t, screen,
+                                                    Modes(pose_sol, G2[:3, :3] @ G[:3, :3], axis_modes), opts.chunk_pixels, rng)
     cam_from_screen = np.repeat(np.eye(4)[None], K, axis=0)
     cam_from_screen[:, :3, :3], cam_from_screen[:, :3, 3] = R, t
     meta["camera_from_screen"] = cam_from_screen.tolist()
@@ -434,14 +650,15 @@ def calibrate_generic(obs: Observations, options: GenericOptions = GenericOption
     wanted = set(opts.compare) | {opts.variant}
     if "central" in wanted:
         variants["central"], info["central_pose_steps"] = _central(obs, per_pixel, sub, R, t, stage is not None,
-                                                                   scale, opts, meta, bar("central rays"))
+                                                                   scale, opts, meta, bar("central rays"), screen)
     if "smooth" in wanted:
-        variants["smooth"] = _smooth(obs, per_pixel, R, t, scale, opts, meta, bar("smooth field residuals"))
+        variants["smooth"] = _smooth(obs, per_pixel, R, t, scale, opts, meta, bar("smooth field residuals"), screen)
         info["knot_spacing_px"] = variants["smooth"].camera.metadata["knot_spacing_px"]
 
     base = variants["per-pixel"].normalized_rms
     recommended = next(n for n in ("central", "smooth", "per-pixel")
                        if n in variants and variants[n].normalized_rms <= 1.1 * base)
     predicted = float(np.sqrt(per_pixel.pred / max(per_pixel.n, 1)) * 1e3)
+    info["screen"] = screen.to_summary(obs.pitch_mm)
     return GenericCalibration(variants[opts.variant].camera, variants, cam_from_screen, obs.pose_names, predicted,
-                              seed, recommended, info)
+                              seed, recommended, info, screen)

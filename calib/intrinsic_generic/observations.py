@@ -26,6 +26,8 @@ class Observations:
     sigma_mm : (K, H, W, 2) float32, mm, standard deviation of each coordinate
     valid : (K, H, W) bool
     pose_names : K names, in the registration's order
+    pitch_mm : the declared pitch the screen pixels were scaled by (a number, or (x, y))
+    screen_size : (width, height) screen pixels of the decoded sequence (None: unknown)
     source : where the data came from (file path) and ``digest`` its SHA-256
     """
 
@@ -33,9 +35,10 @@ class Observations:
     sigma_mm: np.ndarray
     valid: np.ndarray
     pose_names: tuple[str, ...]
-    pitch_mm: float
+    pitch_mm: float | tuple[float, float]
     source: str = ""
     digest: str = ""
+    screen_size: tuple[int, int] | None = None
 
     @property
     def image_size(self) -> tuple[int, int]:
@@ -72,8 +75,15 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def read_observations(path, pitch_mm: float) -> Observations:
-    """Read a registration file and convert its screen pixels to mm with ``pitch_mm``.
+def read_observations(path, pitch_mm, subpixels: str = "none") -> Observations:
+    """Read a registration file and convert its screen pixels to mm with ``pitch_mm`` (a number,
+    or (x, y) for non-square screen pixels).
+
+    ``subpixels``: the panel's sub-pixel layout (``rigs.screens.SUBPIXEL_LAYOUTS``). On an RGB
+    stripe the red and blue emitters sit 1/3 pixel left and right of the green, so a pose decoded
+    from one colour channel (the registration's ``reader`` weights) sees columns shifted by the
+    weighted emitter offset, which is added to x here. (A DNG decoded as ``grey`` mixes photosites
+    of all colours pixel by pixel: decode each ``--channel`` for such a panel.)
 
     Raises ``ValueError`` naming the file when it is not a registration, its poses differ in
     image size, it has fewer than :data:`MIN_POSES` poses, or no pixel is valid in enough poses.
@@ -81,13 +91,21 @@ def read_observations(path, pitch_mm: float) -> Observations:
     from patterns.registration import open_registration
 
     path = Path(path)
-    if not (isinstance(pitch_mm, (int, float)) and np.isfinite(pitch_mm) and pitch_mm > 0):
-        raise ValueError(f"the screen pixel pitch must be a positive number of mm, got {pitch_mm!r}")
-    scale = np.float32(pitch_mm)
+    pitch = np.broadcast_to(np.asarray(pitch_mm, dtype=float) if np.ndim(pitch_mm) else float(pitch_mm), (2,)) \
+        if isinstance(pitch_mm, (int, float, tuple, list, np.ndarray)) else np.array([np.nan, np.nan])
+    if not (np.isfinite(pitch).all() and (pitch > 0).all()):
+        raise ValueError(f"the screen pixel pitch must be a positive number of mm (or x, y), got {pitch_mm!r}")
+    scale = pitch.astype(np.float32)
     names, shapes, screen, sigma, valid = [], {}, [], [], []
-    with open_registration(path) as (_, poses):  # pose by pose: memory stays at the result + one pose
+    with open_registration(path) as (attrs, poses):
+        screen_size = attrs["screen_size"]  # pose by pose: memory stays at the result + one pose
         for name, read in poses(("screen_xy", "sigma", "valid")):
             p = read()
+            if subpixels != "none":
+                from rigs.screens import subpixel_offset_px
+
+                weights = (read.reader or {}).get("weights", (0.2126, 0.7152, 0.0722))
+                p["screen_xy"][..., 0] += np.float32(subpixel_offset_px(subpixels, weights))
             shapes[name] = p["valid"].shape
             if len(set(shapes.values())) != 1:
                 listing = ", ".join(f"{n}: {s[1]}x{s[0]}" for n, s in shapes.items())
@@ -105,4 +123,5 @@ def read_observations(path, pitch_mm: float) -> Observations:
         raise ValueError(f"{path}: no pixel is valid in {MIN_POSES} or more poses (valid pixels per pose: "
                          + ", ".join(f"{n} {int(v.sum())}" for n, v in zip(names, valid)) + ")")
     screen, sigma, names = _stack_consuming(screen), _stack_consuming(sigma), tuple(names)
-    return Observations(screen, sigma, valid, names, float(pitch_mm), str(path), _sha256(path))
+    stored = float(pitch[0]) if pitch[0] == pitch[1] else (float(pitch[0]), float(pitch[1]))
+    return Observations(screen, sigma, valid, names, stored, str(path), _sha256(path), tuple(screen_size))

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rigs.transforms_jax import jax_x64 as _jax
+from rigs.screen_optics import apparent_points
 from rigs.transforms_jax import rotation_from_rotvec
 
 __all__ = ["PoseSolution", "refine_poses"]
@@ -31,6 +32,18 @@ class PoseSolution:
     initial_cost: float
     steps: int
     converged: bool
+    screen: object = None
+    screen_sigma: dict | None = None
+    covariance: np.ndarray | None = None
+    point_tangent: object = None
+
+    def point_changes(self, S: np.ndarray, directions: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """(m, K, n, 3) mm: how the working-frame points of screen points ``S`` (K, n, 2) mm, seen
+        along ``directions`` (n, 3), move for parameter changes along the m columns of ``U``
+        (P, m) (the flattened parameters ``covariance`` is of)."""
+        _, jnp = _jax()
+        Sj, Dj = jnp.asarray(S), jnp.asarray(np.nan_to_num(directions))
+        return np.stack([np.asarray(self.point_tangent(Sj, Dj, jnp.asarray(U[:, j]))) for j in range(U.shape[1])])
 
 
 def _eliminated_residuals(jnp, P, w, centre):
@@ -55,6 +68,31 @@ def _eliminated_residuals(jnp, P, w, centre):
     return jnp.stack(out).ravel()
 
 
+#: screen parameters of the solve: name in ``y``, their scale (parameter units per mm of point motion)
+_SCREEN_KEYS = {"glass": "g", "bow": "b", "pitch": "p"}
+_PITCH_SCALE_MM = 300.0  # a pitch scale change of 1/300 moves a point ~1 mm at the screen's edge
+
+
+def _screen_arrays(screen):
+    """The screen's constants as arrays (jit-friendly args)."""
+    _, jnp = _jax()
+    return {"glass_mm": jnp.asarray(float(screen.glass_mm)), "bow_mm": jnp.asarray(np.asarray(screen.bow_mm, float)),
+            "pitch_scale": jnp.asarray(np.asarray(screen.pitch_scale, float)),
+            "index": jnp.asarray(float(screen.glass_index)), "centre_mm": jnp.asarray(np.asarray(screen.centre_mm, float)),
+            "half_size_mm": jnp.asarray(np.asarray(screen.half_size_mm, float))}
+
+
+def _screen_points(jnp, S, d, scr, y):
+    """Screen-frame points (K, n, 3) of the rays ``d`` (K, n, 3) that see ``S`` (K, n, 2) mm,
+    with the screen constants ``scr`` and the estimated ones of ``y``."""
+    glass = y["g"] if "g" in y else scr["glass_mm"]
+    bow = y["b"] if "b" in y else scr["bow_mm"]
+    ps = 1.0 + y["p"] / _PITCH_SCALE_MM if "p" in y else scr["pitch_scale"]
+    X, Y = S[..., 0] * ps[0], S[..., 1] * ps[1]
+    c, hs = scr["centre_mm"] * ps, scr["half_size_mm"] * ps
+    return apparent_points(jnp, X, Y, d, glass_mm=glass, index=scr["index"], bow_mm=bow, centre_mm=c, half_size_mm=hs)
+
+
 def _poses(y, R0, t0, free_idx, scale):
     """Poses (K, 3, 3), (K, 3) from the parameters ``y`` (rotation vectors scaled by ``scale``)."""
     _, jnp = _jax()
@@ -69,14 +107,20 @@ def _residuals(y, args):
     """The line-eliminated residuals; one module-level function, so optimistix compiles it once
     per problem shape and reuses it for every later solve."""
     _, jnp = _jax()
-    S, w, R0, t0, free_idx, scale = args
+    S, w, R0, t0, free_idx, scale, D, screen = args
     R, t = _poses(y, R0, t0, free_idx, scale)
-    P = jnp.einsum("kij,knj->kni", R[:, :, :2], S) + t[:, None, :]
+    if screen is None:
+        P = jnp.einsum("kij,knj->kni", R[:, :, :2], S) + t[:, None, :]
+    else:  # rays refract in the cover glass: their screen-frame directions enter the points
+        d = jnp.einsum("kji,nj->kni", R, D)
+        Q = _screen_points(jnp, S, d, screen, y)
+        P = jnp.einsum("kij,knj->kni", R, Q) + t[:, None, :]
     return _eliminated_residuals(jnp, P, w, y.get("c"))
 
 
 def refine_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool = False, centre0=None,
-                 scale_mm: float = 300.0, max_steps: int = 100) -> PoseSolution:
+                 scale_mm: float = 300.0, max_steps: int = 100, screen=None, directions=None,
+                 fit_screen: tuple[str, ...] = (), covariance: bool = False) -> PoseSolution:
     """Optimise the screen poses (and a central model's centre) on the line-eliminated cost.
 
     Parameters
@@ -89,6 +133,13 @@ def refine_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool =
         central model's centre moves)
     central : fit lines through one centre (starting at ``centre0``, default the origin)
     scale_mm : working distance; rotations are scaled by it so that all parameters move points by mm
+    screen : a :class:`~.screen_model.ScreenParams` (None: an ideal flat screen of the declared pitch)
+    directions : (n, 3) the pixels' ray directions in the working frame (needed with a screen
+        that has glass, or when ``fit_screen`` has any: refraction depends on them)
+    fit_screen : screen parameters estimated with the poses (names of ``FITTABLE``); their
+        values and standard deviations are in ``PoseSolution.screen`` / ``screen_sigma``
+    covariance : also return the parameters' covariance and ``point_changes`` (for propagating
+        the poses' and the screen's uncertainty into every ray)
     """
     _, jnp = _jax()
     import lineax as lx
@@ -99,7 +150,7 @@ def refine_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool =
     if fixed is not None:
         free[fixed] = False
     n_free = int(free.sum())
-    if n_free == 0 and not central:
+    if n_free == 0 and not central and not fit_screen:
         raise ValueError("nothing to optimise: every pose is fixed and the model is not central")
     m = np.asarray(mask, bool)
     m = m & (m.sum(axis=0) >= 3)[None]  # a pixel with fewer observations has no residual
@@ -107,9 +158,22 @@ def refine_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool =
         raise ValueError("fewer than 10 pixels are seen in 3 or more poses: the poses cannot be solved")
     w = jnp.asarray(np.where(m[..., None], 1.0 / np.where(m[..., None], var, 1.0), 0.0))
     Sj = jnp.asarray(np.where(m[..., None], S, 0.0))
+    if screen is not None and screen.is_ideal and not fit_screen:
+        screen = None
+    if screen is None and fit_screen:
+        raise ValueError("fit_screen needs the declared screen model (screen=ScreenParams)")
+    if screen is not None and directions is None:
+        raise ValueError("a screen with glass or estimated parameters needs the pixels' ray directions")
+    D = None if screen is None else jnp.asarray(np.nan_to_num(np.asarray(directions, dtype=float)))
     args = (Sj, w, jnp.asarray(R0, dtype=float), jnp.asarray(t0, dtype=float), jnp.asarray(np.flatnonzero(free)),
-            jnp.asarray(float(scale_mm)))
+            jnp.asarray(float(scale_mm)), D, None if screen is None else _screen_arrays(screen))
     y0 = {}
+    if "glass" in fit_screen:
+        y0["g"] = jnp.asarray(float(screen.glass_mm))
+    if "bow" in fit_screen:
+        y0["b"] = jnp.asarray(np.asarray(screen.bow_mm, dtype=float))
+    if "pitch" in fit_screen:
+        y0["p"] = jnp.asarray((np.asarray(screen.pitch_scale, dtype=float) - 1.0) * _PITCH_SCALE_MM)
     if n_free:
         y0["w"] = jnp.zeros((n_free, 3))
         y0["t"] = jnp.zeros((n_free, 3))
@@ -119,11 +183,65 @@ def refine_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool =
     # normal equations (J^T J is 6K x 6K) are 3-4x faster than QR of the tall Jacobian, same result
     solver = optx.LevenbergMarquardt(rtol=1e-8, atol=1e-8, linear_solver=lx.Normal(lx.Cholesky()))
     sol = optx.least_squares(_residuals, solver, y0, args=args, max_steps=max_steps, throw=False)
-    R, t = _poses(sol.value, *args[2:])
+    R, t = _poses(sol.value, *args[2:6])
     c = sol.value.get("c")
     cost = float(jnp.sum(_residuals(sol.value, args) ** 2))
     if not np.isfinite(cost):
         raise ValueError("the pose optimisation diverged (non-finite cost); check the registrations and the pitch")
     converged = bool(sol.result == optx.RESULTS.successful)
+    fitted, sigma, cov = screen, {}, None
+    if fit_screen or covariance:
+        fitted, sigma, cov = _screen_estimate(sol.value, args, cost, m, screen)
+        fitted = fitted if fit_screen else screen
     return PoseSolution(np.asarray(R), np.asarray(t), None if c is None else np.asarray(c), cost, initial,
-                        int(sol.stats["num_steps"]), converged)
+                        int(sol.stats["num_steps"]), converged, fitted, sigma, cov,
+                        _point_tangent(sol.value, args) if covariance else None)
+
+
+def _points(y, S, D, args):
+    """Working-frame points (K, n, 3) of screen points S (K, n, 2) for the parameters ``y``."""
+    _, jnp = _jax()
+    _, _, R0, t0, free_idx, scale, _, screen = args
+    R, t = _poses(y, R0, t0, free_idx, scale)
+    if screen is None:
+        return jnp.einsum("kij,knj->kni", R[:, :, :2], S) + t[:, None, :]
+    d = jnp.einsum("kji,nj->kni", R, D)
+    return jnp.einsum("kij,knj->kni", R, _screen_points(jnp, S, d, screen, y)) + t[:, None, :]
+
+
+def _point_tangent(y, args):
+    """A compiled ``(S, D, u) -> dP`` (K, n, 3): the points' change along the flat parameter change u."""
+    import jax
+    from jax.flatten_util import ravel_pytree
+
+    flat, unravel = ravel_pytree(y)
+    return jax.jit(lambda S, D, u: jax.jvp(lambda v: _points(unravel(v), S, D, args), (flat,), (u,))[1])
+
+
+def _screen_estimate(y, args, cost: float, mask, screen):
+    """The estimated screen, the standard deviation of each estimated parameter, and the
+    covariance of all parameters (flattened ``y``, scaled by the reduced chi-square, >= 1)."""
+    import jax
+    from jax.flatten_util import ravel_pytree
+
+    _, jnp = _jax()
+    flat, unravel = ravel_pytree(y)
+    J = np.asarray(jax.jacfwd(lambda v: _residuals(unravel(v), args))(flat))
+    n_res = int(2 * mask.sum())
+    dof = max(n_res - 4 * int((mask.sum(axis=0) >= 3).sum()) - flat.size, 1)
+    s2 = max(cost / dof, 1.0)
+    cov = np.linalg.pinv(J.T @ J) * s2
+    sd = np.sqrt(np.maximum(np.diag(cov), 0))
+    sd_tree = unravel(jnp.asarray(sd))
+    values, sigma = {}, {}
+    if "g" in y:
+        values["glass_mm"], sigma["glass"] = float(y["g"]), float(sd_tree["g"])
+    if "b" in y:
+        values["bow_mm"], sigma["bow"] = tuple(float(v) for v in y["b"]), [float(v) for v in sd_tree["b"]]
+    if "p" in y:
+        values["pitch_scale"] = tuple(float(1 + v / _PITCH_SCALE_MM) for v in y["p"])
+        sigma["pitch"] = [float(v / _PITCH_SCALE_MM) for v in sd_tree["p"]]
+    fitted = tuple(name for name, key in _SCREEN_KEYS.items() if key in y)
+    if screen is None:  # an ideal screen, nothing of it estimated
+        return None, sigma, cov
+    return screen.with_values(fitted=fitted, sigma=sigma, **values), sigma, cov

@@ -63,7 +63,9 @@ Per pose, :class:`PoseDecoding` also reports whether the captures are those of t
 ``agreement`` (the fraction of modulated pixels whose frequencies pass the consistency test at
 its 99 % quantile - 0.99 by the noise model, ~1 % when the periods differ) and ``orientation``
 (the fraction of the image where the decoded coordinates keep its handedness - 0 when the axes
-are swapped). ``raxel decode`` stops on either.
+are swapped). ``raxel decode`` stops on either. ``modulation_ratio`` (each period's fringe
+amplitude over the coarsest one's), ``fringe_px`` and ``blur_radius_px`` tell how much contrast the
+optics kept of the fine fringes (defocus: :mod:`patterns.defocus`).
 """
 
 from __future__ import annotations
@@ -193,6 +195,17 @@ class PoseDecoding:
         fringes by more pixels); systematic beyond ``BIAS_LIMIT``; NaN below ``BIAS_PIXELS`` pixels
     fusion : {axis: "all" or "finest"}, the frequencies behind screen_xy and sigma of each axis
         (``DecodeOptions.fuse``; "auto" resolved per axis by ``bias``)
+    modulation_ratio : {axis: {periods: value}} for every frequency of each axis: the median, over
+        the well-modulated pixels of ``BIAS_ROWS`` evenly spaced rows, of that frequency's fringe
+        amplitude B (debiased for noise) over the coarsest one's of the axis - the contrast a
+        period keeps of what the display shows every period alike: 1 when sharp, the disk MTF
+        ``|2 J1(2 pi r nu) / (2 pi r nu)|`` under a defocus of radius r (:mod:`patterns.defocus`);
+        NaN below ``MIN_MEASURED`` pixels
+    fringe_px : {axis: {periods: value}}, the median fringe period in camera pixels, from the
+        local gradient of the phase (``2 pi / |grad phi|``)
+    blur_radius_px : the disk radius (camera px) whose MTF fits the modulation ratios of both
+        axes (:func:`patterns.defocus.fit_blur_radius`); it includes the camera's and display's
+        other losses of fine contrast; NaN when not measurable (one frequency per axis)
     model_error : {axis: eps} radians, the systematic phase error included in every frequency's
         sigma of that axis (0: the frequencies agree as the noise predicts). Few shifts alias a
         display's or camera's harmonics into the phase (4 shifts: the 3rd harmonic of an S-shaped
@@ -214,6 +227,9 @@ class PoseDecoding:
     bias: dict = field(default_factory=dict)
     fusion: dict = field(default_factory=dict)
     model_error: dict = field(default_factory=dict)
+    modulation_ratio: dict = field(default_factory=dict)
+    fringe_px: dict = field(default_factory=dict)
+    blur_radius_px: float = math.nan
 
     def biased(self) -> dict:
         """{axis: {periods: value}} of the entries of ``bias`` beyond ``BIAS_LIMIT`` (systematic)."""
@@ -280,6 +296,9 @@ class PhaseDecoder:
         self._ptc = None  # photon-transfer curve for the weights and the clipping test, once measurable
         self.weighted: dict = {}  # group key -> whether its fit was weighted for shot noise
         self._finest = {axis: max(p for a, p in self._groups if a == axis) for axis, _ in self._groups}
+        # each group's fringe amplitude B on the rows that measure the bias (defocus statistics)
+        self._stat_rows = np.arange(0, h, max(1, -(-h // BIAS_ROWS)))
+        self._group_b = np.zeros((len(self._groups), len(self._stat_rows), w), np.float32)
 
     # -- frames --------------------------------------------------------------------------------
 
@@ -375,9 +394,11 @@ class PhaseDecoder:
                 if candidate and self._ptc is not None and self._ptc.shot and excess < SINUSOIDAL:
                     shot_offset = self._ptc.shot_offset
             ptc = self._ptc
+            before = self._bsum[self._stat_rows]
             fit_frames(design, frames, self._theta[g], self._factor[g], self._rss, self._bsum, self._peak,
                        level=self._level, clip=self._clip, shot_offset=shot_offset,
                        clip_noise=None if ptc is None else (ptc.read_variance, 1 / ptc.gain))
+        self._group_b[g] = self._bsum[self._stat_rows] - before
         self.weighted[key] = shot_offset is not None
         self._dof += design.dof
         ours = [f for f in frames if id(f) in self._copies]
@@ -437,7 +458,7 @@ class PhaseDecoder:
         saturated = self.saturated()
         n_freq, bias, fusion, model_error, raw_scatter = {}, {}, {}, {}, {}
         every = max(1, -(-h // BIAS_ROWS))   # the rows r % every == 0 measure the bias
-        sampled = np.arange(0, h, every)
+        sampled = self._stat_rows
         usable = ~saturated[sampled]
         for axis in seq.axes:
             a = "xy".index(axis)
@@ -476,8 +497,59 @@ class PhaseDecoder:
         agreement = _agreement(chi2, n_freq)
         measured = [v for v in raw_scatter.values() if math.isfinite(v)]
         scatter = min(measured) if measured else math.nan
+        ratio, fringe, radius = self._defocus(var_i, saturated)
         return PoseDecoding(xy, sig, valid, modulation, post, noise, agreement=agreement, orientation=_orientation(xy, valid),
-                            scatter=scatter, bias=bias, fusion=fusion, model_error=model_error)
+                            scatter=scatter, bias=bias, fusion=fusion, model_error=model_error,
+                            modulation_ratio=ratio, fringe_px=fringe, blur_radius_px=radius)
+
+    def _defocus(self, var_i, saturated) -> tuple[dict, dict, float]:
+        """(``modulation_ratio``, ``fringe_px``, ``blur_radius_px`` of :class:`PoseDecoding`),
+        measured on the rows ``_stat_rows``: each group's B (debiased: ``B^2 - tr(cov_CS) var_I``
+        is the expected squared amplitude without noise) over the axis's coarsest one, at pixels
+        not clipped where the coarsest group's phase noise passes ``max_phase_sigma``; the fringe
+        frequency from the phase gradient of the finest group that keeps ``MIN_MODULATION`` with
+        fringes of 10+ camera px (it scales with the periods: every group measures the same
+        coordinate)."""
+        from .defocus import MIN_MODULATION, fit_blur_radius, phase_frequency
+
+        rows, max_sd = self._stat_rows, self.options.max_phase_sigma
+        var_r = var_i[rows].astype(np.float64)
+        usable = ~saturated[rows]
+        ratios, fringes, blocks = {}, {}, []
+        for axis in self.sequence.axes:
+            keys = sorted((k for k in self._groups if k[0] == axis), key=lambda k: k[1])
+            slots = [self._group_slot[k] for k in keys]
+            periods = np.array([k[1] for k in keys])
+            with np.errstate(invalid="ignore"):
+                ok = usable & (np.sqrt(self._factor[slots[0]][rows] * var_r) <= max_sd)
+            amp = []
+            for g, key in zip(slots, keys):
+                cov = self._designs[key].cov_cs
+                b = self._group_b[g].astype(np.float64)
+                amp.append(np.sqrt(np.maximum(b * b - (cov[0, 0] + cov[1, 1]) * var_r, 0.0)))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                ratio = np.where(ok, np.array(amp) / amp[0], np.nan)   # (F, rows, W)
+            enough = np.count_nonzero(ok) >= MIN_MEASURED
+            ratios[axis] = {float(p): float(np.nanmedian(ratio[f])) if enough else math.nan for f, p in enumerate(periods)}
+            nu = None
+            for f in range(len(keys) - 1, -1, -1):   # finest first
+                if not enough or not ratios[axis][float(periods[f])] >= MIN_MODULATION:
+                    continue
+                cand = np.where(ok, phase_frequency(self._theta[slots[f]], rows), np.nan)
+                if np.count_nonzero(np.isfinite(cand)) < MIN_MEASURED:
+                    continue
+                if np.nanmedian(cand) <= 0.1 or f == 0:
+                    nu = cand[None] * (periods / periods[f])[:, None, None]
+                    break
+            if nu is None:
+                fringes[axis] = {float(p): math.nan for p in periods}
+                continue
+            with np.errstate(divide="ignore"):
+                fringes[axis] = {float(p): float(1 / np.nanmedian(nu[f])) for f, p in enumerate(periods)}
+            if len(keys) > 1:
+                n = ratio.shape[1] * ratio.shape[2]
+                blocks.append((ratio[1:].reshape(-1, n), nu[1:].reshape(-1, n), nu[0].reshape(n)))
+        return ratios, fringes, fit_blur_radius(blocks)
 
     def _model_error(self, var_i, rows, usable, args, n_freq) -> tuple[float, float]:
         """(phase variance eps^2 added to every frequency of an axis, rad^2; the frequencies'

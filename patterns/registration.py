@@ -10,7 +10,8 @@ Layout::
                 /posterior  (H, W, 2) float32, fringe-order probability per axis
                 /noise      (H, W) float32, intensity noise sigma
                 attrs: image_size [W, H], source, reader (optional JSON: channel, weights, files),
-                       decoding (JSON: agreement, orientation, scatter, fusion and bias per axis)
+                       decoding (JSON: agreement, orientation, scatter, fusion, model_error and bias
+                       per axis, modulation_ratio and fringe_px per axis and period, blur_radius_px)
 
 Datasets are chunked and gzip-compressed. The writer builds the file under a temporary name and
 renames it only when every pose is written.
@@ -91,7 +92,11 @@ def _summary(decoding: PoseDecoding) -> dict:
     return {"agreement": number(decoding.agreement), "orientation": number(decoding.orientation),
             "scatter": number(decoding.scatter), "fusion": dict(decoding.fusion),
             "model_error": {axis: number(v) for axis, v in decoding.model_error.items()},
-            "bias": {axis: {f"{p:g}": number(v) for p, v in row.items()} for axis, row in decoding.bias.items()}}
+            "bias": {axis: {f"{p:g}": number(v) for p, v in row.items()} for axis, row in decoding.bias.items()},
+            "modulation_ratio": {axis: {f"{p:g}": number(v) for p, v in row.items()}
+                                 for axis, row in decoding.modulation_ratio.items()},
+            "fringe_px": {axis: {f"{p:g}": number(v) for p, v in row.items()} for axis, row in decoding.fringe_px.items()},
+            "blur_radius_px": number(decoding.blur_radius_px)}
 
 
 def read_registration(path, datasets=None) -> tuple[dict, dict[str, dict[str, np.ndarray]]]:

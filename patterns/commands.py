@@ -26,8 +26,19 @@ def register(cli) -> None:
                         "monitor shows sinusoidal luminance; default 2.2, the sRGB standard); 1 for a linear display "
                         "(it is recorded in sequence.json)")
     t.add_argument("--bit-depth", type=int, choices=(8, 16), default=8)
-    t.add_argument("-o", "--output", required=True,
-                   help="output folder: new, empty, or one raxel wrote (its previous frames are replaced)")
+    t.add_argument("-o", "--output",
+                   help="output folder: new, empty, or one raxel wrote (its previous frames are replaced); "
+                        "required unless --plan")
+    t.add_argument("--plan", action="store_true",
+                   help="write nothing: print per axis and period whether its fringes survive a defocus blur "
+                        "(--blur-radius-px) at the camera's magnification (--camera-px-per-screen-px)")
+    t.add_argument("--blur-radius-px", type=float, default=0.0, metavar="R",
+                   help="--plan: radius of the disk (defocus) blur, camera pixels (raxel decode warns with the "
+                        "radius it measured; geometric optics: the disk's diameter on the sensor is (f / N) f "
+                        "|d_screen - d_focus| / (d_screen (d_focus - f)), N the f-number; default 0)")
+    t.add_argument("--camera-px-per-screen-px", type=float, default=1.0, metavar="M",
+                   help="--plan: camera pixels one screen pixel spans at the working distance (screen pitch x f / "
+                        "((distance - f) x camera pixel pitch); default 1)")
     t.add_argument("--overwrite", action="store_true",
                    help="write into a non-empty folder raxel did not create (only the files raxel writes are replaced)")
     t.set_defaults(func=_cmd_patterns_generate)
@@ -112,6 +123,10 @@ def _cmd_patterns_generate(args, cli) -> int:
         raise ValueError(f"--gamma: expected a display gamma > 0 (1: linear), got {args.gamma}")
     size = _screen_size(args.screen, cli)
     axes = tuple(args.axes.split(","))
+    if args.plan:
+        return _print_plan(size, periods, axes, args)
+    if args.output is None:
+        raise ValueError("-o/--output: required (the folder to write the frames into), unless --plan")
     for p in periods:
         if not (math.isfinite(p) and p > 0):
             raise ValueError(f"--periods: expected positive period counts, got {p:g}")
@@ -127,6 +142,33 @@ def _cmd_patterns_generate(args, cli) -> int:
         path = write_sequence(seq, args.output, progress=bar.update, overwrite=args.overwrite)
     w, h = seq.screen_size
     print(f"{len(seq.frames)} frames {w}x{h} ({len(seq.groups())} groups, gamma {seq.gamma:g}) -> {path}")
+    return 0
+
+
+def _print_plan(size, periods, axes, args) -> int:
+    """``patterns generate --plan``: the table of :func:`patterns.defocus.plan` and a line naming the
+    periods that do not survive (nothing is written; exit 0: it is a report)."""
+    from .defocus import DEAD_MODULATION, MIN_MODULATION, plan
+
+    import math
+
+    if not (math.isfinite(args.blur_radius_px) and args.blur_radius_px >= 0):
+        raise ValueError(f"--blur-radius-px: expected a finite radius >= 0 camera px, got {args.blur_radius_px}")
+    if not (math.isfinite(args.camera_px_per_screen_px) and args.camera_px_per_screen_px > 0):
+        raise ValueError(f"--camera-px-per-screen-px: expected a finite number > 0, got {args.camera_px_per_screen_px}")
+    rows = plan(size, periods, args.blur_radius_px, args.camera_px_per_screen_px, [a for a in "xy" if a in axes])
+    print(f"disk blur of radius {args.blur_radius_px:g} camera px, {args.camera_px_per_screen_px:g} camera px per screen "
+          f"px, screen {size[0]}x{size[1]} (nothing written)")
+    print("axis  periods  screen px/fringe  camera px/fringe  modulation  status")
+    for r in rows:
+        print(f"{r.axis:>4}  {r.periods:7g}  {r.screen_px:16.2f}  {r.camera_px:16.2f}  {r.modulation:+10.3f}  {r.status}")
+    bad = [r for r in rows if r.status != "ok"]
+    print(f"ok: modulation >= {MIN_MODULATION:g} of the sharp contrast; weak: below (phase noise > "
+          f"{1 / MIN_MODULATION:g}x); dead: below {DEAD_MODULATION:g}; inverted: past the disk MTF's first zero "
+          f"(fringe < 1.64 x the radius: the phase flips by pi)")
+    if bad:
+        lost = ", ".join(f"{r.axis} {r.periods:g} ({r.status})" for r in bad)
+        print(f"not surviving: {lost}; use fewer periods on that axis, focus on the screen or stop the lens down")
     return 0
 
 
@@ -176,6 +218,8 @@ def _cmd_decode(args, cli) -> int:
             if warning := _harmonics_warning(dec, seq):
                 bar.write(f"raxel: warning: {pose}: {warning}", file=sys.stderr)
             if warning := _bias_warning(dec, seq):
+                bar.write(f"raxel: warning: {pose}: {warning}", file=sys.stderr)
+            if warning := _defocus_warning(dec):
                 bar.write(f"raxel: warning: {pose}: {warning}", file=sys.stderr)
             sigmas = " / ".join(f"{np.nanmedian(dec.sigma[..., 'xy'.index(a)][dec.valid]):.3f}" for a in seq.axes)
             bar.write(f"{name}: {100 * dec.valid.mean():5.1f} % valid, median sigma {sigmas} screen px ({'/'.join(seq.axes)})")
@@ -269,6 +313,33 @@ def _bias_warning(dec, seq) -> str | None:
             else "the coordinates come from the finest frequency alone (--fuse auto/finest), with its sigma")
     return (f"the coarser frequencies are biased against the finest (median normalised difference {'; '.join(parts)}; "
             f"noise alone gives 0): defocus, a display or camera nonlinearity or sharpening bias coarse fringes; {what}")
+
+
+def _defocus_warning(dec) -> str | None:
+    """A warning when an axis's finest fringes keep less than ``MIN_MODULATION`` of the coarse
+    contrast (``PoseDecoding.modulation_ratio``): defocus, with the disk radius it implies."""
+    import math
+
+    from .defocus import MIN_MODULATION
+
+    lost = []
+    for axis, row in dec.modulation_ratio.items():
+        if len(row) < 2:
+            continue
+        finest = max(row)
+        if row[finest] < MIN_MODULATION:   # NaN: not measured
+            fringe = dec.fringe_px.get(axis, {}).get(finest, math.nan)
+            at = f" ({fringe:.1f} camera px per fringe)" if math.isfinite(fringe) else ""
+            lost.append(f"{axis}: {finest:g} periods{at}: {row[finest]:.2f} of the coarse contrast")
+    if not lost:
+        return None
+    r = dec.blur_radius_px
+    radius = (f"a disk blur of radius ~{r:.1f} camera px fits the modulation of every period (PoseDecoding.blur_radius_px)"
+              if math.isfinite(r) else "the blur radius could not be measured")
+    return (f"the finest fringes lost their contrast ({'; '.join(lost)}; below {MIN_MODULATION:g} the phase noise "
+            f"more than doubles): likely defocus - {radius}; focus on the screen, stop the lens down, or use "
+            f"coarser fringes (raxel patterns generate --plan --blur-radius-px R --camera-px-per-screen-px M shows "
+            f"which periods survive)")
 
 
 def _check_pose(dec, pose, seq, args) -> None:

@@ -29,6 +29,13 @@ def make_sequence(
     Frames are ordered axis by axis, coarse to fine, shift ``2 pi k / shifts`` for k = 0..shifts-1;
     ``white_black`` appends a white and a black frame. ``gamma`` pre-compensates a display gamma
     (values ``v ** (1 / gamma)`` so the displayed luminance is sinusoidal).
+
+    Every period is shown with the same contrast; what the camera keeps of it depends on its
+    fringe in camera pixels (``extent / periods`` screen px times the magnification): a defocus
+    disk of radius r camera px keeps ``2 J1(2 pi r / fringe) / (2 pi r / fringe)`` and extinguishes
+    fringes of 1.64 r. :func:`patterns.defocus.plan` (``raxel patterns generate --plan
+    --blur-radius-px R --camera-px-per-screen-px M``) says which periods survive a given blur;
+    the decoder measures it (:attr:`patterns.PoseDecoding.modulation_ratio`).
     """
     if shifts < 3:
         raise ValueError(f"shifts must be >= 3, got {shifts}")

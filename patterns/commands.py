@@ -349,15 +349,19 @@ def _check_pose(dec, pose, seq, args) -> None:
     periods = ",".join(f"{p:g}" for p in sorted({k[1] for k in seq.groups()}))
     shown = ",".join(dict.fromkeys(f.axis for f in seq.frames if f.kind == "phase"))   # in display order
     described = f"{args.sequence} ({len(seq.frames)} frames, axes {shown}, periods {periods}, screen {seq.screen_size[0]}x{seq.screen_size[1]})"
+    # fringes blurred past the disk MTF's zero disagree like captures of another sequence: say so
+    defocus = _defocus_warning(dec)
+    defocus = f"; or {defocus}" if defocus else ""
     if math.isfinite(dec.agreement) and dec.agreement < MIN_AGREEMENT:
         raise ValueError(f"{pose}: the captures do not match the sequence {described}: the frequencies agree at only "
                          f"{100 * dec.agreement:.1f} % of the modulated pixels where the noise predicts 99 % "
-                         f"(captured with other periods, shifts or screen size, or in another order?)")
+                         f"(captured with other periods, shifts or screen size, or in another order?){defocus}")
     if dec.valid.mean() < MIN_VALID:
         hint = (f"--saturation {args.saturation:g} marks pixels at or above it clipped" if args.saturation is not None
                 else "the screen is out of view, too dark or clipped")
         raise ValueError(f"{pose}: only {100 * dec.valid.mean():.2f} % of the pixels decoded valid (at least "
-                         f"{100 * MIN_VALID:g} % needed): {hint}, or the captures do not match the sequence {described}")
+                         f"{100 * MIN_VALID:g} % needed): {hint}, or the captures do not match the sequence {described}"
+                         f"{defocus}")
     if math.isfinite(dec.orientation) and dec.orientation < MIN_ORIENTATION and not args.allow_mirrored:
         raise ValueError(f"{pose}: the captures do not match the sequence {described}: the decoded screen coordinates "
                          f"are mirrored against the image in {100 * (1 - dec.orientation):.0f} % of it (captured with "

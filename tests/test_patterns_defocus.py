@@ -97,7 +97,8 @@ RADII = (0.0, 1.5, 3.0)
 
 @pytest.fixture(scope="module")
 def defocus_scene():
-    """(screen, view, seq, {radius: (frames, decoding)}) for the sharp and two blurred captures."""
+    """(screen, view, seq, {radius: (frames, decoding)}) for the sharp and three blurred captures
+    (RADII, and 6 px, where y's 64-period fringes of 8.1 px are inverted over most of the view)."""
     screen = load_screen("monitor-27in-fhd").scaled(0.5)
     cam = load_rig()["cam1"].model.scaled(0.125)
     view = view_plane(cam, stage_poses(screen, [300.0], tilt_deg=(15.0, -20.0, 3.0))[0], screen)
@@ -105,7 +106,7 @@ def defocus_scene():
     lums = [(f.index, view.sample(texture_luminance(render_frame(seq, f), screen), 0.02)) for f in seq.frames]
     rng = np.random.default_rng(17)
     out = {}
-    for r in RADII:
+    for r in RADII + (6.0,):
         sensor = Sensor(defocus_radius_px=r)
         frames = [(i, sensor.capture(lum, rng)) for i, lum in lums]
         out[r] = frames, decode_frames(seq, frames, DecodeOptions(saturation=4095))
@@ -230,3 +231,25 @@ def test_plan_predicts_the_decoded_modulation(defocus_scene):
         measured = dec.modulation_ratio[axis][64] / sharp.modulation_ratio[axis][64]
         assert abs(row.modulation - measured) < 0.05, (axis, row, measured)
         assert (row.status == "ok") == (dec.modulation_ratio[axis][64] >= MIN_MODULATION)
+
+
+def test_fringes_past_the_first_zero_are_rejected_and_named(defocus_scene):
+    """r = 6 px: y's 64-period fringes (8.1 px) lie past the MTF's first zero (1.64 r = 9.8 px) over
+    most of the view, their phase off by pi: the consistency test rejects those pixels rather than
+    decoding them half a fringe off (no valid pixel beyond 0.5 px), the frequencies' agreement
+    collapses, and `raxel decode`'s stop names defocus and the radius besides a wrong sequence."""
+    from types import SimpleNamespace
+
+    from patterns.commands import _check_pose
+
+    screen, view, seq, caps = defocus_scene
+    dec = caps[6.0][1]
+    ok = dec.valid & _interior(view)
+    assert ok.sum() < 0.2 * _interior(view).sum()
+    assert np.all(np.abs(dec.screen_xy[ok] - view.screen_xy[ok]) < 0.5)
+    assert dec.modulation_ratio["y"][64] < 0.15 and abs(dec.blur_radius_px - 6.0) < 0.6
+    args = SimpleNamespace(sequence="sequence.json", saturation=None, allow_mirrored=False)
+    with pytest.raises(ValueError, match="do not match the sequence") as err:
+        _check_pose(dec, "cap/pose_00", seq, args)
+    assert "; or the finest fringes lost their contrast (x: 64 periods" in str(err.value)
+    assert f"radius ~{dec.blur_radius_px:.1f} camera px" in str(err.value)

@@ -39,12 +39,12 @@ def disk_mtf(x) -> np.ndarray:
     (signed: negative between the first and second zeros, i.e. the contrast inverted)."""
     from scipy.special import j1
 
-    z = 2 * np.pi * np.abs(np.asarray(x, dtype=np.float64))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(z < 1e-6, 1.0 - z * z / 8, 2 * j1(z) / np.where(z < 1e-6, 1.0, z))
+    # j1(z) = z / 2 - z^3 / 16 + ...: at z = 1e-300 the quotient is 1 to rounding (<= 1 exactly)
+    z = np.maximum(2 * np.pi * np.abs(np.asarray(x, dtype=np.float64)), 1e-300)
+    return np.minimum(2 * j1(z) / z, 1.0)
 
 
-def fit_blur_radius(blocks, max_pixels: int = 1500) -> float:
+def fit_blur_radius(blocks, max_pixels: int = 1000) -> float:
     """The disk radius (camera px) that best explains measured modulation ratios.
 
     blocks : one ``(ratio, nu, nu_ref)`` per axis - ratio (F, n): the measured B of F periods over
@@ -53,7 +53,7 @@ def fit_blur_radius(blocks, max_pixels: int = 1500) -> float:
 
     Minimises the sum over the axes and periods of the squared median (over the pixels) of
     ``ratio - |M(r nu)| / |M(r nu_ref)|`` (medians: robust to the odd pixel; per pixel: nu varies
-    over a tilted view; at most ``max_pixels`` per axis, evenly spread) on a grid of 61 radii up to
+    over a tilted view; at most ``max_pixels`` per axis, evenly spread) on a grid of 46 radii up to
     3 first zeros of the finest fringe, then refined by golden section. NaN
     without data. Beyond the first zero |M| is no longer monotonic, so a radius beyond it is only
     as unique as the ratios of the coarser periods make it.
@@ -78,13 +78,14 @@ def fit_blur_radius(blocks, max_pixels: int = 1500) -> float:
             total += float(np.sum(np.median(ratio - model, axis=1) ** 2))
         return total
 
+
     finest = max(float(np.median(nu.max(axis=0))) for _, nu, _ in data)
-    grid = np.linspace(0, 3 * FIRST_ZERO / max(finest, 1e-9), 61)
+    grid = np.linspace(0, 3 * FIRST_ZERO / max(finest, 1e-9), 46)
     values = [loss(r) for r in grid]
     k = int(np.argmin(values))
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
     g = (math.sqrt(5) - 1) / 2
-    for _ in range(24):   # golden section on the bracket (to 1e-5 of it)
+    for _ in range(22):   # golden section on the bracket (to 3e-5 of it)
         a, b = hi - g * (hi - lo), lo + g * (hi - lo)
         if loss(a) < loss(b):
             hi = b

@@ -123,10 +123,6 @@ def _cmd_patterns_generate(args, cli) -> int:
         raise ValueError(f"--gamma: expected a display gamma > 0 (1: linear), got {args.gamma}")
     size = _screen_size(args.screen, cli)
     axes = tuple(args.axes.split(","))
-    if args.plan:
-        return _print_plan(size, periods, axes, args)
-    if args.output is None:
-        raise ValueError("-o/--output: required (the folder to write the frames into), unless --plan")
     for p in periods:
         if not (math.isfinite(p) and p > 0):
             raise ValueError(f"--periods: expected positive period counts, got {p:g}")
@@ -138,6 +134,10 @@ def _cmd_patterns_generate(args, cli) -> int:
                                  f"use at most {extent // MIN_FRINGE_PX}")
     seq = make_sequence(size, periods=periods, shifts=args.shifts, axes=axes,
                         white_black=args.white_black, gamma=args.gamma, bit_depth=args.bit_depth)
+    if args.plan:   # the options are checked as for writing; nothing is written
+        return _print_plan(size, periods, [a for a in "xy" if a in seq.axes], args)
+    if args.output is None:
+        raise ValueError("-o/--output: required (the folder to write the frames into), unless --plan")
     with cli.progress(total=len(seq.frames), desc="frames", unit="frame") as bar:
         path = write_sequence(seq, args.output, progress=bar.update, overwrite=args.overwrite)
     w, h = seq.screen_size
@@ -156,7 +156,7 @@ def _print_plan(size, periods, axes, args) -> int:
         raise ValueError(f"--blur-radius-px: expected a finite radius >= 0 camera px, got {args.blur_radius_px}")
     if not (math.isfinite(args.camera_px_per_screen_px) and args.camera_px_per_screen_px > 0):
         raise ValueError(f"--camera-px-per-screen-px: expected a finite number > 0, got {args.camera_px_per_screen_px}")
-    rows = plan(size, periods, args.blur_radius_px, args.camera_px_per_screen_px, [a for a in "xy" if a in axes])
+    rows = plan(size, periods, args.blur_radius_px, args.camera_px_per_screen_px, axes)
     print(f"disk blur of radius {args.blur_radius_px:g} camera px, {args.camera_px_per_screen_px:g} camera px per screen "
           f"px, screen {size[0]}x{size[1]} (nothing written)")
     print("axis  periods  screen px/fringe  camera px/fringe  modulation  status")

@@ -294,6 +294,9 @@ def build(command, data, f, out_dir: Path):
                                 ("--axes", (["x,y", "x", "y"], ["y,x", "z", "x,x", ""])),
                                 ("--gamma", number(["2.2", "1"])), ("--bit-depth", (["8", "16"], ["12", "x"]))])
         argv += P([[], ["--white-black"]], [], "wb")
+        # --plan: a report, nothing written (with or without -o)
+        argv += P([[], ["--plan"]], [], "plan")
+        argv += _opts(data, f, [("--blur-radius-px", number(["0", "3"])), ("--camera-px-per-screen-px", number(["1", "2"]))])
         return argv + ["-o", o], Path(o)
     if command == "simulate":
         argv = ["simulate", "--frames", cap("frames", ("frames",)),

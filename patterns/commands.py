@@ -222,7 +222,8 @@ def _cmd_decode(args, cli) -> int:
             if warning := _defocus_warning(dec):
                 bar.write(f"raxel: warning: {pose}: {warning}", file=sys.stderr)
             sigmas = " / ".join(f"{np.nanmedian(dec.sigma[..., 'xy'.index(a)][dec.valid]):.3f}" for a in seq.axes)
-            bar.write(f"{name}: {100 * dec.valid.mean():5.1f} % valid, median sigma {sigmas} screen px ({'/'.join(seq.axes)})")
+            bar.write(f"{name}: {100 * dec.valid.mean():5.1f} % valid, median sigma {sigmas} screen px ({'/'.join(seq.axes)})"
+                      f"{_contrast_summary(dec)}")
     print(f"{len(poses)} poses -> {args.output}")
     return 0
 
@@ -313,6 +314,16 @@ def _bias_warning(dec, seq) -> str | None:
             else "the coordinates come from the finest frequency alone (--fuse auto/finest), with its sigma")
     return (f"the coarser frequencies are biased against the finest (median normalised difference {'; '.join(parts)}; "
             f"noise alone gives 0): defocus, a display or camera nonlinearity or sharpening bias coarse fringes; {what}")
+
+
+def _contrast_summary(dec) -> str:
+    """``, finest fringes 0.94 (x: 64 periods) / 0.84 (y: 64) of the coarse contrast`` for the
+    axes whose finest period's ``modulation_ratio`` was measured; empty otherwise."""
+    import math
+
+    parts = [f"{row[max(row)]:.2f} ({axis}: {max(row):g})" for axis, row in dec.modulation_ratio.items()
+             if len(row) > 1 and math.isfinite(row[max(row)])]
+    return f", finest fringes keep {' / '.join(parts)} of the coarse contrast" if parts else ""
 
 
 def _defocus_warning(dec) -> str | None:

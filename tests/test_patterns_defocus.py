@@ -209,8 +209,12 @@ def test_cli_decode_warns_of_defocus_and_stores_the_statistics(defocus_scene, tm
         cv2.imwrite(str(tmp_path / "cap" / "pose_00" / f"{i:04d}.png"), img)
     assert cli.main(["decode", str(tmp_path / "cap"), "--sequence", str(tmp_path / "sequence.json"), "--saturation", "4095",
                      "-o", str(tmp_path / "r.h5")]) == 0
-    err = capsys.readouterr().err
+    captured = capsys.readouterr()
+    err = captured.err
     assert "raxel: warning: " in err and "the finest fringes lost their contrast (y: 64 periods" in err, err
+    ratio = caps[3.0][1].modulation_ratio
+    assert (f"finest fringes keep {ratio['x'][64]:.2f} (x: 64) / {ratio['y'][64]:.2f} (y: 64) of the coarse contrast"
+            in captured.out + err), captured
     assert "of the coarse contrast" in err and "likely defocus" in err and "--plan" in err
     with h5py.File(tmp_path / "r.h5") as h5:
         stats = json.loads(h5["pose_00"].attrs["decoding"])

@@ -12,8 +12,8 @@ local gradient of the decoded phase, ``nu = |grad phi| / 2 pi`` (it depends on t
 magnification, so it is measured per pixel).
 
 Other losses of contrast that grow with the fringe frequency - the camera pixel's aperture, the
-lens's own MTF, the display's pixel shape - are not modelled: the fitted radius includes them
-(about 0.4 camera px of equivalent blur for fringes of 7.5 camera px, see the README, *Defocus*).
+lens's own MTF, the display's pixel shape - are not modelled: the fitted radius includes them (a
+sharp simulated capture with 5 % less contrast in its 8 px fringes reads 0.76 px; README, *Defocus*).
 """
 
 from __future__ import annotations

@@ -232,7 +232,17 @@ class RaxelCamera(CameraModel):
     # --- resampling and files -------------------------------------------------------------------
 
     def scaled(self, factor: float) -> "RaxelCamera":
-        """The same lens on an image resampled by ``factor`` (pixel edges kept aligned)."""
+        """The same lens on an image resampled by ``factor`` (pixel edges kept aligned).
+
+        Each new pixel centre maps to a source position ``uv``; its line is the bicubic interpolant
+        there (:meth:`interpolate`), and its 4 x 4 line covariance the bilinear interpolation of the
+        source pixels' covariances (:meth:`_covariance_at`). The line parameters are per-ray
+        quantities in the camera frame, so neither the lines nor their covariance are rescaled:
+        the new pixel's ray is the source ray at ``uv``, with the uncertainty of that ray. In
+        particular the covariance is not divided by the number of source pixels a new pixel
+        covers, since much of it (pose, screen) is correlated between neighbouring pixels and does
+        not average out.
+        """
         if not factor > 0:
             raise ValueError(f"scale factor must be > 0, got {factor}")
         w, h = self.image_size
@@ -242,8 +252,42 @@ class RaxelCamera(CameraModel):
         L = self.interpolate(uv).reshape(H, W, 4)
         src = np.clip(np.rint(uv), 0, [w - 1, h - 1]).astype(int)
         rms = self.rms_mm[src[:, 1], src[:, 0]].reshape(H, W)
+        cov = None if self.covariance is None else self._covariance_at(uv).reshape(H, W, 10)
         meta = dict(self.metadata, scaled_from=[w, h])
-        return RaxelCamera(L, np.isfinite(L).all(axis=2), rms, None, meta)
+        return RaxelCamera(L, np.isfinite(L).all(axis=2), rms, cov, meta)
+
+    def _covariance_at(self, uv) -> np.ndarray:
+        """(N, 10) float32 packed line covariance at sub-pixel positions ``uv`` (N, 2), bilinear.
+
+        Bilinear rather than nearest: it is exact at pixel centres, symmetric at half-pixel
+        positions (downsampling by 2 would otherwise pick one of four pixels by rounding), and a
+        convex combination of covariances, so it stays positive semi-definite (a bicubic, with its
+        negative weights, would not). Neighbours that are invalid or lack a covariance are left
+        out and the weights of the others renormalised; NaN where none of the four has one.
+        Positions within 1e-9 px of a pixel centre are snapped to it (exact at coincident centres).
+        """
+        w, h = self.image_size
+        uv = as_pixels(uv)
+        uv = np.where(np.abs(uv - np.rint(uv)) < 1e-9, np.rint(uv), uv)
+        C = self.covariance.astype(float)
+        known = self.valid & np.isfinite(C).all(axis=2)
+        with np.errstate(invalid="ignore"):
+            base = np.floor(uv)
+        frac = uv - base
+        base = np.nan_to_num(base, nan=-2).astype(int)
+        acc = np.zeros((len(uv), 10))
+        total = np.zeros(len(uv))
+        for di, dj in ((0, 0), (1, 0), (0, 1), (1, 1)):
+            i, j = base[:, 0] + di, base[:, 1] + dj
+            weight = (frac[:, 0] if di else 1 - frac[:, 0]) * (frac[:, 1] if dj else 1 - frac[:, 1])
+            ic, jc = np.clip(i, 0, w - 1), np.clip(j, 0, h - 1)
+            take = (i >= 0) & (i < w) & (j >= 0) & (j < h) & known[jc, ic] & (weight > 0)
+            acc[take] += weight[take, None] * C[jc[take], ic[take]]
+            total[take] += weight[take]
+        out = np.full((len(uv), 10), np.nan)
+        some = total > 0
+        out[some] = acc[some] / total[some, None]
+        return out.astype(np.float32)
 
     def to_dict(self) -> dict:
         """Summary (the per-pixel arrays live in the HDF5 file written by :meth:`save`)."""

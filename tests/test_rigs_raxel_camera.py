@@ -188,6 +188,58 @@ def test_scaled_keeps_the_lens(lens):
     assert np.allclose(d, d0, atol=1e-5)
 
 
+def random_covariance(rng, h, w):
+    """(h, w, 4, 4) positive-definite line covariances that differ from pixel to pixel."""
+    G = rng.normal(size=(h, w, 4, 4)) * np.array([3e-3, 3e-3, 1e-5, 1e-5])[:, None]
+    return (G @ np.swapaxes(G, -1, -2)).astype(np.float32)
+
+
+@pytest.mark.parametrize("factor", [3.0, 1 / 3])
+def test_scaled_keeps_the_covariance_at_coincident_centres(lens, rng, factor, tmp_path):
+    """Up by 3 every third new centre is an old one, down by 3 every new centre is; there the
+    covariance is the original one, bit for bit, and it survives save/load."""
+    w, h = 60, 45  # divisible by 3: the pixel edges of both grids align
+    base = field_of(truth_lens((w, h)), hole=(slice(20, 24), slice(30, 33)))
+    C = random_covariance(rng, h, w)
+    model = RaxelCamera(base.lines, base.valid, base.rms_mm, C)
+    scaled = model.scaled(factor)
+    W, H = scaled.image_size
+    assert (W, H) == (round(w * factor), round(h * factor)) and scaled.covariance is not None
+    if factor > 1:
+        new = np.mgrid[1:H:3, 1:W:3].reshape(2, -1)[::-1].T  # (u, v) of the coincident new centres
+        old = (new - 1) // 3
+    else:
+        new = np.mgrid[0:H, 0:W].reshape(2, -1)[::-1].T
+        old = 3 * new + 1
+    keep = model.valid[old[:, 1], old[:, 0]]
+    assert keep.mean() > 0.9
+    np.testing.assert_array_equal(scaled.line_covariance(new[keep]), model.line_covariance(old[keep]))
+    path = tmp_path / "scaled.h5"
+    scaled.save(path)
+    back = load_camera(path)
+    np.testing.assert_array_equal(back.covariance, scaled.covariance)
+    np.testing.assert_array_equal(back.line_covariance(new[keep]), model.line_covariance(old[keep]))
+
+
+def test_scaled_covariance_between_centres_is_the_mean_not_shrunk(lens, rng):
+    """Halving: each new pixel covers 2 x 2 old ones and gets their mean covariance (not a quarter
+    of it), which is positive definite; pixels next to the hole average only the valid ones."""
+    w, h = 40, 30
+    base = field_of(truth_lens((w, h)), hole=(slice(10, 12), slice(20, 22)))
+    C = random_covariance(rng, h, w).astype(float)
+    model = RaxelCamera(base.lines, base.valid, None, C)
+    half = model.scaled(0.5)
+    got = half.line_covariance([[4, 3]])[0]
+    np.testing.assert_allclose(got, C[6:8, 8:10].mean(axis=(0, 1)), rtol=1e-5)
+    assert np.all(np.linalg.eigvalsh(got) > 0)
+    assert not half.valid[5, 10]  # the hole: no line, no covariance
+    assert np.isnan(half.line_covariance([[10, 5]])).all()
+    # (20, 10) is in the hole: the other three neighbours share the weight
+    packed = model._covariance_at([[19.5, 9.5]])[0]
+    three = np.array([C[9, 19], C[9, 20], C[10, 19]]).mean(axis=0)
+    np.testing.assert_allclose(packed, three[np.triu_indices(4)], rtol=1e-5)
+
+
 def test_bad_arrays_are_refused(cam):
     with pytest.raises(ValueError, match="lines must be"):
         RaxelCamera(np.zeros((4, 4, 3)), np.ones((4, 4), bool))

@@ -49,7 +49,7 @@ def test_pixel_noise_covariance_matches_monte_carlo(rig, rng):
     sigma = 0.3
     trials = np.array([from_pixels(rig, {n: uv + rng.normal(0, sigma, uv.shape) for n, uv in clean.items()})[0][0]
                        for _ in range(1500)])
-    cov = covariance_from_pixels(rig, clean, X, sigma)[0]
+    cov = covariance_from_pixels(rig, clean, X, sigma, calibration=False)[0]
     np.testing.assert_allclose(np.std(trials, axis=0), np.sqrt(np.diag(cov)), rtol=0.12)
     s_rad, s_mm = pixel_ray_sigma(rig["cam0"].model, clean["cam0"], 1.0)
     f = rig["cam0"].model.pinhole.K[0, 0]
@@ -63,12 +63,13 @@ def test_covariance_counts_only_the_rays_used(rig, rng):
     x, _, info = from_pixels(rig, kp, return_info=True, max_rmse_mm=0.5)
     ok = info.n_rays == 2
     assert ok.mean() > 0.8 and not info.used[ok, 2].any()
-    used = covariance_from_pixels(rig, kp, x, 0.3, weights=info.used.astype(float))
-    all_rays = covariance_from_pixels(rig, kp, x, 0.3)
+    used = covariance_from_pixels(rig, kp, x, 0.3, weights=info.used.astype(float), calibration=False)
+    all_rays = covariance_from_pixels(rig, kp, x, 0.3, calibration=False)
     # two rays constrain the point less than three: the honest covariance is larger
     assert np.all(np.trace(used[ok], axis1=1, axis2=2) > np.trace(all_rays[ok], axis1=1, axis2=2))
     clean = {n: uv for n, uv in kp.items() if n != "cam2"}
-    np.testing.assert_allclose(used[ok], covariance_from_pixels(rig, {**clean, "cam2": np.full_like(kp["cam2"], np.nan)}, x, 0.3)[ok])
+    np.testing.assert_allclose(used[ok], covariance_from_pixels(rig, {**clean, "cam2": np.full_like(kp["cam2"], np.nan)}, x, 0.3,
+                                                                calibration=False)[ok])
 
 
 def test_bad_keypoints_raise(rig):
@@ -137,12 +138,12 @@ def test_model_ray_uncertainty_enters_the_covariance(rig, rng):
     kp = {n: urig.project(n, X) for n in urig.names}
     cov_model = covariance_from_pixels(urig, kp, X)
     cov_both = covariance_from_pixels(urig, kp, X, 0.5)
-    cov_pixels = covariance_from_pixels(rig, kp, X, 0.5)
+    cov_pixels = covariance_from_pixels(rig, kp, X, 0.5, calibration=False)
     tr = lambda c: np.trace(c, axis1=1, axis2=2)  # noqa: E731
     assert np.all(tr(cov_model) > 0)
     np.testing.assert_allclose(tr(cov_both), tr(cov_model) + tr(cov_pixels), rtol=0.05)
     with pytest.raises(ValueError, match="no ray uncertainty"):
-        covariance_from_pixels(rig, kp, X)
+        covariance_from_pixels(rig, kp, X, calibration=False)
 
 
 def test_raxel_line_covariance_enters_the_covariance(rig, rng):
@@ -167,8 +168,20 @@ def test_raxel_line_covariance_enters_the_covariance(rig, rng):
     cov = covariance_from_pixels(rrig, kp, points)
     origins, directions = rays_from_pixels(rrig, kp)
     z = np.stack([(X - rrig.rig_from_camera(n)[:3, 3]) @ rrig.rig_from_camera(n)[:3, :3][:, 2] for n in rrig.names], 1)
-    expected = point_covariance(origins, directions, points, sigma_mm=np.sqrt(1e-4 + 1e-10 * z**2))
-    np.testing.assert_allclose(cov, expected, rtol=1e-3)
+    # the line moves by 10 um + 10 urad * z in the camera's x and y at the point's depth z (not along z)
+    R = np.stack([rrig.rig_from_camera(n)[:3, :3] for n in rrig.names])
+    S = (1e-4 + 1e-10 * z**2)[:, :, None, None] * (R @ np.diag([1.0, 1.0, 0.0]) @ np.swapaxes(R, 1, 2))[None]
+    expected = point_covariance(origins, directions, points, ray_covariance=S)
+    np.testing.assert_allclose(cov, expected, rtol=1e-5)
+    # a tilted ray moved sideways in the camera plane moves less perpendicular to itself: the
+    # isotropic sigma of ray_sigma_at, taken perpendicular to the ray, overstates the covariance
+    isotropic = point_covariance(origins, directions, points, sigma_mm=np.sqrt(1e-4 + 1e-10 * z**2))
+    assert np.all(np.trace(cov, axis1=1, axis2=2) < np.trace(isotropic, axis1=1, axis2=2))
+    # a raxel model without a covariance is refused by name, not taken as perfect
+    bare = rrig.with_cameras(cam1=RigCamera("cam1", RaxelCamera(rrig["cam1"].model.lines, rrig["cam1"].model.valid),
+                                            rrig.rig_from_camera("cam1")))
+    with pytest.raises(ValueError, match="camera 'cam1' \\(RaxelCamera\\) has no calibration covariance"):
+        covariance_from_pixels(bare, kp, points, 0.5)
 
 
 def test_expected_rmse_matches_the_noise(rig, rng):

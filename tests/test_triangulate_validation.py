@@ -51,7 +51,7 @@ def test_simulated_lengths_within_the_noise_bound(scene):
     sigma_px = float(np.sqrt(np.mean(np.square(errs))))
     assert sigma_px < 0.1  # edge refinement on 32 px markers
     kp = {n: rig.project(n, result.xyz) for n in rig.names}
-    cov = covariance_from_pixels(rig, kp, result.xyz, sigma_px)
+    cov = covariance_from_pixels(rig, kp, result.xyz, sigma_px, calibration=False)
     sigma_point = np.sqrt(np.median(np.trace(cov, axis1=1, axis2=2)))
     e = result.length_error_mm
     assert np.sqrt(np.mean(e**2)) < 3 * np.sqrt(2 / 3) * sigma_point + 0.01

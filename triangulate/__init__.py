@@ -4,9 +4,9 @@ consumer pipelines need (curves, frames, grasp poses, straight lines, the wire e
 metrology validation with ArUco targets. Imports ``rigs`` only.
 """
 
-from .pixels import (
-    ViewSelection, covariance_from_pixels, drop_inconsistent_views, expected_rmse_mm, from_pixels, pixel_ray_sigma,
-    rays_from_pixels,
+from .pixels import ViewSelection, drop_inconsistent_views, expected_rmse_mm, from_pixels, pixel_ray_sigma, rays_from_pixels
+from .uncertainty import (
+    WeightedPoints, covariance_from_pixels, has_ray_covariance, ray_covariances, weighted_from_pixels, without_ray_covariance,
 )
 from .geometry import (
     Curve, curve_from_keypoints, curve_through, end_tangent, grasp_clearance_mm, grasp_pose, rotation_between,
@@ -23,6 +23,7 @@ from .wire import (
 __all__ = [
     "closest_point", "point_covariance", "TriangulationInfo", "STATUS",
     "from_pixels", "rays_from_pixels", "pixel_ray_sigma", "covariance_from_pixels", "expected_rmse_mm",
+    "ray_covariances", "weighted_from_pixels", "WeightedPoints", "has_ray_covariance", "without_ray_covariance",
     "parallel_baseline", "moved_camera", "two_view", "focal_length_px", "Rectification", "rectify",
     "Curve", "curve_through", "curve_from_keypoints", "end_tangent", "tangent_angles", "wire_end_frame",
     "grasp_pose", "grasp_clearance_mm", "rotation_between", "solve_pnp",

@@ -9,12 +9,11 @@ import numpy as np
 
 from rigs import Rig
 from rigs.camera import as_pixels
-from rigs.transforms import invert, transform_points
 
-from .rays import closest_point, point_covariance
+from .rays import closest_point
 
-__all__ = ["rays_from_pixels", "from_pixels", "pixel_ray_sigma", "covariance_from_pixels", "expected_rmse_mm",
-           "ViewSelection", "drop_inconsistent_views"]
+__all__ = ["rays_from_pixels", "from_pixels", "pixel_ray_sigma", "expected_rmse_mm", "ViewSelection",
+           "drop_inconsistent_views"]
 
 
 def _checked(rig: Rig, keypoints: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -77,8 +76,9 @@ def from_pixels(rig: Rig, keypoints: Mapping[str, np.ndarray], weights=None, **o
     return closest_point(origins, directions, weights, **options)
 
 
-def pixel_ray_sigma(model, uv, sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """Ray uncertainty of pixels with isotropic position noise ``sigma_px``, by finite differences.
+def pixel_ray_sigma(model, uv, sigma_px) -> tuple[np.ndarray, np.ndarray]:
+    """Ray uncertainty of pixels ``uv`` (N, 2) with isotropic position noise ``sigma_px`` (pixels, a
+    number or (N,)), by finite differences.
 
     Works for any :class:`~rigs.CameraModel`: the ray of ``uv`` is compared with those of
     ``uv + (1, 0)`` and ``uv + (0, 1)``.
@@ -97,46 +97,6 @@ def pixel_ray_sigma(model, uv, sigma_px: float) -> tuple[np.ndarray, np.ndarray]
         shift.append(np.linalg.norm(o2 - o, axis=1))
     rms = lambda pair: np.sqrt((pair[0] ** 2 + pair[1] ** 2) / 2)  # noqa: E731
     return sigma_px * rms(ang), sigma_px * rms(shift)
-
-
-def covariance_from_pixels(rig: Rig, keypoints: Mapping[str, np.ndarray], points, sigma_px: float = 0.0,
-                           weights=None) -> np.ndarray:
-    """(N, 3, 3) mm^2 covariance of triangulated ``points`` (N, 3) from ray uncertainty.
-
-    ``weights`` (N, C), optional: the ray weights of the solution (e.g. ``info.used`` of a robust
-    :func:`closest_point`, so that dropped rays do not count); None = every seen ray, weight 1.
-
-    Two sources, added in quadrature per ray: keypoint noise ``sigma_px`` (pixels, isotropic),
-    turned into ray sigma by :func:`pixel_ray_sigma`; and the model's own calibration uncertainty
-    where the model provides it: ``ray_sigma_at(uv, points_camera) -> sigma_mm (N,)`` at the
-    point (the raxel model, from its per-ray line covariance), or else
-    ``ray_sigma(uv) -> (sigma_rad (N,), sigma_mm (N,))``.
-    ``points`` are the result of :func:`from_pixels` on the same ``keypoints`` (NaN stays NaN).
-    """
-    if not sigma_px >= 0:
-        raise ValueError(f"sigma_px must be >= 0, got {sigma_px}")
-    kp = _checked(rig, keypoints)
-    if sigma_px == 0 and not any(hasattr(rig[n].model, a) for n in kp for a in ("ray_sigma", "ray_sigma_at")):
-        raise ValueError("no ray uncertainty: give sigma_px > 0 (no camera model provides ray_sigma)")
-    origins, directions = rays_from_pixels(rig, kp)
-    s_rad = np.zeros(origins.shape[:2])
-    s_mm = np.zeros(origins.shape[:2])
-    for c, (name, uv) in enumerate(kp.items()):
-        seen = np.isfinite(uv).all(axis=1)
-        if not seen.any():
-            continue
-        model = rig[name].model
-        if sigma_px > 0:
-            s_rad[seen, c], s_mm[seen, c] = pixel_ray_sigma(model, uv[seen], sigma_px)
-        if hasattr(model, "ray_sigma_at"):  # the calibration's own sigma at the point (e.g. the raxel model)
-            cam_from_rig = invert(rig.rig_from_camera(name))
-            at = transform_points(cam_from_rig, np.nan_to_num(np.asarray(points, dtype=float)[seen]))
-            s_mm[seen, c] = np.hypot(s_mm[seen, c], np.nan_to_num(model.ray_sigma_at(uv[seen], at)))
-        elif hasattr(model, "ray_sigma"):
-            m_rad, m_mm = (np.asarray(v, dtype=float).reshape(-1) for v in model.ray_sigma(uv[seen]))
-            s_rad[seen, c] = np.hypot(s_rad[seen, c], m_rad)
-            s_mm[seen, c] = np.hypot(s_mm[seen, c], m_mm)
-    return point_covariance(origins, directions, points, weights, sigma_mm=s_mm, sigma_rad=s_rad)
 
 
 def expected_rmse_mm(rig: Rig, keypoints: Mapping[str, np.ndarray], points, sigma_px: float, used=None) -> np.ndarray:

@@ -243,13 +243,17 @@ def _closest(o, d, w, min_cond, allow_behind, max_rmse_mm):
     return x.T, rmse, n, cond, status, (w > 0).T
 
 
-def point_covariance(origins, directions, points, weights=None, *, sigma_mm=0.0, sigma_rad=0.0) -> np.ndarray:
+def point_covariance(origins, directions, points, weights=None, *, sigma_mm=0.0, sigma_rad=0.0,
+                     ray_covariance=None) -> np.ndarray:
     """Covariance of triangulated points from the uncertainty of their rays (first order).
 
     Each ray's position is uncertain perpendicular to itself, isotropically, with standard
     deviation ``sigma_i = sqrt(sigma_mm**2 + (sigma_rad * t_i)**2)`` at the point (``t_i``: distance
     from the ray's origin). For the weighted solution ``x = A^-1 sum_i w_i P_i o_i`` this gives
     ``cov = A^-1 (sum_i w_i^2 sigma_i^2 P_i) A^-1`` (``= A^-1`` when ``w_i = 1 / sigma_i^2``).
+    ``ray_covariance`` adds any (anisotropic, e.g. from a per-pixel line covariance) covariance
+    ``S_i`` of the ray's displacement at the point: ``sum_i w_i^2 P_i S_i P_i`` in the middle
+    (only the part perpendicular to the ray moves the point).
 
     Parameters
     ----------
@@ -258,6 +262,8 @@ def point_covariance(origins, directions, points, weights=None, *, sigma_mm=0.0,
     weights : ndarray, shape (N, C), optional, the weights used (None = 1; NaN/0 = unused)
     sigma_mm : float or (N, C) array, mm, positional sigma of each ray
     sigma_rad : float or (N, C) array, radians, angular sigma of each ray
+    ray_covariance : ndarray, shape (N, C, 3, 3), mm^2, optional: covariance of each ray's
+        displacement at the point, same frame as the rays (NaN allowed where a ray is unused)
 
     Returns
     -------
@@ -273,6 +279,12 @@ def point_covariance(origins, directions, points, weights=None, *, sigma_mm=0.0,
     P = np.eye(3)[:, :, None, None] - d[:, None] * d[None, :]  # (3, 3, C, N)
     A = np.einsum("cn,ijcn->nij", w, P)
     B = np.einsum("cn,ijcn->nij", w * w * s2, P)
+    if ray_covariance is not None:
+        S = np.asarray(ray_covariance, dtype=float)
+        if S.shape != w.T.shape + (3, 3):
+            raise ValueError(f"ray_covariance must be (N, C, 3, 3) = {w.T.shape + (3, 3)} mm^2, got shape {S.shape}")
+        S = np.where((w.T > 0)[:, :, None, None], S, 0.0)  # unused rays: no contribution (NaN there is fine)
+        B = B + np.einsum("cn,ikcn,nckl,ljcn->nij", w * w, P, S, P, optimize=True)
     cov = np.full((len(x), 3, 3), np.nan)
     ok = np.isfinite(x).all(axis=1) & ((w > 0).sum(axis=0) >= 2)
     if ok.any():

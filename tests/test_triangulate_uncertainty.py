@@ -181,3 +181,60 @@ def _small_rotation(rng):
     from scipy.spatial.transform import Rotation
 
     return Rotation.from_rotvec(rng.uniform(-0.3, 0.3, 3)).as_matrix()
+
+
+def _keypoints_file(path, rig, X):
+    import json
+
+    cams = {n: {f"p{i}": uv.tolist() for i, uv in enumerate(rig.project(n, X))} for n in rig.names}
+    path.write_text(json.dumps({"format": "raxel.keypoints", "version": 1, "cameras": cams}))
+    return path
+
+
+def test_cli_triangulate_weights_by_the_calibration_covariance(raxel_rig, tmp_path, capsys):
+    """Raxel models with covariance: points.json says how the rays were weighted and holds the
+    covariance of the weighted solution, even without --pixel-sigma; pinhole models: equal weights,
+    keypoint noise only, and both the file and the output say so."""
+    import json
+
+    import cli
+    from rigs import save_rig
+
+    cams = {}
+    for n in raxel_rig.names:
+        raxel_rig[n].model.save(tmp_path / f"{n}.h5")
+        cams[n] = RigCamera(n, raxel_rig[n].model, raxel_rig.rig_from_camera(n), tmp_path / f"{n}.h5")
+    save_rig(Rig(cams), tmp_path / "raxel.toml")
+    X = np.array([[-60.0, 30, 40], [0, 0, 80], [50, -20, 120]])
+    kp = _keypoints_file(tmp_path / "kp.json", raxel_rig, X)
+    out = tmp_path / "points.json"
+    assert cli.main(["triangulate", "--rig", str(tmp_path / "raxel.toml"), str(kp), "-o", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["format"] == "raxel.points" and data["version"] == 1
+    assert data["uncertainty"] == {"weights": "calibration", "covariance_includes": ["calibration"], "pixel_sigma": None,
+                                   "cameras_without_covariance": []}
+    expected = weighted_from_pixels(raxel_rig, {n: raxel_rig.project(n, X) for n in raxel_rig.names})
+    for i in range(3):
+        p = data["points"][f"p{i}"]
+        np.testing.assert_allclose(p["xyz"], X[i], atol=1e-4)
+        np.testing.assert_allclose(p["covariance_mm2"], expected.covariance[i], rtol=1e-4)
+    assert "calibration only: give --pixel-sigma" in capsys.readouterr().out
+    assert cli.main(["triangulate", "--rig", str(tmp_path / "raxel.toml"), str(kp), "-o", str(out), "--pixel-sigma", "0.2"]) == 0
+    data = json.loads(out.read_text())
+    assert data["uncertainty"]["covariance_includes"] == ["calibration", "keypoint noise"]
+    assert np.trace(data["points"]["p0"]["covariance_mm2"]) > np.trace(expected.covariance[0])
+
+    pinhole = load_rig().scaled(0.25)
+    save_rig(pinhole, tmp_path / "pinhole.toml")
+    kp = _keypoints_file(tmp_path / "kp2.json", pinhole, X)
+    assert cli.main(["triangulate", "--rig", str(tmp_path / "pinhole.toml"), str(kp), "-o", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["uncertainty"]["weights"] == "equal" and data["uncertainty"]["covariance_includes"] == []
+    assert data["uncertainty"]["cameras_without_covariance"] == pinhole.names
+    assert all("covariance_mm2" not in p for p in data["points"].values())
+    assert "no calibration covariance in the model, rays equally weighted" in capsys.readouterr().out
+    assert cli.main(["triangulate", "--rig", str(tmp_path / "pinhole.toml"), str(kp), "-o", str(out), "--pixel-sigma", "0.2"]) == 0
+    data = json.loads(out.read_text())
+    assert data["uncertainty"]["covariance_includes"] == ["keypoint noise"]
+    assert all(np.all(np.linalg.eigvalsh(p["covariance_mm2"]) > 0) for p in data["points"].values())
+    assert "from the 0.2 px keypoint noise only" in capsys.readouterr().out

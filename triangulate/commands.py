@@ -17,7 +17,9 @@ def register(cli) -> None:
     s.add_argument("keypoints", help="keypoints.json (raxel.keypoints: pixels per camera by id)")
     s.add_argument("-o", "--output", required=True, help="points.json (raxel.points, mm, rig frame)")
     s.add_argument("--max-rmse", type=float, help="robust: drop the worst ray while a point's RMSE exceeds this, mm")
-    s.add_argument("--pixel-sigma", type=float, help="keypoint noise, pixels: adds each point's covariance")
+    s.add_argument("--pixel-sigma", type=float,
+                   help="keypoint noise, pixels: enters the ray weights and each point's covariance (with models that carry "
+                        "calibration covariance, rays are weighted by it and the covariance is always written)")
     s.add_argument("--max-rmse-ratio", type=float, default=5.0,
                    help="flag a point 'inconsistent' when its RMSE exceeds this many times what the keypoint noise "
                         "(--pixel-sigma, else 1 px) predicts (default 5)")
@@ -40,7 +42,7 @@ def _cmd_triangulate(args, cli) -> int:
 
     import numpy as np
 
-    from . import closest_point, covariance_from_pixels, expected_rmse_mm, rays_from_pixels
+    from . import expected_rmse_mm
     from .keypoint_files import inconsistent, load_keypoints, save_points
 
     if args.pixel_sigma is not None and not args.pixel_sigma > 0:
@@ -51,22 +53,50 @@ def _cmd_triangulate(args, cli) -> int:
         raise ValueError(f"--max-rmse must be > 0 mm, got {args.max_rmse}")
     rig = load_rig(args.rig)
     ids, keypoints = load_keypoints(args.keypoints)
-    origins, directions = rays_from_pixels(rig, keypoints)
-    points, rmse, info = closest_point(origins, directions, return_info=True, max_rmse_mm=args.max_rmse)
-    cov = covariance_from_pixels(rig, keypoints, points, args.pixel_sigma, weights=info.used.astype(float)) if args.pixel_sigma else None
+    points, rmse, info, cov, uncertainty, note = _solve_with_uncertainty(rig, keypoints, args.pixel_sigma, args.max_rmse)
     sigma = args.pixel_sigma or 1.0
     expected = expected_rmse_mm(rig, keypoints, points, sigma, used=info.used)
     save_points(args.output, ids, points, rmse, info, list(keypoints), cov, expected_rmse_mm=expected,
-                max_rmse_ratio=args.max_rmse_ratio, rig=str(args.rig), keypoints=str(args.keypoints))
+                max_rmse_ratio=args.max_rmse_ratio, rig=str(args.rig), keypoints=str(args.keypoints), uncertainty=uncertainty)
     ok = (info.status == 0) & np.isfinite(points).all(axis=1)
     bad = ok & inconsistent(rmse, expected, args.max_rmse_ratio)
     print(f"{int((ok & ~bad).sum())}/{len(ids)} points triangulated, {int(bad.sum())} inconsistent -> {args.output}")
+    print(f"  {note}")
     if bad.any():
         worst = sorted(np.flatnonzero(bad), key=lambda i: -rmse[i] / expected[i])
         listing = ", ".join(f"{ids[i]} (RMSE {rmse[i]:.3f} mm, {rmse[i] / expected[i]:.0f}x)" for i in worst[:8])
         print(f"  inconsistent (RMSE > {args.max_rmse_ratio:g}x the {expected[worst[0]]:.3g} mm that {sigma:g} px of keypoint "
               f"noise predicts; keypoints that do not correspond?): {listing}{' ...' if len(worst) > 8 else ''}")
     return 0
+
+
+def _solve_with_uncertainty(rig, keypoints, pixel_sigma, max_rmse):
+    """Points, rmse, info, covariance (N, 3, 3) mm^2 or None, the ``uncertainty`` record of points.json
+    and a line for the user. Rays are weighted by their calibration covariance (+ keypoint noise)
+    when every camera's model carries one; otherwise equally, and the covariance is keypoint noise
+    only (with ``pixel_sigma``), said so in the record and the line."""
+    from . import closest_point, covariance_from_pixels, rays_from_pixels, weighted_from_pixels, without_ray_covariance
+
+    lacking = without_ray_covariance(rig, keypoints)
+    noise = f" + {pixel_sigma:g} px keypoint noise" if pixel_sigma else ""
+    if not lacking:
+        r = weighted_from_pixels(rig, keypoints, pixel_sigma or 0.0, max_rmse_mm=max_rmse)
+        record = {"weights": "calibration", "covariance_includes": ["calibration"] + (["keypoint noise"] if pixel_sigma else []),
+                  "pixel_sigma": pixel_sigma, "cameras_without_covariance": []}
+        note = (f"rays weighted by 1 / their variance at the point (calibration covariance{noise}); covariance_mm2 per point"
+                + ("" if pixel_sigma else " (calibration only: give --pixel-sigma to add the keypoint noise)"))
+        return r.points, r.rmse, r.info, r.covariance, record, note
+    origins, directions = rays_from_pixels(rig, keypoints)
+    points, rmse, info = closest_point(origins, directions, return_info=True, max_rmse_mm=max_rmse)
+    cov = None
+    if pixel_sigma:
+        cov = covariance_from_pixels(rig, keypoints, points, pixel_sigma, weights=info.used.astype(float), calibration=False)
+    record = {"weights": "equal", "covariance_includes": ["keypoint noise"] if pixel_sigma else [],
+              "pixel_sigma": pixel_sigma, "cameras_without_covariance": lacking}
+    note = (f"{', '.join(lacking)}: no calibration covariance in the model, rays equally weighted; "
+            + (f"covariance_mm2 from the {pixel_sigma:g} px keypoint noise only (the calibration's own error not included)"
+               if pixel_sigma else "no covariance_mm2 (give --pixel-sigma for the keypoint-noise part)"))
+    return points, rmse, info, cov, record, note
 
 
 def _print_validation(name: str, summary: dict) -> None:

@@ -10,7 +10,11 @@ pixels in each camera's image (pixel centres at integers); ids are any strings.
 
 points.json (format ``raxel.points`` version 1): per id ``xyz`` (mm, rig frame, null when it could not
 be triangulated), ``rmse_mm``, ``n_rays``, ``cameras`` (the rays used), ``status``, and
-``covariance_mm2`` (3x3) when a pixel sigma was given. When the RMSE expected from the keypoint
+``covariance_mm2`` (3x3, mm^2) when it is known; the optional top-level ``uncertainty`` (written by
+``raxel triangulate``) says what it holds: ``weights`` ("calibration": each ray weighted by
+1 / its variance at the point, or "equal"), ``covariance_includes`` (a list of "calibration" and
+"keypoint noise"; empty = no ``covariance_mm2``), ``pixel_sigma`` and ``cameras_without_covariance``
+(the cameras whose models carry no calibration covariance). When the RMSE expected from the keypoint
 noise is known (``raxel triangulate``), ``rmse_expected_mm`` and ``rmse_ratio`` (measured / expected)
 too; a point whose ratio exceeds the limit (``max_rmse_ratio``, written at the top) has the status
 ``"inconsistent"``: its rays do not meet as their noise allows (keypoints that do not correspond),

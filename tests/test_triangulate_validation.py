@@ -97,6 +97,69 @@ def test_cli_validate_aruco_writes_the_report(scene, tmp_path):
     assert abs(summary["length_error_mm"]["mean"]) < 0.05
     lines = (out / "edges.csv").read_text().splitlines()
     assert lines[0] == "shot,feature_a,feature_b,length_mm,nominal_mm,error_mm" and len(lines) == 1 + 3 * 48
+    # pinhole models carry no calibration covariance: corner-sigma weights, no covariance, said so
+    assert summary["uncertainty"] == {"weights": "corner sigma", "covariance_includes": [],
+                                      "cameras_without_covariance": ["cam0", "cam1", "cam2"]}
+    assert (out / "points.csv").read_text().splitlines()[0].endswith("n_cameras,error_mm")
+
+
+def raxel_copy(rig, C, folder=None):
+    """``rig`` with every model turned into a raxel model (exact lines) carrying the line covariance C (4, 4)."""
+    from rigs import RaxelCamera, Rig, RigCamera
+    from rigs.raxel_camera import lines_from_rays
+
+    cams = {}
+    for n, c in rig.cameras.items():
+        w, h = c.model.image_size
+        o, d = c.model.pixel_to_ray(c.model.pixel_grid())
+        model = RaxelCamera(lines_from_rays(o, d).reshape(h, w, 4), np.ones((h, w), bool), None, np.broadcast_to(C, (h, w, 4, 4)))
+        if folder is not None:
+            model.save(folder / f"{n}.h5")
+        cams[n] = RigCamera(n, model, c.rig_from_camera, None if folder is None else folder / f"{n}.h5")
+    return Rig(cams)
+
+
+def test_cli_validate_aruco_with_calibration_covariance(scene, tmp_path, capsys):
+    """Raxel models with a line covariance: rays weighted by it plus the corner sigma, each corner's
+    covariance in points.csv, and the truth's errors consistent with it (chi-square per point)."""
+    root, rig, *_ = scene
+    C = np.zeros((4, 4))
+    C[0, 0] = C[1, 1] = 0.02**2   # 20 um at z = 0 ...
+    C[2, 2] = C[3, 3] = 5e-5**2    # ... and 50 urad
+    C[0, 2] = C[2, 0] = -0.5 * 0.02 * 5e-5
+    save_rig(raxel_copy(rig, C, tmp_path), tmp_path / "raxel.toml")
+    out = tmp_path / "report"
+    assert cli.main(["validate", "aruco", "--rig", str(tmp_path / "raxel.toml"), "--target", str(root / "target.toml"),
+                     str(root / "cap"), "-o", str(out)]) == 0
+    assert "per-corner covariance in points.csv" in capsys.readouterr().out
+    summary = json.loads((out / "validation.json").read_text())
+    assert summary["format"] == "raxel.validation" and summary["version"] == 1
+    assert summary["uncertainty"] == {"weights": "calibration", "covariance_includes": ["calibration", "corner sigma"],
+                                      "cameras_without_covariance": []}
+    lines = (out / "points.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    assert header[-7:] == ["cov_xx_mm2", "cov_xy_mm2", "cov_xz_mm2", "cov_yy_mm2", "cov_yz_mm2", "cov_zz_mm2", "error_chi2"]
+    rows = [dict(zip(header, line.split(","))) for line in lines[1:]]
+    assert len(rows) == summary["points"] == len(summary["points_detail"]["sigma_mm"])
+    axes = "xyz"
+    for r, sigma in zip(rows, summary["points_detail"]["sigma_mm"]):
+        full = np.zeros((3, 3))
+        for i in range(3):
+            for j in range(i, 3):
+                full[i, j] = full[j, i] = float(r[f"cov_{axes[i]}{axes[j]}_mm2"])
+        assert np.all(np.linalg.eigvalsh(full) > 0)
+        assert np.sqrt(np.trace(full)) == pytest.approx(sigma, rel=1e-3, abs=1e-6)
+    # the truth errors are corner noise only (the lines are exact), so at most the 3 of a covariance
+    # that is right (the claimed calibration part comes on top), and not far below it
+    chi2 = summary["point_error_chi2"]
+    assert chi2["points"] == summary["points"] and 1.0 < chi2["mean"] < 3 + 4 * np.sqrt(6 / chi2["points"])
+    # the calibration part counts: a 100x smaller line covariance leaves a smaller point covariance
+    detections = detect_shots(root / "cap", rig.names, TARGET)
+    big = validate_target(load_rig(tmp_path / "raxel.toml"), TARGET, detections)
+    small = validate_target(raxel_copy(rig, C / 100), TARGET, detections)
+    tr = lambda c: np.trace(c, axis1=1, axis2=2)  # noqa: E731
+    assert big.covariance_mm2.shape == (len(big.xyz), 3, 3)
+    assert np.median(tr(big.covariance_mm2)) > 1.5 * np.median(tr(small.covariance_mm2))
 
 
 def test_cli_validate_errors_exit_2(scene, tmp_path, capsys):

@@ -126,5 +126,13 @@ def _cmd_validate_aruco(args, cli) -> int:
     print(f"  {'rig':18s} {'points':>6s} {'RMSE med':>8s} {'RMSE p95':>8s} {'len-nom':>8s} {'std':>7s} {'max|e|':>7s}"
           + (f" {'err rms':>8s}" if "point_error_mm" in summary else "") + "   (mm)")
     _print_validation(Path(args.rig).stem, summary)
+    lacking = result.uncertainty["cameras_without_covariance"]
+    if lacking:
+        print(f"  {', '.join(lacking)}: no calibration covariance in the model - rays weighted by the corner sigma alone, "
+              "no point covariance")
+    else:
+        chi2 = summary.get("point_error_chi2")
+        print("  rays weighted by 1 / their variance at the point (calibration covariance + corner sigma); per-corner "
+              "covariance in points.csv" + (f"; error chi2 mean {chi2['mean']:.2f} (3 expected)" if chi2 else ""))
     print(f"report -> {args.output}/ (validation.json, points.csv, edges.csv, rmse_scatter.png, length_error_hist.png)")
     return 0

@@ -21,6 +21,7 @@ from rigs.fileio import atomic_path, write_json
 from rigs.target import Target
 
 from .pixels import from_pixels
+from .uncertainty import weighted_from_pixels, without_ray_covariance
 
 __all__ = ["DetectionOptions", "detect_features", "refine_quad_edges", "detect_shots", "ValidationResult", "validate_target",
            "write_validation_report"]
@@ -82,6 +83,12 @@ class ValidationResult:
     edges: one row per (shot, edge) with both ends triangulated -
         edge_shot (E,) str, edge (E, 2) int feature ids, length_mm (E,), nominal_mm (E,)
     rejected: {reason: count} of the corners the detector found but did not trust (all shots, cameras)
+    covariance_mm2: (P, 3, 3) mm^2, rig frame, the points' covariance (calibration + corner noise),
+        or None when a camera's model carries no calibration covariance
+    error_chi2: (P,) squared Mahalanobis distance of each point from its true position under
+        ``covariance_mm2`` (3 on average when the covariance is right); NaN without truth or covariance
+    uncertainty: how the rays were weighted - ``weights`` ("calibration" or "corner sigma"),
+        ``covariance_includes`` (list; empty = no covariance), ``cameras_without_covariance``
     """
 
     target: Target
@@ -97,6 +104,9 @@ class ValidationResult:
     nominal_mm: np.ndarray
     cameras: list[str] = field(default_factory=list)
     rejected: dict = field(default_factory=dict)
+    covariance_mm2: np.ndarray | None = None
+    error_chi2: np.ndarray | None = None
+    uncertainty: dict = field(default_factory=dict)
 
     @property
     def length_error_mm(self) -> np.ndarray:
@@ -119,6 +129,11 @@ class ValidationResult:
         if np.isfinite(self.error_mm).any():
             err = self.error_mm[np.isfinite(self.error_mm)]
             stats["point_error_mm"] = {"rms": _f(np.sqrt(np.mean(err**2))), "max": _f(err.max())}
+        if self.error_chi2 is not None and np.isfinite(self.error_chi2).any():
+            chi2 = self.error_chi2[np.isfinite(self.error_chi2)]
+            stats["point_error_chi2"] = {"mean": _f(chi2.mean()), "expected": 3.0, "points": int(len(chi2))}
+        if self.uncertainty:
+            stats["uncertainty"] = dict(self.uncertainty)
         return stats
 
 
@@ -141,8 +156,11 @@ def validate_target(
     rig : calibrated rig
     target : the target spec
     detections : {shot: {camera: TargetDetection}} from :func:`detect_shots` (or plain
-        {feature_id: uv (2,) pixels} mappings); rays are weighted by 1 / sigma^2 of the detector's
-        predicted corner sigma turned into mm at the point (equal weights without sigma)
+        {feature_id: uv (2,) pixels} mappings). When every camera's model carries calibration
+        covariance, rays are weighted by 1 / their variance at the point, the calibration's plus
+        the detector's predicted corner sigma (:func:`~triangulate.weighted_from_pixels`), and each
+        point gets its covariance; otherwise by 1 / sigma^2 of the corner sigma turned into mm at
+        the point (equal weights without sigma) and no covariance (``uncertainty`` says which)
     truth : optional {shot: rig_from_target (4, 4) mm} (simulation) for per-point errors
     max_rmse_mm : robust triangulation threshold (see :func:`triangulate.closest_point`)
     """
@@ -176,17 +194,35 @@ def validate_target(
     keypoints = {n: np.asarray(v, dtype=float).reshape(-1, 2) for n, v in kp.items()}
     # rays weighted by 1 / sigma^2 of the corner, sigma in mm at the point (pixels times mm per pixel there)
     sigma_px = np.column_stack([np.asarray(sig[n], dtype=float) for n in cams])
-    xyz0, _ = from_pixels(rig, keypoints, max_rmse_mm=max_rmse_mm)
-    weights = 1.0 / np.maximum(sigma_px * _mm_per_px(rig, keypoints, xyz0), 1e-9) ** 2
-    xyz, rmse, info = from_pixels(rig, keypoints, weights, return_info=True, max_rmse_mm=max_rmse_mm)
+    lacking = without_ray_covariance(rig, cams)
+    if lacking:
+        xyz0, _ = from_pixels(rig, keypoints, max_rmse_mm=max_rmse_mm)
+        weights = 1.0 / np.maximum(sigma_px * _mm_per_px(rig, keypoints, xyz0), 1e-9) ** 2
+        xyz, rmse, info = from_pixels(rig, keypoints, weights, return_info=True, max_rmse_mm=max_rmse_mm)
+        cov = None
+        uncertainty = {"weights": "corner sigma", "covariance_includes": [], "cameras_without_covariance": lacking}
+    else:
+        solved = weighted_from_pixels(rig, keypoints, sigma_px, max_rmse_mm=max_rmse_mm)
+        xyz, rmse, info, cov = solved.points, solved.rmse, solved.info, solved.covariance
+        uncertainty = {"weights": "calibration", "covariance_includes": ["calibration", "corner sigma"],
+                       "cameras_without_covariance": []}
     shot = np.array([r[0] for r in rows])
     feature = np.array([r[1] for r in rows])
     keep = np.isfinite(xyz).all(axis=1)
-    error = np.full(len(rows), np.nan)
+    delta = np.full((len(rows), 3), np.nan)
     if truth is not None:
         for i, (s, f) in enumerate(rows):
             if s in truth:
-                error[i] = np.linalg.norm(xyz[i] - transform_points(truth[s], feat_pos[f]))
+                delta[i] = xyz[i] - transform_points(truth[s], feat_pos[f])
+    error = np.linalg.norm(delta, axis=1)
+    chi2 = None
+    if cov is not None:
+        cov = cov[keep]
+        chi2 = np.full(int(keep.sum()), np.nan)
+        known = np.isfinite(delta[keep]).all(axis=1)
+        if known.any():
+            e = delta[keep][known]
+            chi2[known] = np.einsum("ni,ni->n", e, np.linalg.solve(cov[known], e[:, :, None])[:, :, 0])
     shot, feature, xyz, rmse, error = shot[keep], feature[keep], xyz[keep], rmse[keep], error[keep]
     n_cam = info.n_rays[keep]
     index = {(s, int(f)): i for i, (s, f) in enumerate(zip(shot, feature))}
@@ -201,7 +237,7 @@ def validate_target(
                 e_nom.append(nom)
     return ValidationResult(target, shot, feature, xyz, rmse, n_cam, error, np.array(e_shot, dtype=str),
                             np.array(e_pair, dtype=int).reshape(-1, 2), np.array(e_len, dtype=float),
-                            np.array(e_nom, dtype=float), cams, rejected)
+                            np.array(e_nom, dtype=float), cams, rejected, cov, chi2, uncertainty)
 
 
 def _mm_per_px(rig: Rig, keypoints, points) -> np.ndarray:
@@ -216,6 +252,10 @@ def _mm_per_px(rig: Rig, keypoints, points) -> np.ndarray:
             centre = rig.rig_from_camera(name)[:3, 3]
             out[ok, c] = rad * np.linalg.norm(points[ok] - centre, axis=1) + mm
     return np.where(np.isfinite(out) & (out > 0), out, 1.0)
+
+
+_AXES = {"x": 0, "y": 1, "z": 2}
+_COV_COLUMNS = ("xx", "xy", "xz", "yy", "yz", "zz")
 
 
 def _write_csv(path: Path, header: list[str], rows) -> None:
@@ -233,10 +273,14 @@ def write_validation_report(result: ValidationResult, out_dir, *, title: str = "
     out.mkdir(parents=True, exist_ok=True)
     r = result
     marker = r.target.type == "aruco-grid"
-    _write_csv(out / "points.csv",
-               ["shot", "feature", "marker_id", "corner", "x_mm", "y_mm", "z_mm", "rmse_mm", "n_cameras", "error_mm"],
-               [(s, int(f), int(f) // 4 if marker else "", int(f) % 4 if marker else "", *map(float, p), float(e), int(n), float(t))
-                for s, f, p, e, n, t in zip(r.shot, r.feature, r.xyz, r.rmse_mm, r.n_cameras, r.error_mm)])
+    header = ["shot", "feature", "marker_id", "corner", "x_mm", "y_mm", "z_mm", "rmse_mm", "n_cameras", "error_mm"]
+    rows = [[s, int(f), int(f) // 4 if marker else "", int(f) % 4 if marker else "", *map(float, p), float(e), int(n), float(t)]
+            for s, f, p, e, n, t in zip(r.shot, r.feature, r.xyz, r.rmse_mm, r.n_cameras, r.error_mm)]
+    if r.covariance_mm2 is not None:  # optional trailing columns: the point's covariance, mm^2
+        header += [f"cov_{a}{b}_mm2" for a, b in _COV_COLUMNS] + ["error_chi2"]
+        for row, C, q in zip(rows, r.covariance_mm2, r.error_chi2):
+            row += [f"{C[_AXES[a], _AXES[b]]:.6g}" for a, b in _COV_COLUMNS] + [float(q)]
+    _write_csv(out / "points.csv", header, rows)
     _write_csv(out / "edges.csv", ["shot", "feature_a", "feature_b", "length_mm", "nominal_mm", "error_mm"],
                [(s, int(a), int(b), float(v), float(n), float(v - n))
                 for s, (a, b), v, n in zip(r.edge_shot, r.edge, r.length_mm, r.nominal_mm)])
@@ -244,6 +288,8 @@ def write_validation_report(result: ValidationResult, out_dir, *, title: str = "
                "target": r.target.to_toml(), "cameras": r.cameras, **(extra or {}), **r.summary()}
     summary["edges_detail"] = {"length_mm": [_f(v) for v in r.length_mm], "nominal_mm": [_f(v) for v in r.nominal_mm]}
     summary["points_detail"] = {"rmse_mm": [_f(v) for v in r.rmse_mm]}
+    if r.covariance_mm2 is not None:
+        summary["points_detail"]["sigma_mm"] = [_f(v) for v in np.sqrt(np.trace(r.covariance_mm2, axis1=1, axis2=2))]
     write_json(out / "validation.json", summary)
     _plots(r, out, title)
     return summary

@@ -238,3 +238,19 @@ def test_cli_triangulate_weights_by_the_calibration_covariance(raxel_rig, tmp_pa
     assert data["uncertainty"]["covariance_includes"] == ["keypoint noise"]
     assert all(np.all(np.linalg.eigvalsh(p["covariance_mm2"]) > 0) for p in data["points"].values())
     assert "from the 0.2 px keypoint noise only" in capsys.readouterr().out
+
+
+def test_keypoints_at_the_edge_of_the_field_get_their_noise_sigma(raxel_rig):
+    """A keypoint on the last calibrated column: the pixel one on has no ray, the one before does."""
+    model = raxel_rig["cam0"].model
+    w, h = model.image_size
+    valid = model.valid.copy()
+    valid[:, w // 2:] = False
+    half = RaxelCamera(model.lines, valid, None, model.covariance)
+    uv = np.array([[w // 2 - 1.0, h / 2], [w // 4, h / 2]])
+    from triangulate import pixel_ray_sigma
+
+    rad, mm = pixel_ray_sigma(half, uv, 1.0)
+    rad0, mm0 = pixel_ray_sigma(model, uv, 1.0)
+    assert np.all(np.isfinite(rad)) and np.all(np.isfinite(mm))
+    np.testing.assert_allclose(rad, rad0, rtol=0.02)

@@ -81,7 +81,8 @@ def pixel_ray_sigma(model, uv, sigma_px) -> tuple[np.ndarray, np.ndarray]:
     number or (N,)), by finite differences.
 
     Works for any :class:`~rigs.CameraModel`: the ray of ``uv`` is compared with those of
-    ``uv + (1, 0)`` and ``uv + (0, 1)``.
+    ``uv + (1, 0)`` and ``uv + (0, 1)``, or ``uv - (1, 0)`` / ``uv - (0, 1)`` where the pixel one
+    on has no ray (the edge of a calibrated field); NaN only where neither has one.
 
     Returns
     -------
@@ -93,6 +94,9 @@ def pixel_ray_sigma(model, uv, sigma_px) -> tuple[np.ndarray, np.ndarray]:
     ang, shift = [], []
     for step in ((1.0, 0.0), (0.0, 1.0)):
         o2, d2 = model.pixel_to_ray(uv + np.asarray(step))
+        back = ~np.isfinite(d2).all(axis=1)
+        if back.any():
+            o2[back], d2[back] = model.pixel_to_ray(uv[back] - np.asarray(step))
         ang.append(np.arccos(np.clip((d * d2).sum(axis=1), -1, 1)))
         shift.append(np.linalg.norm(o2 - o, axis=1))
     rms = lambda pair: np.sqrt((pair[0] ** 2 + pair[1] ** 2) / 2)  # noqa: E731

@@ -130,6 +130,10 @@ def ray_covariances(rig: Rig, keypoints: Mapping[str, np.ndarray], points, sigma
         S = np.zeros((int(ok.sum()), 3, 3))
         if np.any(sigma[ok, c] > 0):
             rad, mm = pixel_ray_sigma(rig[name].model, uv[ok], sigma[ok, c])
+            unknown = ~(np.isfinite(rad) & np.isfinite(mm))
+            if unknown.any():
+                raise ValueError(f"{_camera(rig, name)}: the keypoint-noise sigma of {int(unknown.sum())} keypoints is unknown "
+                                 f"(e.g. pixel {np.round(uv[ok][unknown][0], 2).tolist()}: no ray one pixel on either side)")
             S += (mm**2 + (rad * t) ** 2)[:, None, None] * P
         if calibration:
             S += _calibration_part(rig, name, uv[ok], points[ok], t, P)

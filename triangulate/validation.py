@@ -192,10 +192,9 @@ def validate_target(
     if not rows:
         raise ValueError("no target feature was detected by 2 or more cameras in any shot")
     keypoints = {n: np.asarray(v, dtype=float).reshape(-1, 2) for n, v in kp.items()}
-    # rays weighted by 1 / sigma^2 of the corner, sigma in mm at the point (pixels times mm per pixel there)
-    sigma_px = np.column_stack([np.asarray(sig[n], dtype=float) for n in cams])
+    sigma_px = np.column_stack([np.asarray(sig[n], dtype=float) for n in cams])  # (N, C) corner sigma, pixels
     lacking = without_ray_covariance(rig, cams)
-    if lacking:
+    if lacking:  # rays weighted by 1 / sigma^2 of the corner, sigma in mm at the point (pixels times mm per pixel there)
         xyz0, _ = from_pixels(rig, keypoints, max_rmse_mm=max_rmse_mm)
         weights = 1.0 / np.maximum(sigma_px * _mm_per_px(rig, keypoints, xyz0), 1e-9) ** 2
         xyz, rmse, info = from_pixels(rig, keypoints, weights, return_info=True, max_rmse_mm=max_rmse_mm)

@@ -212,6 +212,11 @@ def weighted_from_pixels(rig: Rig, keypoints: Mapping[str, np.ndarray], sigma_px
     rig : calibrated rig whose cameras carry calibration covariance
     keypoints : {camera: uv (N, 2) pixels}, NaN rows where unseen
     sigma_px : float or (N, C) array, pixels, keypoint noise (0 = calibration covariance only)
+
+    Returns
+    -------
+    WeightedPoints : points (N, 3) mm, rmse (N,) mm, info, covariance (N, 3, 3) mm^2, weights (N, C)
+        (a point the equal-weight solve cannot make keeps equal weights, and its status)
     """
     kp = _checked(rig, keypoints)
     lacking = without_ray_covariance(rig, kp)

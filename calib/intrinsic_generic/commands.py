@@ -29,6 +29,11 @@ def register(cli) -> None:
     s.add_argument("--knot-spacing-px", type=float, metavar="N", help="B-spline knot spacing of the smooth variant (default image width / 40, >= 8)")
     s.add_argument("--outlier-sigma", type=float, default=5.0, help="reject observations beyond this many robust sigmas (default 5)")
     s.add_argument("--no-compare", action="store_true", help="fit only the written variant (no variant comparison)")
+    s.add_argument("--cross-validate", type=int, metavar="K",
+                   help="K folds over the poses (held-out poses predicted by the others, even vs odd halves compared; "
+                        "default 5 with 6 or more poses, at most one per pose; 0 = off)")
+    s.add_argument("--working-distance-mm", type=float, default=600.0, metavar="Z",
+                   help="depth at which the cross-validation compares the halves' rays (default 600)")
     s.add_argument("-o", "--output", required=True, help="raxel model, HDF5 (.h5)")
     s.add_argument("--plots", metavar="DIR", help="report folder: summary.json and PNGs (default OUTPUT_STEM-report beside the model)")
     s.set_defaults(func=_cmd_calib_generic)
@@ -176,6 +181,26 @@ def _print_report(path, obs, result, depths, approx, approx_depths, variant: str
           f"RMS {approx.rms_px:.4f} px, max {approx.max_px:.4f} px from the generic field")
 
 
+def _print_cross_validation(cv) -> None:
+    from .crossval import describe_estimate
+
+    s = cv.summary()
+    print(f"cross-validation ({cv.folds} folds over the poses, {cv.stride}-px grid, {cv.seconds_per_fold:.1f} s per fold):")
+    print(f"  held-out poses: normalised RMS {cv.normalised_rms:.3f} (1 = predicted to the noise; "
+          f"RMS {cv.held_out_rms_um:.2f} um against {cv.predicted_rms_um:.2f} um predicted)")
+    print(f"  even vs odd poses at {cv.working_distance_mm:g} mm: median {s['diff_um_median']:.2f} um, "
+          f"p95 {s['diff_um_p95']:.2f} um; their covariances predict a median {s['predicted_um_median']:.2f} um "
+          f"(normalised {cv.diff_normalised:.2f})")
+    fit = ", ".join(f"{p} {100 * f:.0f} %" for p, f in cv.fractions.items())
+    print(f"  screen signatures in the held-out residuals (fraction explained): {fit}")
+    if cv.noise_limited:
+        print(f"  verdict: noise-limited ({s['rules']['noise_limited']})")
+    else:
+        best = ("no screen parameter explains half of the held-out residuals" if cv.match == "none" else
+                f"best match: {cv.match}, {describe_estimate(cv.match, cv.estimates[cv.match])} off")
+        print(f"  verdict: {cv.verdict} (held-out RMS beyond the noise, at the screens); {best}")
+
+
 def _cmd_calib_generic(args, cli) -> int:
     import os
     import shutil
@@ -187,6 +212,11 @@ def _cmd_calib_generic(args, cli) -> int:
     from calib.pinhole import ApproximationOptions, fit_pinhole
     from rigs.fileio import write_json
 
+    import math
+
+    from .crossval import PLOTS as CV_PLOTS
+    from .crossval import cross_validate, default_folds
+    from .crossval import write_plots as write_cv_plots
     from .estimate import calibrate_generic
     from .observations import read_observations
     from .plots import plot_pinhole_difference, plot_pose_rms, plot_rms_histogram, plot_rms_map
@@ -202,7 +232,15 @@ def _cmd_calib_generic(args, cli) -> int:
     if not source.is_file():
         raise FileNotFoundError(f"{source}: no such registration file")
 
+    if args.cross_validate is not None and (args.cross_validate < 0 or args.cross_validate == 1):
+        raise ValueError(f"{source}: --cross-validate {args.cross_validate}: give the number of folds (>= 2), or 0 for none")
+    if not (math.isfinite(args.working_distance_mm) and args.working_distance_mm > 0):
+        raise ValueError(f"{source}: --working-distance-mm {args.working_distance_mm:g}: must be a positive number of mm")
+
     obs = read_observations(source, pitch)
+    folds = default_folds(obs.n_poses, args.cross_validate)
+    if folds and obs.n_poses < 4:
+        raise ValueError(f"{source}: --cross-validate needs at least 4 poses, the registration has {obs.n_poses}")
     bars = _Bars(cli.progress)
     try:
         result = calibrate_generic(obs, options, progress=bars)
@@ -216,6 +254,22 @@ def _cmd_calib_generic(args, cli) -> int:
     approx = fit_pinhole(result.camera, ApproximationOptions(model="opencv12", depths_mm=approx_depths,
                                                              fit_centre=len(approx_depths) > 1))
     _print_report(source, obs, result, depths, approx, approx_depths, options.variant)
+    cv = None
+    if folds:
+        geometry = None
+        if args.screen is not None:
+            from rigs import load_screen
+
+            from .screen_model import ScreenParams
+
+            geometry = ScreenParams.from_plane(load_screen(args.screen))
+        bar = _Bars(lambda **kw: cli.progress(**dict(kw, unit="fit")))
+        try:
+            cv = cross_validate(obs, result, options, folds=folds, working_distance_mm=args.working_distance_mm,
+                                screen=geometry, progress=bar)
+        finally:
+            bar.close()
+        _print_cross_validation(cv)
 
     summary = dict(result.summary(), registration=str(source), model=str(out), variant=options.variant,
                    image_size=list(obs.image_size), pitch_mm=obs.pitch_mm,
@@ -224,7 +278,8 @@ def _cmd_calib_generic(args, cli) -> int:
                    pose_depths_mm=[float(d) for d in depths],
                    pose_valid_pixels=[int(v) for v in obs.valid.reshape(obs.n_poses, -1).sum(axis=1)],
                    camera_from_screen=result.camera_from_screen.tolist(),
-                   best_pinhole=dict(approx.summary(), depths_mm=list(approx_depths)))
+                   best_pinhole=dict(approx.summary(), depths_mm=list(approx_depths)),
+                   cross_validation=None if cv is None else cv.summary())
     del obs
 
     # everything into a temporary folder first: a failure leaves neither the model nor a partial report
@@ -242,12 +297,15 @@ def _cmd_calib_generic(args, cli) -> int:
                                 f"best OpenCV 12-coefficient pinhole vs the {options.variant} field\nat "
                                 + ", ".join(f"{d:.0f}" for d in approx_depths)
                                 + f" mm: RMS {approx.rms_px:.3f} px, max {approx.max_px:.3f} px")
+        if cv is not None:
+            write_cv_plots(cv, tmp)
         result.camera.save(out)
         report.mkdir(parents=True, exist_ok=True)
         for f in sorted(tmp.iterdir()):
             os.replace(f, report / f.name)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    extra = "" if cv is None else ", " + ", ".join(CV_PLOTS)
     print(f"raxel model ({options.variant}) -> {out}; report (summary.json, rms.png, pose_rms.png, "
-          f"rms_histogram.png, pinhole_difference.png) in {report}/")
+          f"rms_histogram.png, pinhole_difference.png{extra}) in {report}/")
     return 0

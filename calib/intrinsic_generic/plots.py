@@ -11,7 +11,7 @@ import numpy as np
 
 from rigs.fileio import atomic_path
 
-__all__ = ["plot_rms_map", "plot_pose_rms", "plot_rms_histogram", "plot_pinhole_difference"]
+__all__ = ["plot_rms_map", "plot_pose_rms", "plot_rms_histogram", "plot_pinhole_difference", "plot_grid_map"]
 
 
 def _plt():
@@ -103,4 +103,19 @@ def plot_pinhole_difference(uv: np.ndarray, error_px: np.ndarray, image_size, pa
     im = ax.imshow(np.ma.masked_invalid(error_px), cmap=cmap, vmin=0, vmax=_limit(error_px, 100.0), origin="upper",
                    extent=extent, interpolation="nearest")
     fig.colorbar(im, ax=ax, label="difference (px)", shrink=0.8)
+    _save(plt, fig, path)
+
+
+def plot_grid_map(values: np.ndarray, stride: int, path, title: str, label: str, cmap: str = "viridis",
+                  vmax: float | None = None) -> None:
+    """(h, w) values of every ``stride``-th pixel (row and column, from pixel 0) as an image in
+    full-image pixel coordinates (NaN = grey); colour range 0 .. ``vmax`` (default the 99th percentile)."""
+    plt = _plt()
+    h, w = values.shape
+    s = int(stride)
+    fig, ax = _image_axes(plt, (w * s, h * s), title)
+    cm = plt.get_cmap(cmap).with_extremes(bad="0.8")
+    im = ax.imshow(np.ma.masked_invalid(values), cmap=cm, vmin=0, vmax=_limit(values) if vmax is None else vmax,
+                   origin="upper", extent=(-s / 2, (w - 0.5) * s, (h - 0.5) * s, -s / 2), interpolation="nearest")
+    fig.colorbar(im, ax=ax, label=label, shrink=0.8)
     _save(plt, fig, path)

@@ -39,7 +39,8 @@ def files(tmp_path_factory):
 @pytest.fixture(scope="module")
 def free_run(files, tmp_path_factory):
     out = tmp_path_factory.mktemp("free-out") / "camera.h5"
-    code, text, err = _run(["calib", "generic", str(files / "free.h5"), "--pitch-mm", str(PLANE.pitch_mm), "-o", str(out)])
+    code, text, err = _run(["calib", "generic", str(files / "free.h5"), "--pitch-mm", str(PLANE.pitch_mm),
+                            "--cross-validate", "0", "-o", str(out)])  # cross-validation: test_calib_generic_crossval.py
     assert code == 0, err
     return out, text
 
@@ -62,7 +63,7 @@ def test_free_poses_model_report_and_table(free_run):
     # 0.02 screen px of noise: the fit is at the noise the decoder's sigma predicts
     assert 0.8 < per_pixel["normalized_rms"] < 1.2
     assert 0.5 * summary["predicted_rms_um"] < per_pixel["rms_um"] < 1.5 * summary["predicted_rms_um"]
-    assert summary["best_pinhole"]["rms_px"] > 0
+    assert summary["best_pinhole"]["rms_px"] > 0 and summary["cross_validation"] is None
     # the printed report: per-pose table, overall against predicted, variants, recommendation, seed
     assert "per-pose RMS (um)" in text
     for k in range(6):
@@ -98,7 +99,7 @@ def load_camera_yml(path):
 def test_stage_central_variant_with_screen(files, tmp_path):
     out = tmp_path / "stage.h5"
     code, text, err = _run(["calib", "generic", str(files / "stage.h5"), "--screen", SCREEN, "--stage-positions-mm",
-                            ",".join(f"{p:g}" for p in POSITIONS), "--central", "--no-compare", "-o", str(out),
+                            ",".join(f"{p:g}" for p in POSITIONS), "--central", "--no-compare", "--cross-validate", "0", "-o", str(out),
                             "--plots", str(tmp_path / "plots")])
     assert code == 0, err
     cam = load_camera(out)

@@ -20,7 +20,7 @@ SCREEN = "monitor-27in-4k"
 PLANE = load_screen(SCREEN)
 LENS = wavy_pupil_lens((160, 120))
 POSES = 8
-FOLDS = 4  # every training set has 6 poses: one problem shape to compile
+FOLDS = 4  # the glass scene: every training set has 6 poses
 SIGMA_PX = 0.02
 
 
@@ -37,7 +37,7 @@ def ideal(tmp_path_factory):
     folder = tmp_path_factory.mktemp("xval-ideal")
     write_registration(folder / "reg.h5", LENS, PLANE, tilted_poses(PLANE, POSES), SIGMA_PX, seed=1)
     code, text, err = _run(["calib", "generic", str(folder / "reg.h5"), "--screen", SCREEN, "--no-compare",
-                            "--cross-validate", str(FOLDS), "-o", str(folder / "cam.h5")])
+                            "-o", str(folder / "cam.h5")])  # on by default with >= 6 poses: 5 folds
     assert code == 0, err
     report = folder / "cam-report"
     return json.loads((report / "summary.json").read_text()), text, report
@@ -64,7 +64,7 @@ def test_ideal_screen_is_noise_limited(ideal):
     # the halves differ by what their covariances predict (E d^2 = tr Ca + tr Cb)
     assert 0.7 <= cv["diff_normalised"] <= 1.3
     assert cv["model_error_um"] < 0.3 * cv["predicted_rms_um"]
-    assert "verdict: noise-limited" in text and "cross-validation (4 folds" in text
+    assert "verdict: noise-limited" in text and "cross-validation (5 folds" in text
 
 
 def test_glass_and_bow_are_a_model_error_of_the_screen(glassy):
@@ -82,7 +82,7 @@ def test_cli_writes_the_summary_fields_and_maps(ideal):
     cv = summary["cross_validation"]
     for key in ("folds", "normalised_rms", "diff_um_median", "diff_um_p95", "predicted_um_median", "verdict", "match"):
         assert key in cv, key
-    assert cv["folds"] == FOLDS and cv["working_distance_mm"] == 600.0
+    assert cv["folds"] == 5 and cv["working_distance_mm"] == 600.0
     assert 0 < cv["diff_um_median"] < cv["diff_um_p95"] and cv["predicted_um_median"] > 0
     for name in PLOTS:
         assert (report / name).read_bytes()[:4] == b"\x89PNG", name

@@ -254,7 +254,7 @@ def _cmd_calib_generic(args, cli) -> int:
     approx = fit_pinhole(result.camera, ApproximationOptions(model="opencv12", depths_mm=approx_depths,
                                                              fit_centre=len(approx_depths) > 1))
     _print_report(source, obs, result, depths, approx, approx_depths, options.variant)
-    cv = None
+    cv = cv_error = None
     if folds:
         geometry = None
         if args.screen is not None:
@@ -267,9 +267,13 @@ def _cmd_calib_generic(args, cli) -> int:
         try:
             cv = cross_validate(obs, result, options, folds=folds, working_distance_mm=args.working_distance_mm,
                                 screen=geometry, progress=bar)
+        except ValueError as err:  # e.g. a fold's poses are too few or parallel: the model itself is fine
+            cv_error = str(err)
+            print(f"cross-validation not possible: {cv_error}")
         finally:
             bar.close()
-        _print_cross_validation(cv)
+        if cv is not None:
+            _print_cross_validation(cv)
 
     summary = dict(result.summary(), registration=str(source), model=str(out), variant=options.variant,
                    image_size=list(obs.image_size), pitch_mm=obs.pitch_mm,
@@ -279,7 +283,8 @@ def _cmd_calib_generic(args, cli) -> int:
                    pose_valid_pixels=[int(v) for v in obs.valid.reshape(obs.n_poses, -1).sum(axis=1)],
                    camera_from_screen=result.camera_from_screen.tolist(),
                    best_pinhole=dict(approx.summary(), depths_mm=list(approx_depths)),
-                   cross_validation=None if cv is None else cv.summary())
+                   cross_validation=cv.summary() if cv is not None else
+                   None if cv_error is None else {"folds": folds, "error": cv_error})
     del obs
 
     # everything into a temporary folder first: a failure leaves neither the model nor a partial report

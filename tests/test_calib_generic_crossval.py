@@ -105,3 +105,23 @@ def test_fold_helpers_and_defaults(tmp_path):
     code, _, err = _run(["calib", "generic", str(tmp_path / "r.h5"), "--pitch-mm", "0.15", "--cross-validate", "3",
                          "--working-distance-mm", "-5", "-o", str(tmp_path / "c.h5")])
     assert code == 2 and "--working-distance-mm" in err
+
+
+def test_noise_free_observations_on_the_lines():
+    """_on_lines inverts the screen model: the emitters a glass-covered, bowed screen shows to rays."""
+    from types import SimpleNamespace
+
+    from calib.intrinsic_generic.crossval import _on_lines
+    from calib.intrinsic_generic.screen_model import ScreenParams
+    from calib.intrinsic_generic.synthetic import registration_arrays
+    from rigs.raxel_camera import lines_from_rays
+
+    lens = wavy_pupil_lens((40, 30))
+    screen = PLANE.replace(glass_mm=0.9, bow_mm=(0.4, 0.2))
+    T = tilted_poses(PLANE, 3)[2]
+    xy, _, valid = registration_arrays(lens, screen, T, 0.0, np.random.default_rng(0))
+    S = xy.reshape(-1, 2)[valid.ravel()] * np.array(screen.pitch_xy)
+    o, d = lens.pixel_to_ray(lens.pixel_grid())
+    L = lines_from_rays(o, d)[valid.ravel()]
+    got = _on_lines(SimpleNamespace(screen=ScreenParams.from_plane(screen)), np.asarray(T), L, S + 0.3)
+    assert np.abs(got - S).max() < 1e-4  # mm: the registration stores float32 screen pixels (~2e-5 mm here)

@@ -21,7 +21,8 @@ Steps (:func:`cross_validate`):
 3. Model-error signatures. The held-out residual field is fitted against the change of the
    predicted held-out residuals when one screen parameter (cover-glass thickness; bow x and y;
    pitch scale x and y) is perturbed - through the whole fold (the training poses re-solved to
-   first order, their lines refitted, the held-out pose re-solved: what the calibration would
+   first order - free poses only: a linear stage's are known -, their lines refitted, the held-out
+   pose re-solved: what the calibration would
    absorb is projected out; the training poses' first-order response drops the directions of
    their normal matrix below 1e-7 of its largest eigenvalue: the gauge). The parameter whose
    signature explains the largest fraction of the held-out (normalised) residual sum of squares
@@ -292,7 +293,23 @@ def _perturbed(screen: ScreenParams, name: str, delta: float) -> ScreenParams:
     return screen.with_values(**{base: tuple(v)})
 
 
-def _signatures(fold, sel, Ts_train, S_tr, sig_tr, m_tr, held):
+def _on_lines(cal, T, L, S0, iterations: int = 4):
+    """(n, 2) screen observations (mm, declared pitch) that rays on lines L (n, 4) would give at
+    pose T through ``cal``'s screen model: the noise-free counterpart of S0 (the start)."""
+    R, t = T[:3, :3], T[:3, 3]
+    o = (np.column_stack([L[:, :2], np.zeros(len(L))]) - t) @ R  # the lines in the screen frame
+    d = _dirs(L) @ R
+    S = np.array(S0, dtype=float)
+    scale = np.asarray(cal.screen.pitch_scale, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for _ in range(iterations):
+            Q = cal.screen.points(np, S, d)
+            X = o + ((Q[:, 2] - o[:, 2]) / d[:, 2])[:, None] * d  # the line's point at Q's depth
+            S = S + (X - Q)[:, :2] / scale
+    return np.nan_to_num(S)
+
+
+def _signatures(fold, sel, Ts_train, S_tr, sig_tr, m_tr, held, free_poses: bool = True):
     """Signature columns of every screen parameter in the held-out residuals of one fold, on
     the pixels ``sel`` (indices into the grid).
 
@@ -303,8 +320,17 @@ def _signatures(fold, sel, Ts_train, S_tr, sig_tr, m_tr, held):
     """
     L0, _ = _model(fold)
     L0 = L0[sel]
-    S_tr, sig_tr, m_tr = S_tr[:, sel], sig_tr[:, sel], m_tr[:, sel]
+    sig_tr, m_tr = sig_tr[:, sel], m_tr[:, sel]
     held = [(T, L[sel], C[sel], S[sel], sig[sel], m[sel]) for T, L, C, S, sig, m in held]
+    r = []
+    for T, L, C, S, sig, m in held:  # the data: residuals of the observations
+        rb, var, _ = _residuals(fold, T, L[m], C[m], S[m], sig[m])
+        r.append((rb / np.sqrt(var)).ravel())
+    # the signatures are changes of the *predicted* residuals: of noise-free observations on the
+    # fold's lines (else a parameter that the fold absorbs entirely, as the pitch on a linear
+    # stage, would show the residuals themselves, scaled, as its signature)
+    S_tr = np.stack([_on_lines(fold, Ts_train[k], np.nan_to_num(L0), S_tr[k, sel]) for k in range(len(Ts_train))])
+    held = [(T, L, C, _on_lines(fold, T, L, S), sig, m) for T, L, C, S, sig, m in held]
     n = len(sel)
     good = np.isfinite(L0).all(axis=1)
     d_tr = _dirs(np.nan_to_num(L0))
@@ -327,14 +353,14 @@ def _signatures(fold, sel, Ts_train, S_tr, sig_tr, m_tr, held):
     zero = np.zeros((K, 6))
     r0, _ = train(fold.screen, zero)
     h = 1e-3
-    Jp = np.empty((r0.size, 6 * K))
-    for j in range(6 * K):
+    Jp = np.zeros((r0.size, 6 * K))
+    for j in range(6 * K if free_poses else 0):  # a linear stage's poses are known: they do not respond
         dx = zero.copy()
         dx.flat[j] = h
         Jp[:, j] = (train(fold.screen, dx)[0] - r0) / h
     # the 6 gauge directions (all poses moved together) are null up to the finite differences'
     # error (~1e-10 of the largest eigenvalue); the weakest real direction is ~1e-3: cut at 1e-7
-    Jp_pinv = np.linalg.pinv(Jp.T @ Jp, rcond=1e-7, hermitian=True)
+    Jp_pinv = np.linalg.pinv(Jp.T @ Jp, rcond=1e-7, hermitian=True) if free_poses else np.zeros((6 * K, 6 * K))
     out = {}
     for pname, (fields, step) in SIGNATURES.items():
         cols = []
@@ -356,10 +382,6 @@ def _signatures(fold, sel, Ts_train, S_tr, sig_tr, m_tr, held):
                 col.append(dr / step)
             cols.append(np.concatenate(col))
         out[pname] = np.column_stack(cols)
-    r = []
-    for T, L, C, S, sig, m in held:
-        rb, var, _ = _residuals(fold, T, L[m], C[m], S[m], sig[m])
-        r.append((rb / np.sqrt(var)).ravel())
     return out, np.concatenate(r)
 
 
@@ -494,7 +516,8 @@ def cross_validate(obs: Observations, result: GenericCalibration, options: Gener
             res_n[idx] += 2
             held.append((T, np.nan_to_num(L), C, S_all[k], sig_all[k], m))
         if held:
-            sigs, r_sel = _signatures(fold, sel, fold.camera_from_screen, S_all[keep], sig_all[keep], m_all[keep], held)
+            sigs, r_sel = _signatures(fold, sel, fold.camera_from_screen, S_all[keep], sig_all[keep], m_all[keep], held,
+                                      free_poses=options.stage_positions_mm is None)
             for p, cols in sigs.items():
                 sig_cols[p].append(cols)
             r_all.append(r_sel)

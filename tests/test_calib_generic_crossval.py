@@ -75,6 +75,15 @@ def test_glass_and_bow_are_a_model_error_of_the_screen(glassy):
     assert cv.model_error_um > 3 * 6.0
     assert cv.match in ("glass", "bow")
     assert cv.fractions[cv.match] >= 0.5
+    # the estimate has the sign and size of the truth (bow 0.4 / 0.2 mm, glass 0.9 mm; both present)
+    value = cv.estimates[cv.match]
+    assert (0.3 < value[0] < 0.6 and 0.15 < value[1] < 0.3) if cv.match == "bow" else 0.6 < value < 4
+    from calib.intrinsic_generic.commands import _print_cross_validation
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        _print_cross_validation(cv)
+    assert f"verdict: {cv.verdict}" in out.getvalue() and f"best match: {cv.match}" in out.getvalue()
 
 
 def test_cli_writes_the_summary_fields_and_maps(ideal):

@@ -19,6 +19,7 @@ _EXPORTS = {
     "calibrate_generic": "estimate",
     "RayErrors": "evaluate", "ray_errors": "evaluate", "align_rays": "evaluate",
     "Observations": "observations", "read_observations": "observations",
+    "CrossValidation": "crossval", "cross_validate": "crossval",
 }
 
 __all__ = list(_EXPORTS)

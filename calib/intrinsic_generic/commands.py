@@ -197,7 +197,8 @@ def _print_cross_validation(cv) -> None:
         print(f"  verdict: noise-limited ({s['rules']['noise_limited']})")
     else:
         best = ("no screen parameter explains half of the held-out residuals" if cv.match == "none" else
-                f"best match: {cv.match}, {describe_estimate(cv.match, cv.estimates[cv.match])} off")
+                f"best match: {cv.match} (the held-out residuals fit {describe_estimate(cv.match, cv.estimates[cv.match])}"
+                " more than the calibration's screen)")
         print(f"  verdict: {cv.verdict} (held-out RMS beyond the noise, at the screens); {best}")
 
 

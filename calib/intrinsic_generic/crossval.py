@@ -577,8 +577,8 @@ def write_plots(cv: CrossValidation, folder) -> tuple[str, ...]:
     z = f"{cv.working_distance_mm:g} mm"
     plot_grid_map(cv.diff_um, cv.stride, folder / PLOTS[0],
                   f"even vs odd poses calibrated apart: ray difference at {z} after rigid alignment\n"
-                  f"median {s['diff_um_median']:.2f} um, p95 {s['diff_um_p95']:.2f} um\npredicted by their covariances: "
-                  f"median {s['predicted_um_median']:.2f} um (difference / predicted: RMS {cv.diff_normalised:.2f})",
+                  f"median {s['diff_um_median']:.2f} um, p95 {s['diff_um_p95']:.2f} um\npredicted median "
+                  f"{s['predicted_um_median']:.2f} um (RMS of difference / predicted {cv.diff_normalised:.2f})",
                   "difference (um)", "magma")
     sigma = cv.sigma_um if cv.sigma_um is not None else np.full_like(cv.diff_um, np.nan)
     plot_grid_map(sigma, 1 if cv.sigma_um is not None else cv.stride, folder / PLOTS[1],

@@ -2,7 +2,7 @@
 
 The scene is :class:`rigs.chain_scene.ChainScene`: the built-in rig's Pi HQ camera (6 mm lens,
 pupil shift) resampled to the chosen size, 10 tilted poses (up to ~30 deg, 220-420 mm) of the
-27-inch 4K monitor, frames 1,4,16,64 periods x 12 shifts pre-compensated for gamma 2.2, pixel-area
+27-inch 4K monitor, 8-bit frames 1,4,16,64 periods x 12 shifts pre-compensated for gamma 2.2, pixel-area
 integration (3 x 3 rays), 12-bit sensor with shot and read noise. Cases (``--cases``):
 
 * ``ideal``: flat screen without glass, display gamma 2.2 (matched), no defocus - the baseline;
@@ -217,6 +217,7 @@ def main(argv=None) -> int:
     p.add_argument("--poses", type=int, default=10)
     p.add_argument("--shifts", type=int, default=12)
     p.add_argument("--periods", default="1,4,16,64")
+    p.add_argument("--frames-bit-depth", type=int, choices=(8, 16), default=8, help="bits of the displayed frames")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="decoder threads")
     p.add_argument("--api", action="store_true", help="decode in this process (patterns.decode_pose_folder) instead of cli.py decode")
@@ -240,7 +241,7 @@ def main(argv=None) -> int:
         print(HEADER, flush=True)
         for size in (_size(s) for s in args.sizes.split(",")):
             base = ChainScene(image_size=size, poses=args.poses, shifts=args.shifts, seed=args.seed,
-                              periods=tuple(float(v) for v in args.periods.split(",")))
+                              frames_bit_depth=args.frames_bit_depth, periods=tuple(float(v) for v in args.periods.split(",")))
             for case in cases + (["physical+fit"] if args.fit_screen else []):
                 scene = CASES["physical" if case == "physical+fit" else case](base)
                 capdir = work / f"{size[0]}x{size[1]}" / ("physical" if case == "physical+fit" else case)

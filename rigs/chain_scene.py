@@ -4,7 +4,7 @@ A camera (the Pi HQ of the built-in rig with its 6 mm lens, resampled to the cho
 looks at a 27-inch 4K monitor at 10 tilted poses (up to ~30 deg, 220-420 mm, as
 ``calib.intrinsic_generic.synthetic.tilted_poses``). The monitor is a physical object: 0.9 mm of
 cover glass (n = 1.52) over a panel bowed by 0.4 / 0.2 mm (x / y), a display gamma of 2.4 while
-the frames are pre-compensated for 2.2. The camera integrates over each pixel's area (3 x 3 rays),
+the 8-bit frames are pre-compensated for 2.2. The camera integrates over each pixel's area (3 x 3 rays),
 is defocused by a pillbox of radius 1.2 px at 640x480 (7.6 px at 4056x3040, scaled with the
 width) and records 12 bits with shot and read noise. Each effect can be switched off
 (:meth:`ChainScene.ideal` switches all of them off: flat screen without glass, matched gamma, no
@@ -96,6 +96,8 @@ class ChainScene:
     glass_mm, glass_index, bow_mm : the monitor's cover glass and bow (0: an ideal flat screen)
     display_gamma : the monitor's gamma; frames_gamma : the gamma the frames pre-compensate
     periods, shifts : the phase-shift sequence (both axes)
+    frames_bit_depth : bits of the displayed frames (8: what ``raxel patterns generate`` writes by
+        default and a monitor shows; 16 for frames free of quantisation)
     defocus_radius_px : pillbox defocus radius, camera pixels; None: 1.2 px x width / 640
     supersample : k x k rays per camera pixel (pixel-area integration)
     bit_depth, noise, exposure : the sensor (Poisson shot noise + 3 e- read noise, 10 000 e- full well)
@@ -115,6 +117,7 @@ class ChainScene:
     frames_gamma: float = 2.2
     periods: tuple[float, ...] = (1, 4, 16, 64)
     shifts: int = 12
+    frames_bit_depth: int = 8
     defocus_radius_px: float | None = None
     supersample: int = 3
     bit_depth: int = 12
@@ -129,6 +132,8 @@ class ChainScene:
                              "at that width (4:3)")
         if self.poses < 3:
             raise ValueError(f"need at least 3 poses, got {self.poses}")
+        if self.frames_bit_depth not in (8, 16):
+            raise ValueError(f"frames_bit_depth must be 8 or 16, got {self.frames_bit_depth}")
         if self.supersample < 1:
             raise ValueError(f"supersample must be >= 1, got {self.supersample}")
         object.__setattr__(self, "image_size", (w, h))
@@ -184,12 +189,12 @@ class ChainScene:
                             seed=self.pose_seed)
 
     def sequence(self):
-        """The displayed sequence: both axes x ``periods`` x ``shifts``, 16-bit frames
-        pre-compensated for ``frames_gamma``, at the monitor's resolution."""
+        """The displayed sequence: both axes x ``periods`` x ``shifts``, ``frames_bit_depth`` frames
+        pre-compensated for ``frames_gamma``, at the monitor's full resolution (the texture)."""
         from patterns.generate import make_sequence
 
         return make_sequence(load_screen(self.screen).resolution, periods=self.periods, shifts=self.shifts,
-                             gamma=self.frames_gamma, bit_depth=16)
+                             gamma=self.frames_gamma, bit_depth=self.frames_bit_depth)
 
     def sensor(self):
         from .simulate import Sensor
@@ -278,7 +283,11 @@ def render_chain_scene(scene: ChainScene, out_dir, *, overwrite: bool = False,
         for i in range(len(poses)):
             (tmp / f"pose_{i:02d}").mkdir()
         for f in seq.frames:
-            lum = texture_luminance(render_frame(seq, f), plane)
+            values = render_frame(seq, f)
+            # the display's response is per texel and a phase frame is one profile repeated:
+            # through the gamma once per profile, then one contiguous texture that every pose samples
+            profile = values[:1] if f.kind == "phase" and f.axis == "x" else values[:, :1] if f.kind == "phase" else values
+            lum = np.ascontiguousarray(np.broadcast_to(texture_luminance(profile, plane), values.shape))
             for i, view in enumerate(views):
                 write_sensor_image(tmp / f"pose_{i:02d}" / f"{f.index:04d}.png", sensor.capture(view.sample(lum, 0.02), rng),
                                    sensor.bit_depth)

@@ -264,7 +264,9 @@ def main(argv=None) -> int:
                         truth = read_chain_truth(capdir)
                         truth = dataclasses.replace(truth, seconds=0.0)
                     else:
-                        truth = render_chain_scene(scene, capdir)
+                        from patterns import make_sequence, render_frame
+
+                        truth = render_chain_scene(scene, capdir, make_sequence(**scene.sequence_args()), render_frame)
                     row = run_case(label, scene, capdir, truth, opts, args, reg)
                     if case == "physical" and (g := glass_bending_um(truth)):
                         row["glass_bending_um"] = g

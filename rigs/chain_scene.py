@@ -21,7 +21,12 @@ defocus - the baseline of the same poses, camera, sensor and noise).
     CAPDIR/scene.json             the ChainScene parameters
 
 so that ``raxel decode CAPDIR --sequence CAPDIR/sequence.json`` and ``raxel calib generic`` run on
-it unchanged. This module uses only ``rigs`` and the pattern generator of ``patterns``.
+it unchanged. ``rigs`` imports nothing of raxel (docs/ARCHITECTURE.md), so the caller hands in the
+pattern generator::
+
+    from patterns import make_sequence, render_frame
+    scene = ChainScene(image_size=(640, 480))          # or scene.ideal() for the baseline
+    truth = render_chain_scene(scene, "cap", make_sequence(**scene.sequence_args()), render_frame)
 """
 
 from __future__ import annotations
@@ -188,13 +193,12 @@ class ChainScene:
         return tilted_poses(self.plane(), self.poses, distances_mm=self.distances_mm, max_tilt_deg=self.max_tilt_deg,
                             seed=self.pose_seed)
 
-    def sequence(self):
-        """The displayed sequence: both axes x ``periods`` x ``shifts``, ``frames_bit_depth`` frames
-        pre-compensated for ``frames_gamma``, at the monitor's full resolution (the texture)."""
-        from patterns.generate import make_sequence
-
-        return make_sequence(load_screen(self.screen).resolution, periods=self.periods, shifts=self.shifts,
-                             gamma=self.frames_gamma, bit_depth=self.frames_bit_depth)
+    def sequence_args(self) -> dict:
+        """Keyword arguments of ``patterns.make_sequence`` for the displayed sequence: both axes x
+        ``periods`` x ``shifts``, ``frames_bit_depth`` frames pre-compensated for ``frames_gamma``,
+        at the monitor's full resolution (the texture)."""
+        return {"screen_size": load_screen(self.screen).resolution, "periods": self.periods, "shifts": self.shifts,
+                "gamma": self.frames_gamma, "bit_depth": self.frames_bit_depth}
 
     def sensor(self):
         from .simulate import Sensor
@@ -215,6 +219,7 @@ class ChainTruth:
     screen_xy : (K, H, W, 2) true texture coordinates of the emitter each pixel's centre ray sees
     camera_from_screen : (K, 4, 4) mm
     seconds : rendering time (frames, sampling, sensor, PNG writing)
+    sequence : the sequence object rendered (None when read back: load ``sequence_file``)
     """
 
     folder: Path
@@ -225,6 +230,10 @@ class ChainTruth:
     camera_from_screen: np.ndarray
     screen_xy: np.ndarray
     seconds: float
+
+    @property
+    def sequence_file(self) -> Path:
+        return self.folder / "sequence.json"
 
     @property
     def pose_names(self) -> tuple[str, ...]:
@@ -241,10 +250,15 @@ def _screen_toml(plane: Plane) -> str:
             f"bow_mm = [{plane.bow_mm[0]!r}, {plane.bow_mm[1]!r}]\nsubpixels = \"{plane.subpixels}\"\n")
 
 
-def render_chain_scene(scene: ChainScene, out_dir, *, overwrite: bool = False,
+def render_chain_scene(scene: ChainScene, out_dir, sequence, render_frame: Callable, *, overwrite: bool = False,
                        progress: Callable[[int], object] | None = None) -> ChainTruth:
-    """Render every frame of ``scene.sequence()`` at every pose into ``out_dir`` (see the module
+    """Render every frame of ``sequence`` at every pose into ``out_dir`` (see the module
     docstring for the layout); the folder appears complete or not at all (:func:`rigs.fileio.atomic_dir`).
+
+    ``sequence`` is a ``patterns.PhaseSequence`` (normally ``make_sequence(**scene.sequence_args())``:
+    its ``frames`` with ``index``, ``kind`` and ``axis``, and ``save(path)``), ``render_frame(sequence,
+    frame)`` the (h, w) values shown (``patterns.render_frame``); both come from the caller, since
+    ``rigs`` does not import ``patterns``.
 
     The pixel rays (k x k per pixel) are traced once and every pose's view once; per frame the
     displayed luminance (the frame through the display gamma) is formed once and sampled by
@@ -252,14 +266,15 @@ def render_chain_scene(scene: ChainScene, out_dir, *, overwrite: bool = False,
     """
     import h5py
 
-    from patterns.generate import render_frame
-
     from .capture import write_sensor_image
     from .fileio import atomic_dir
     from .simulate import pixel_rays, texture_luminance, view_plane
 
     t0 = time.perf_counter()
-    camera, plane, seq, sensor = scene.camera(), scene.plane(), scene.sequence(), scene.sensor()
+    camera, plane, seq, sensor = scene.camera(), scene.plane(), sequence, scene.sensor()
+    if tuple(seq.screen_size) != plane.resolution:
+        raise ValueError(f"the sequence is for a {seq.screen_size[0]}x{seq.screen_size[1]} screen, the scene's "
+                         f"{plane.name} has {plane.resolution[0]}x{plane.resolution[1]} pixels")
     poses = scene.camera_from_screen()
     rng = np.random.default_rng(scene.seed)
     rays = pixel_rays(camera, scene.supersample)
@@ -286,7 +301,8 @@ def render_chain_scene(scene: ChainScene, out_dir, *, overwrite: bool = False,
             values = render_frame(seq, f)
             # the display's response is per texel and a phase frame is one profile repeated:
             # through the gamma once per profile, then one contiguous texture that every pose samples
-            profile = values[:1] if f.kind == "phase" and f.axis == "x" else values[:, :1] if f.kind == "phase" else values
+            kind, axis = getattr(f, "kind", None), getattr(f, "axis", None)
+            profile = values[:1] if (kind, axis) == ("phase", "x") else values[:, :1] if (kind, axis) == ("phase", "y") else values
             lum = np.ascontiguousarray(np.broadcast_to(texture_luminance(profile, plane), values.shape))
             for i, view in enumerate(views):
                 write_sensor_image(tmp / f"pose_{i:02d}" / f"{f.index:04d}.png", sensor.capture(view.sample(lum, 0.02), rng),
@@ -298,9 +314,8 @@ def render_chain_scene(scene: ChainScene, out_dir, *, overwrite: bool = False,
 
 
 def read_chain_truth(folder) -> ChainTruth:
-    """Read back what :func:`render_chain_scene` wrote in ``folder`` (``seconds`` is NaN)."""
-    from patterns.sequence import load_sequence
-
+    """Read back what :func:`render_chain_scene` wrote in ``folder`` (``seconds`` is NaN, ``sequence``
+    None: ``patterns.load_sequence(truth.sequence_file)``)."""
     from .capture import read_truth
 
     folder = Path(folder)
@@ -310,5 +325,5 @@ def read_chain_truth(folder) -> ChainTruth:
     truth = read_truth(folder / "truth.h5")
     names = sorted(truth)
     return ChainTruth(folder, scene, load_camera(folder / "camera.json"), load_screen(folder / "screen.toml"),
-                      load_sequence(folder / "sequence.json"), np.stack([truth[n]["camera_from_screen"] for n in names]),
+                      None, np.stack([truth[n]["camera_from_screen"] for n in names]),
                       np.stack([truth[n]["screen_xy"] for n in names]), float("nan"))

@@ -14,6 +14,7 @@ from rigs import invert, rotate_vectors, transform_points
 from rigs.chain_scene import ChainScene, glass_displacement_mm, read_chain_truth, render_chain_scene, tilted_poses
 from rigs.screen_optics import trace_to_emitter
 from rigs.simulate import PlaneView, pixel_rays, texture_luminance, view_plane
+from patterns import make_sequence, render_frame
 
 SMALL = dict(image_size=(160, 120), poses=6, shifts=8)
 
@@ -29,7 +30,8 @@ def test_scene_parameters():
     scene = ChainScene()
     plane = scene.plane()
     assert (plane.glass_mm, plane.glass_index, plane.bow_mm, plane.gamma) == (0.9, 1.52, (0.4, 0.2), 2.4)
-    assert scene.sequence().gamma == 2.2 and len(scene.sequence().frames) == 2 * 4 * 12
+    seq = make_sequence(**scene.sequence_args())
+    assert seq.gamma == 2.2 and seq.bit_depth == 8 and len(seq.frames) == 2 * 4 * 12 and seq.screen_size == (3840, 2160)
     assert scene.sensor().defocus_radius_px == pytest.approx(1.2)
     assert ChainScene(image_size=(4056, 3040)).defocus_px == pytest.approx(7.6, abs=0.01)
     assert scene.camera().image_size == (640, 480)
@@ -48,7 +50,7 @@ def test_ideal_screen_from_images_to_rays(tmp_path):
     from patterns import RegistrationWriter, decode_pose_folder, pose_folders
 
     scene = ChainScene(**SMALL).ideal()
-    truth = render_chain_scene(scene, tmp_path / "cap")
+    truth = render_chain_scene(scene, tmp_path / "cap", make_sequence(**scene.sequence_args()), render_frame)
     reread = read_chain_truth(tmp_path / "cap")
     np.testing.assert_array_equal(reread.screen_xy, truth.screen_xy.astype(np.float32))
     assert reread.scene == scene
@@ -106,14 +108,12 @@ def test_physical_screen_is_rendered_through_the_glass(tmp_path):
     # glass only, one ray per pixel, no noise, no defocus: each image is a function of screen_xy
     scene = ChainScene(image_size=(160, 120), poses=3, shifts=3, periods=(1, 64), supersample=1, noise=False,
                        defocus_radius_px=0.0, bow_mm=(0.0, 0.0))
-    truth = render_chain_scene(scene, tmp_path / "glass")
+    truth = render_chain_scene(scene, tmp_path / "glass", make_sequence(**scene.sequence_args()), render_frame)
     plane, ideal_plane = scene.plane(), scene.ideal().plane()
     o, d = pixel_rays(truth.camera).centre
     pitch = np.array(plane.pitch_xy)
     seq = truth.sequence
     frame = next(f for f in seq.frames if f.axis == "x" and f.periods == 64)
-    from patterns.generate import render_frame
-
     lum = texture_luminance(render_frame(seq, frame), plane)
     for k, T in enumerate(truth.camera_from_screen):
         ideal_xy = view_plane(truth.camera, T, ideal_plane).screen_xy

@@ -240,6 +240,46 @@ class ChainTruth:
         return tuple(f"pose_{i:02d}" for i in range(len(self.camera_from_screen)))
 
 
+@dataclass(frozen=True, eq=False)
+class _Margin(CameraModel):
+    """``base`` on an image ``margin`` pixels larger on every side: pixel (u, v) here is pixel
+    (u - margin, v - margin) of ``base``. Rendered so that a PSF near the image border integrates
+    what the lens images beyond it, as a real sensor does, not a reflection of the image."""
+
+    format_name = "raxel.camera.chain-margin"
+    base: CameraModel
+    margin: int
+
+    @property
+    def image_size(self):
+        w, h = self.base.image_size
+        return w + 2 * self.margin, h + 2 * self.margin
+
+    @property
+    def is_central(self) -> bool:
+        return self.base.is_central
+
+    def pixel_to_ray(self, uv):
+        from .camera import as_pixels
+
+        return self.base.pixel_to_ray(as_pixels(uv) - self.margin)
+
+    def project(self, points):
+        return self.base.project(points) + self.margin
+
+    def to_dict(self) -> dict:
+        return {"format": self.format_name, "version": 1, "margin": self.margin, "base": self.base.to_dict()}
+
+
+def _margin_sensor(sensor, size, margin: int):
+    """``sensor`` for the image with ``margin``: the same vignetting at every pixel of the inner image
+    (it is quadratic in the radius over the half-diagonal, and the centre does not move)."""
+    w, h = size
+    inner = ((w - 1) / 2) ** 2 + ((h - 1) / 2) ** 2
+    outer = ((w + 2 * margin - 1) / 2) ** 2 + ((h + 2 * margin - 1) / 2) ** 2
+    return dataclasses.replace(sensor, vignetting=sensor.vignetting * outer / inner)
+
+
 def _screen_toml(plane: Plane) -> str:
     px, py = plane.pitch_xy
     pitch = f"{px!r}" if plane.pitch_y_mm is None else f"[{px!r}, {py!r}]"
@@ -262,7 +302,10 @@ def render_chain_scene(scene: ChainScene, out_dir, sequence, render_frame: Calla
 
     The pixel rays (k x k per pixel) are traced once and every pose's view once; per frame the
     displayed luminance (the frame through the display gamma) is formed once and sampled by
-    every pose. ``progress(1)`` after each rendered image.
+    every pose. With defocus the image is rendered ``ceil(r) + 1`` pixels beyond its border and
+    cropped, so that border pixels blur what the lens sees there (the simulator's filter would
+    reflect the image at its border: a one-sided PSF that moved the decoded points of the
+    outermost pixels by up to 4 screen px at 640x480). ``progress(1)`` after each rendered image.
     """
     import h5py
 
@@ -277,8 +320,12 @@ def render_chain_scene(scene: ChainScene, out_dir, sequence, render_frame: Calla
                          f"{plane.name} has {plane.resolution[0]}x{plane.resolution[1]} pixels")
     poses = scene.camera_from_screen()
     rng = np.random.default_rng(scene.seed)
-    rays = pixel_rays(camera, scene.supersample)
+    # the defocus PSF reaches ceil(r) pixels: render that much beyond the image, then crop
+    m = int(np.ceil(scene.defocus_px)) + 1 if scene.defocus_px > 0 else 0
+    rays = pixel_rays(_Margin(camera, m) if m else camera, scene.supersample)
     views = [view_plane(rays, T, plane) for T in poses]
+    inner = (slice(m, m + camera.image_size[1]), slice(m, m + camera.image_size[0]))
+    capture = _margin_sensor(sensor, camera.image_size, m) if m else sensor
     out_dir = Path(out_dir)
     with atomic_dir(out_dir, overwrite) as tmp:
         seq.save(tmp / "sequence.json")
@@ -293,7 +340,7 @@ def render_chain_scene(scene: ChainScene, out_dir, sequence, render_frame: Calla
                             supersample=scene.supersample, scene=json.dumps(scene.to_dict()))
             for i, (T, view) in enumerate(zip(poses, views)):
                 g = h5.create_group(f"pose_{i:02d}")
-                g.create_dataset("screen_xy", data=view.screen_xy.astype(np.float32), compression="gzip", compression_opts=1)
+                g.create_dataset("screen_xy", data=view.screen_xy[inner].astype(np.float32), compression="gzip", compression_opts=1)
                 g.attrs["camera_from_screen"] = T
         for i in range(len(poses)):
             (tmp / f"pose_{i:02d}").mkdir()
@@ -305,11 +352,11 @@ def render_chain_scene(scene: ChainScene, out_dir, sequence, render_frame: Calla
             profile = values[:1] if (kind, axis) == ("phase", "x") else values[:, :1] if (kind, axis) == ("phase", "y") else values
             lum = np.ascontiguousarray(np.broadcast_to(texture_luminance(profile, plane), values.shape))
             for i, view in enumerate(views):
-                write_sensor_image(tmp / f"pose_{i:02d}" / f"{f.index:04d}.png", sensor.capture(view.sample(lum, 0.02), rng),
-                                   sensor.bit_depth)
+                dn = capture.capture(view.sample(lum, 0.02), rng)[inner]
+                write_sensor_image(tmp / f"pose_{i:02d}" / f"{f.index:04d}.png", dn, sensor.bit_depth)
                 if progress:
                     progress(1)
-    return ChainTruth(out_dir, scene, camera, plane, seq, np.stack(poses), np.stack([v.screen_xy for v in views]),
+    return ChainTruth(out_dir, scene, camera, plane, seq, np.stack(poses), np.stack([v.screen_xy[inner] for v in views]),
                       time.perf_counter() - t0)
 
 

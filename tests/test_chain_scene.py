@@ -150,3 +150,23 @@ def test_physical_screen_is_rendered_through_the_glass(tmp_path):
         both = hit & np.isfinite(flat[..., 0])
         moved = np.linalg.norm(view.screen_xy[both] - flat[both], axis=1) * plane.pitch_mm
         assert 0.05 < np.median(moved) < 1.0   # glass + bow move the emitter seen by tenths of a mm
+
+
+def test_defocus_blurs_what_lies_beyond_the_image_border(tmp_path):
+    """The defocused captures are rendered beyond the image and cropped: inside they are the plain
+    render of the true camera (same rays, same vignetting), at the border they are not its
+    reflection at the image edge."""
+    scene = ChainScene(image_size=(160, 120), poses=3, shifts=3, periods=(1, 64), supersample=1, noise=False,
+                       defocus_radius_px=2.0)
+    seq = make_sequence(**scene.sequence_args())
+    truth = render_chain_scene(scene, tmp_path / "cap", seq, render_frame)
+    frame = next(f for f in seq.frames if f.axis == "x" and f.periods == 64)
+    lum = texture_luminance(render_frame(seq, frame), scene.plane())
+    T = truth.camera_from_screen[0]
+    view = view_plane(scene.camera(), T, scene.plane())
+    np.testing.assert_allclose(truth.screen_xy[0], view.screen_xy, atol=1e-4, equal_nan=True)
+    plain = scene.sensor().capture(view.sample(lum, 0.02)).astype(int)
+    got = _frame_dn(truth.folder / "pose_00" / f"{frame.index:04d}.png", scene.bit_depth).astype(int)
+    inner = (slice(3, -3), slice(3, -3))
+    assert np.abs(got - plain)[inner].max() <= 1
+    assert np.abs(got - plain)[:, 0].max() > 5        # the reflected border is not what the lens sees

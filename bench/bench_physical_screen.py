@@ -252,7 +252,8 @@ def main(argv=None) -> int:
                     if (capdir.parent / "physical-registration.h5").exists():
                         reg = capdir.parent / "physical-registration.h5"
                 else:
-                    label, opts = case + (", calibrated as ideal" if case != "ideal" else ""), extra
+                    label = case + (", calibrated as ideal" if case != "ideal" else "")
+                    opts = extra if case == "ideal" else extra | {"fit_screen": ()}
                 _, skipped = generic_options(opts)
                 if skipped:
                     row = {"case": label, "size": f"{size[0]}x{size[1]}",

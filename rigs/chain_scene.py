@@ -55,8 +55,7 @@ _CAMERA_FILE = Path(__file__).with_name("models") / "rpi_hq_cam0.json"
 def tilted_poses(plane: Plane, n: int = 10, *, distances_mm=(220.0, 420.0), max_tilt_deg: float = 30.0,
                  seed: int = 0) -> list[np.ndarray]:
     """``camera_from_screen`` (4, 4) of ``n`` tilted screen poses, the screen centre near the optical
-    axis at distances spread over ``distances_mm`` - the same poses as
-    ``calib.intrinsic_generic.synthetic.tilted_poses`` (which ``rigs`` cannot import)."""
+    axis at distances spread over ``distances_mm`` (also ``calib.intrinsic_generic.synthetic.tilted_poses``)."""
     rng = np.random.default_rng(seed)
     c = np.array([*plane.centre_mm, 0.0])
     out = []

@@ -24,3 +24,16 @@ def shared_data(name: str) -> Path:
     if not path.is_dir():
         pytest.skip(f"real data folder {path} is absent (see ../shared/data/PROVENANCE.md)")
     return path
+
+
+def run_cli(argv):
+    """(exit code, stdout, stderr) of ``raxel ARGV`` run in this process."""
+    import contextlib
+    import io
+
+    import cli
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli.main(argv)
+    return code, out.getvalue(), err.getvalue()

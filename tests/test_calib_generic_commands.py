@@ -1,17 +1,15 @@
 """raxel calib generic on small synthetic registrations, in-process: model, report, bad input."""
 
-import contextlib
-import io
 import json
 
 import numpy as np
 import pytest
 
-import cli
 from calib.intrinsic_generic.synthetic import registration_arrays, stage_scene_poses, tilted_poses, wavy_pupil_lens, write_registration
 from patterns import PoseDecoding, make_sequence
 from patterns.registration import RegistrationWriter
 from rigs import RaxelCamera, load_camera, load_screen
+from conftest import run_cli as _run
 
 SCREEN = "monitor-27in-4k"
 PLANE = load_screen(SCREEN)
@@ -19,13 +17,6 @@ LENS = wavy_pupil_lens((160, 120))
 POSITIONS = (0.0, 40.0, 80.0, 120.0, 160.0, 200.0)
 REPORT_FILES = ("summary.json", "rms.png", "pose_rms.png", "rms_histogram.png", "pinhole_difference.png")
 
-
-def _run(argv):
-    """(exit code, stdout, stderr) of ``raxel ARGV``."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = cli.main(argv)
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")

@@ -9,12 +9,12 @@ import json
 import numpy as np
 import pytest
 
-import cli
 from calib.intrinsic_generic.crossval import PLOTS, cross_validate, default_folds, pose_subset, strided
 from calib.intrinsic_generic.estimate import GenericOptions, calibrate_generic
 from calib.intrinsic_generic.observations import read_observations
 from calib.intrinsic_generic.synthetic import tilted_poses, wavy_pupil_lens, write_registration
 from rigs import load_screen
+from conftest import run_cli as _run
 
 SCREEN = "monitor-27in-4k"
 PLANE = load_screen(SCREEN)
@@ -23,12 +23,6 @@ POSES = 8
 FOLDS = 4  # the glass scene: every training set has 6 poses
 SIGMA_PX = 0.02
 
-
-def _run(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = cli.main(argv)
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")
@@ -50,8 +44,10 @@ def glassy(tmp_path_factory):
     screen = PLANE.replace(glass_mm=0.9, bow_mm=(0.4, 0.2))
     write_registration(path, LENS, screen, tilted_poses(PLANE, POSES), SIGMA_PX, seed=1)
     obs = read_observations(path, PLANE.pitch_mm)
-    result = calibrate_generic(obs, GenericOptions(compare=()))
-    return result, cross_validate(obs, result, GenericOptions(), folds=FOLDS)
+    as_ideal = GenericOptions(compare=(), fit_screen=())
+    fitted = GenericOptions(compare=())  # fit_screen="auto": glass and bow estimated
+    return ((r := calibrate_generic(obs, as_ideal)), cross_validate(obs, r, as_ideal, folds=FOLDS),
+            (f := calibrate_generic(obs, fitted)), cross_validate(obs, f, fitted, folds=FOLDS))
 
 
 def test_ideal_screen_is_noise_limited(ideal):
@@ -68,7 +64,7 @@ def test_ideal_screen_is_noise_limited(ideal):
 
 
 def test_glass_and_bow_are_a_model_error_of_the_screen(glassy):
-    result, cv = glassy
+    result, cv, _, _ = glassy
     assert cv.verdict.startswith("model error of") and not cv.noise_limited
     assert cv.normalised_rms > 1.5 and cv.diff_normalised > 1.5
     # the error (tens of um at the screens) is far above the noise (~6 um)
@@ -84,6 +80,13 @@ def test_glass_and_bow_are_a_model_error_of_the_screen(glassy):
     with contextlib.redirect_stdout(out):
         _print_cross_validation(cv)
     assert f"verdict: {cv.verdict}" in out.getvalue() and f"best match: {cv.match}" in out.getvalue()
+
+
+def test_the_same_screen_with_glass_and_bow_estimated_is_noise_limited(glassy):
+    _, _, result, cv = glassy
+    assert result.info["screen"]["fitted"] == ["glass", "bow"]
+    assert cv.noise_limited and 0.9 <= cv.normalised_rms <= 1.15
+    assert 0.7 <= cv.diff_normalised <= 1.3
 
 
 def test_cli_writes_the_summary_fields_and_maps(ideal):

@@ -98,6 +98,8 @@ def test_stage_axis_is_estimated_from_the_lens(stage_obs):
     assert axis["angles_deg"] == pytest.approx(TRUE_AXIS_DEG, abs=0.1)
     assert all(s > 0 for s in axis["angles_deg_sigma"])
     assert axis["lens_fit_rms_px"] < 0.5 * axis["lens_fit_rms_px_along_normal"]
+    err = ray_errors(result.camera, lens, step_px=4).summary()
+    assert err["median_um"] <= 6 and err["p95_um"] <= 30  # the stage bar (3.8 / 11.0 um at 1/8 scale)
 
 
 def test_stage_positions_in_cm_are_refused(stage_obs):

@@ -19,13 +19,6 @@ from patterns import make_sequence, render_frame
 SMALL = dict(image_size=(160, 120), poses=6, shifts=8)
 
 
-def test_poses_are_those_of_the_synthetic_registrations():
-    from calib.intrinsic_generic.synthetic import tilted_poses as synthetic_poses
-
-    plane = ChainScene().plane()
-    np.testing.assert_array_equal(np.stack(tilted_poses(plane, 10)), np.stack(synthetic_poses(plane, 10)))
-
-
 def test_scene_parameters():
     scene = ChainScene()
     plane = scene.plane()

@@ -15,6 +15,7 @@ import numpy as np
 
 from rigs import CameraModel, PinholeCamera, PupilShiftCamera, Plane, invert, make_transform, rotvec_to_matrix
 from rigs.camera import as_pixels, as_points
+from rigs.chain_scene import tilted_poses  # noqa: F401 (re-exported: the monitor poses of the tests)
 from rigs.screen_optics import trace_to_emitter
 
 __all__ = ["WavyLens", "wavy_pupil_lens", "tilted_poses", "stage_scene_poses", "registration_arrays", "write_registration"]
@@ -68,21 +69,6 @@ def wavy_pupil_lens(image_size=(640, 480), *, hfov_deg: float = 60.0, shift_mm: 
     K = np.array([[f, 0, (w - 1) / 2 + 3.2], [0, f * 1.001, (h - 1) / 2 - 2.1], [0, 0, 1]])
     pin = PinholeCamera((w, h), K, np.array([-0.28, 0.11, 4e-4, -3e-4, -0.02]))
     return WavyLens(PupilShiftCamera(pin, shift_mm), wave_px, w / 5.3)
-
-
-def tilted_poses(plane: Plane, n: int = 10, *, distances_mm=(220.0, 420.0), max_tilt_deg: float = 30.0,
-                 seed: int = 0) -> list[np.ndarray]:
-    """``camera_from_screen`` (4, 4) of ``n`` tilted screen poses in front of the camera, the screen
-    centre near the optical axis at distances spread over ``distances_mm``."""
-    rng = np.random.default_rng(seed)
-    c = np.array([*plane.centre_mm, 0.0])
-    out = []
-    for i, dist in enumerate(np.linspace(*distances_mm, n)):
-        tilt = np.radians(max_tilt_deg) * np.array([np.cos(2.4 * i), np.sin(2.4 * i), 0.1 * rng.standard_normal()])
-        R = rotvec_to_matrix(tilt * rng.uniform(0.5, 1.0))
-        centre = np.array([rng.uniform(-15, 15), rng.uniform(-10, 10), dist])
-        out.append(make_transform(R, centre - R @ c))
-    return out
 
 
 def stage_scene_poses(plane: Plane, positions_mm, *, first_distance_mm: float = 220.0, tilt_deg=(2.0, -3.0, 1.0),

@@ -142,3 +142,10 @@ def test_monte_carlo_ray_scatter_matches_the_covariance_with_poses_and_screen_es
     ratio = np.sqrt(np.nanmean(offsets**2) / np.nanmean(2 * predicted**2))
     assert min(pose_part) > 0
     assert 0.8 < ratio < 1.25
+
+
+def test_axis_in_the_list_is_for_a_stage_and_not_beside_a_given_axis(ideal):
+    with pytest.raises(ValueError, match="give one of them"):
+        GenericOptions(stage_positions_mm=POSITIONS, stage_axis=(0, 0, 1), fit_screen=("axis",))
+    with pytest.raises(ValueError, match="linear stage"):
+        calibrate_generic(ideal[0], GenericOptions(fit_screen=("axis", "glass")))

@@ -27,7 +27,8 @@ def register(cli) -> None:
                         "refused when that cannot determine it)")
     s.add_argument("--fit-screen", metavar="LIST", default="auto",
                    help="screen parameters estimated with the poses: auto (default: glass and bow where the poses determine "
-                        "them, kept when they differ from the declared values), none, or a comma list of glass, bow, pitch")
+                        "them, kept when they differ from the declared values), none, or a comma list of glass, bow, pitch, axis "
+                        "(a stage's axis is estimated unless --stage-axis gives it)")
     variant = s.add_mutually_exclusive_group()
     variant.add_argument("--central", action="store_true", help="write the central variant (all rays through one point)")
     variant.add_argument("--smooth", action="store_true", help="write the smooth (B-spline) variant")

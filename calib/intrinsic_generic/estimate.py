@@ -107,8 +107,11 @@ class GenericOptions:
             if a.shape != (3,) or not np.isfinite(a).all() or np.linalg.norm(a) == 0:
                 raise ValueError(f"stage_axis must be a non-zero 3-vector, got {self.stage_axis}")
         if self.fit_screen != "auto":
-            if isinstance(self.fit_screen, str) or any(f not in FITTABLE for f in self.fit_screen):
-                raise ValueError(f"fit_screen must be 'auto' or a tuple of {', '.join(FITTABLE)}, got {self.fit_screen!r}")
+            if isinstance(self.fit_screen, str) or any(f not in (*FITTABLE, "axis") for f in self.fit_screen):
+                raise ValueError(f"fit_screen must be 'auto' or a tuple of {', '.join(FITTABLE)}, axis; got {self.fit_screen!r}")
+            if "axis" in self.fit_screen and self.stage_axis is not None:
+                raise ValueError("the stage axis is given (stage_axis / --stage-axis) and asked to be estimated "
+                                 "(axis in fit_screen): give one of them")
         if self.stage_positions_mm is not None:
             s = np.asarray(self.stage_positions_mm, dtype=float)
             if s.ndim != 1 or not np.isfinite(s).all():
@@ -356,6 +359,9 @@ def _screen_request(request, mode: str, source) -> tuple[str, ...]:
     determine them (:data:`OBSERVABLE`)."""
     if request == "auto":
         return tuple(n for n in ("glass", "bow") if OBSERVABLE[mode][n].startswith("yes"))
+    if "axis" in request and mode == "free":
+        raise ValueError(f"{source}: --fit-screen axis: the stage axis is for a linear stage (--stage-positions-mm)")
+    request = tuple(n for n in request if n != "axis")  # on a stage the axis is estimated unless given
     for name in request:
         why = OBSERVABLE[mode][name]
         if why.startswith("no"):

@@ -181,7 +181,7 @@ def _print_report(path, obs, result, depths, approx, approx_depths, variant: str
                 parts.append(f"cover glass {scr['glass_mm']:.3f} +- {scr['glass_mm_sigma']:.3f} mm (index {scr['glass_index']:g})")
             if "bow" in scr["fitted"]:
                 (bx, by), (sx, sy) = scr["bow_mm"], scr["bow_mm_sigma"]
-                parts.append(f"bow {bx:.3f} +- {sx:.3f} / {by:.3f} +- {sy:.3f} mm (x / y)")
+                parts.append(f"bow {bx:.4f} +- {sx:.4f} / {by:.4f} +- {sy:.4f} mm (x / y)")
             print("screen: estimated " + "; ".join(parts))
         else:
             print(f"screen: as declared (glass {scr['glass_mm']:g} mm, bow {scr['bow_mm'][0]:g} / {scr['bow_mm'][1]:g} mm)"

@@ -63,6 +63,7 @@ def test_ideal_screen_is_noise_limited(ideal):
     assert "verdict: noise-limited" in text and "cross-validation (5 folds" in text
 
 
+@pytest.mark.slow  # ten calibrations at 160x120 (make test-slow)
 def test_glass_and_bow_are_a_model_error_of_the_screen(glassy):
     result, cv, _, _ = glassy
     assert cv.verdict.startswith("model error of") and not cv.noise_limited
@@ -82,6 +83,7 @@ def test_glass_and_bow_are_a_model_error_of_the_screen(glassy):
     assert f"verdict: {cv.verdict}" in out.getvalue() and f"best match: {cv.match}" in out.getvalue()
 
 
+@pytest.mark.slow  # ten calibrations at 160x120 (make test-slow)
 def test_the_same_screen_with_glass_and_bow_estimated_is_noise_limited(glassy):
     _, _, result, cv = glassy
     assert result.info["screen"]["fitted"] == ["glass", "bow"]

@@ -51,6 +51,7 @@ def test_glass_and_bow_are_estimated_and_the_rays_reach_the_ideal_screens_accura
     assert err["median_um"] <= 1.3 * floor["median_um"] and err["p95_um"] <= 1.3 * floor["p95_um"]
 
 
+@pytest.mark.slow  # a full calibration more (make test-slow)
 def test_the_same_screen_taken_as_ideal_is_far_off_and_says_so(physical, tmp_path_factory):
     obs, _, fitted = physical
     result = calibrate_generic(obs, GenericOptions(compare=(), screen=DECLARED, fit_screen=()))
@@ -90,6 +91,7 @@ def stage_obs(tmp_path_factory):
     return lens, read_observations(path, PLANE.pitch_mm)
 
 
+@pytest.mark.slow  # a full calibration more (make test-slow)
 def test_stage_axis_is_estimated_from_the_lens(stage_obs):
     lens, obs = stage_obs
     result = calibrate_generic(obs, GenericOptions(stage_positions_mm=POSITIONS, compare=()))

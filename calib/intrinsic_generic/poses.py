@@ -107,14 +107,8 @@ def _residuals(y, args):
     """The line-eliminated residuals; one module-level function, so optimistix compiles it once
     per problem shape and reuses it for every later solve."""
     _, jnp = _jax()
-    S, w, R0, t0, free_idx, scale, D, screen = args
-    R, t = _poses(y, R0, t0, free_idx, scale)
-    if screen is None:
-        P = jnp.einsum("kij,knj->kni", R[:, :, :2], S) + t[:, None, :]
-    else:  # rays refract in the cover glass: their screen-frame directions enter the points
-        d = jnp.einsum("kji,nj->kni", R, D)
-        Q = _screen_points(jnp, S, d, screen, y)
-        P = jnp.einsum("kij,knj->kni", R, Q) + t[:, None, :]
+    S, w, D = args[0], args[1], args[6]
+    P = _points(y, S, D, args)  # with glass, the rays' screen-frame directions enter the points
     return _eliminated_residuals(jnp, P, w, y.get("c"))
 
 

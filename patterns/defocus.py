@@ -13,7 +13,7 @@ magnification, so it is measured per pixel).
 
 Other losses of contrast that grow with the fringe frequency - the camera pixel's aperture, the
 lens's own MTF, the display's pixel shape - are not modelled: the fitted radius includes them (a
-sharp simulated capture with 5 % less contrast in its 8 px fringes reads 0.76 px; README, *Defocus*).
+sharp simulated capture with 5 % less contrast in its 8 px fringes reads 0.76 px; docs/PATTERNS.md, *Defocus*).
 """
 
 from __future__ import annotations

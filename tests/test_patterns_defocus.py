@@ -165,7 +165,7 @@ def test_blur_radius_estimate(defocus_scene):
 
 
 def test_defocused_decode_stays_unbiased(defocus_scene):
-    """At the radii the README calls fine (<= 1.5 px at 1/8 scale, a 24 px disk at full
+    """At the radii docs/PATTERNS.md (*Defocus*) calls fine (<= 1.5 px at 1/8 scale, a 24 px disk at full
     resolution) the decoded coordinates stay within 0.1 sigma of the truth (median over the
     interior, per axis) and sigma stays honest (median |error| / sigma within 0.8-1.25); at 3 px
     the median stays within 0.1 sigma too, sigma within 0.8-1.35."""

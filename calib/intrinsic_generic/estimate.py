@@ -39,7 +39,7 @@ from .smooth import fit_bspline_field
 
 __all__ = ["GenericOptions", "VariantFit", "GenericCalibration", "calibrate_generic", "VARIANTS", "OBSERVABLE"]
 
-#: what each pose configuration determines (see the README: "The screen as a physical object")
+#: what each pose configuration determines (see docs/GENERIC.md, "The screen as a physical object")
 OBSERVABLE = {
     "free": {"glass": "yes: the refraction's part beyond a plane shift grows with tan^3 of the incidence angle, "
                       "which differs between tilted poses",

@@ -14,7 +14,7 @@ demo: $(STAMP)
 	$(VENV)/bin/raxel demo
 
 # two pytest workers (pytest-xdist): the suite is mostly single-threaded, and a clean clone's
-# numba compilation is spread over both cores (cold: 6.5 min instead of 10)
+# numba compilation is spread over both cores (times in README.md, Quickstart)
 test: $(STAMP) test-deps
 	$(VENV)/bin/python -m pytest -q -n 2
 

@@ -8,7 +8,7 @@ integration (3 x 3 rays), 12-bit sensor with shot and read noise. Cases (``--cas
 * ``ideal``: flat screen without glass, display gamma 2.2 (matched), no defocus - the baseline;
 * ``physical``: 0.9 mm cover glass (n 1.52), 0.4 / 0.2 mm bow, display gamma 2.4, pillbox defocus
   of 1.2 px at 640x480 (scaled with the width), calibrated as if the screen were ideal (the
-  declared flat screen: today's ``calibrate_generic``);
+  declared flat screen with ``fit_screen=()``, to show what an unmodelled screen costs);
 * ``optics`` (glass + bow only), ``gamma-defocus`` (gamma 2.4 + defocus only): to tell the
   effects apart.
 
@@ -23,9 +23,7 @@ truth in units of its sigma; the calibration's fit RMS, normalised RMS and the R
 sigma predicts; ray error median / p95 (um).
 
 Screen fitting: ``--fit-screen glass,bow`` (or ``auto``) adds the case ``physical, fit_screen=...``
-that calibrates the physical captures with ``GenericOptions(fit_screen=...)`` - only when
-``GenericOptions`` has that field (it is being added on main); without it the case is skipped
-with a note. ``--option NAME=VALUE`` passes any other GenericOptions field the same way.
+that calibrates the physical captures with ``GenericOptions(fit_screen=...)``. ``--option NAME=VALUE`` passes any other GenericOptions field the same way.
 
 Usage::
 

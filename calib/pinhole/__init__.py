@@ -20,7 +20,8 @@ from .interchange import (
     save_opencv,
     save_pinhole,
 )
-from .multiview import RIG_METHODS, RigCalibrationResult, RigOptions, calibrate_rig, frame_key
+from .multiview import RIG_METHODS, RigOptions, calibrate_rig
+from .rig_result import RigCalibrationResult, frame_key
 from .undistort import StereoRectification, ideal_camera, rectify_stereo, undistort_maps
 
 __all__ = [

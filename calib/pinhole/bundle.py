@@ -17,6 +17,7 @@ from rigs import DISTORTION_MODELS, PinholeCamera, invert, rotvec_to_matrix, tra
 from rigs.pinhole import distort_normalized
 
 from .calibrate import cv_dist
+from .rig_result import RigCalibrationResult, mean_transform, sorted_frames
 
 __all__ = ["BundleParameters", "BoardObservations", "residuals", "jacobian", "sparsity", "bundle_adjust"]
 
@@ -221,8 +222,6 @@ def bundle_adjust(names, detections, single, camera_from_rig, poses, options):
     options : :class:`~calib.pinhole.RigOptions`. Returns a ``RigCalibrationResult``.
     """
     from scipy.optimize import least_squares
-
-    from .multiview import RigCalibrationResult, mean_transform, sorted_frames
 
     intr = options.intrinsics
     frames = sorted_frames(set().union(*(set(poses[n]) for n in names)))

@@ -1,5 +1,6 @@
 """Stereo and multi-camera calibration from a board seen by several cameras at once: options,
-result, seeding and the choice of joint solver.
+seeding and the choice of joint solver (the result, :class:`RigCalibrationResult`, and the frame
+helpers the solvers share are in :mod:`calib.pinhole.rig_result`).
 
 Each camera is first calibrated on its own (:func:`calibrate_camera`, or PnP with known
 intrinsics); the per-view board poses chain the cameras together (camera 0 defines the rig
@@ -11,24 +12,19 @@ the intrinsics options ``zero_tangent``, ``fix_aspect`` and ``fix_principal_poin
 
 from __future__ import annotations
 
-import re
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from rigs import PinholeCamera, Rig, RigCamera, invert, transform_from_rotvec
+from rigs import PinholeCamera, invert, transform_from_rotvec
 
 from .boards import Detection
+from .bundle import bundle_adjust
 from .calibrate import CalibrationOptions, CalibrationResult, ViewResult, _coverage, calibrate_camera, cv_dist
+from .opencv_solvers import calibrate_multiview, stereo_calibrate
+from .rig_result import RigCalibrationResult, mean_transform
 
-__all__ = ["RigOptions", "RigCalibrationResult", "RIG_METHODS", "calibrate_rig", "frame_key"]
-
-
-def frame_key(name: str) -> str:
-    """Key matching images of one moment across cameras: the last number in the file name
-    (``left07`` and ``right07`` -> ``'7'``), or the name itself when it has no number."""
-    numbers = re.findall(r"\d+", name)
-    return str(int(numbers[-1])) if numbers else name
+__all__ = ["RigOptions", "RIG_METHODS", "calibrate_rig"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -58,47 +54,6 @@ class RigOptions:
 RIG_METHODS = ("auto", "stereo", "bundle", "multiview")
 
 
-@dataclass(frozen=True)
-class RigCalibrationResult:
-    """Result of :func:`calibrate_rig`.
-
-    cameras : {name: PinholeCamera}
-    rig_from_camera : {name: (4, 4) mm}; the first camera is the rig frame
-    rms_px : RMS reprojection error of the joint solve over all cameras, pixels
-    camera_rms_px : {name: RMS of that camera in the joint solve}
-    frame_rms_px : {(camera, frame): RMS}
-    single : {name: CalibrationResult} of the single-camera calibrations
-    """
-
-    cameras: dict[str, PinholeCamera]
-    rig_from_camera: dict[str, np.ndarray]
-    rms_px: float
-    camera_rms_px: dict[str, float]
-    frame_rms_px: dict[tuple[str, str], float]
-    single: dict[str, CalibrationResult] = field(repr=False)
-    method: str = ""
-
-    def camera_from_camera(self, a: str, b: str) -> np.ndarray:
-        """``a_from_b`` (4, 4) mm between two cameras."""
-        return invert(self.rig_from_camera[a]) @ self.rig_from_camera[b]
-
-    def to_rig(self, description: str = "") -> Rig:
-        """A :class:`rigs.Rig` (models in memory; ``rigs.save_rig`` writes them beside the TOML)."""
-        return Rig({n: RigCamera(n, self.cameras[n], self.rig_from_camera[n]) for n in self.cameras}, description)
-
-    def summary(self) -> dict:
-        names = list(self.cameras)
-        out = {"method": self.method, "rms_px": self.rms_px, "cameras": {}}
-        for n in names:
-            T = self.rig_from_camera[n]
-            out["cameras"][n] = {"K": self.cameras[n].K.tolist(), "dist": self.cameras[n].dist.tolist(),
-                                 "rms_px": self.camera_rms_px[n], "rig_from_camera": T.tolist(),
-                                 "single_rms_px": self.single[n].rms_px, "rejected": self.single[n].rejected}
-        out["baselines_mm"] = {f"{a}-{b}": float(np.linalg.norm(self.rig_from_camera[b][:3, 3] - self.rig_from_camera[a][:3, 3]))
-                               for i, a in enumerate(names) for b in names[i + 1:]}
-        return out
-
-
 def _pnp_views(camera: PinholeCamera, detections: dict[str, Detection], image_size, options: CalibrationOptions) -> CalibrationResult:
     """Board poses of a camera with known intrinsics (``cv2.solvePnP``), as a CalibrationResult."""
     import cv2
@@ -124,16 +79,6 @@ def _pnp_views(camera: PinholeCamera, detections: dict[str, Detection], image_si
     rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
     coverage = _coverage([v.uv for v in views], camera.image_size, options.coverage_cells)
     return CalibrationResult(camera, rms, views, rejected, {}, coverage, options)
-
-
-def mean_transform(Ts: list[np.ndarray]) -> np.ndarray:
-    """Chordal mean rotation (SVD) and median translation of several (4, 4) transforms."""
-    U, _, Vt = np.linalg.svd(sum(T[:3, :3] for T in Ts))
-    R = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
-    out = np.eye(4)
-    out[:3, :3] = R
-    out[:3, 3] = np.median(np.stack([T[:3, 3] for T in Ts]), axis=0)
-    return out
 
 
 def initial_poses(names, poses):
@@ -206,18 +151,7 @@ def calibrate_rig(
     if method == "stereo":
         if len(names) != 2:
             raise ValueError(f"the stereo method needs exactly 2 cameras, got {len(names)}")
-        from .opencv_solvers import stereo_calibrate
-
         return stereo_calibrate(names, detections, single, camera_from_rig, options)
     if method == "multiview":
-        from .opencv_solvers import calibrate_multiview
-
         return calibrate_multiview(names, detections, single, poses, options)
-    from .bundle import bundle_adjust
-
     return bundle_adjust(names, detections, single, camera_from_rig, poses, options)
-
-
-def sorted_frames(keys) -> list[str]:
-    """Frame keys in order: numbers numerically, then names."""
-    return sorted(keys, key=lambda k: (0, int(k), "") if k.isdigit() else (1, 0, k))

@@ -14,7 +14,7 @@ import numpy as np
 from rigs import DISTORTION_MODELS, PinholeCamera, invert, make_transform
 
 from .calibrate import cv_dist, cv_flags
-from .multiview import RigCalibrationResult, sorted_frames
+from .rig_result import RigCalibrationResult, sorted_frames
 
 __all__ = ["stereo_calibrate", "calibrate_multiview"]
 

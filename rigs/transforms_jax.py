@@ -1,21 +1,12 @@
 """Rotations in jax, for the solvers that differentiate through poses (generic intrinsics, extrinsics).
 
-jax is imported on first use, in 64-bit mode (calibration needs double precision).
+jax is imported on first use. The functions compute in the caller's precision: raxel's solvers
+call them inside a :func:`rigs.jax_precision.float64` entry point, so in float64.
 """
 
 from __future__ import annotations
 
-__all__ = ["jax_x64", "rotation_from_rotvec"]
-
-
-def jax_x64():
-    """``(jax, jax.numpy)`` with 64-bit floats enabled."""
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-    import jax.numpy as jnp
-
-    return jax, jnp
+__all__ = ["rotation_from_rotvec"]
 
 
 def rotation_from_rotvec(w):
@@ -24,7 +15,8 @@ def rotation_from_rotvec(w):
     Rodrigues' formula with its Taylor series below 1e-6 rad, so gradients are finite at ``w = 0``
     (written with ``norm(w)`` they are NaN there, and a least-squares solver then fails).
     """
-    _, jnp = jax_x64()
+    import jax.numpy as jnp
+
     t2 = jnp.sum(w * w, axis=-1)[..., None, None]
     small = t2 < 1e-12
     t2s = jnp.where(small, 1.0, t2)

@@ -20,7 +20,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from rigs.transforms_jax import jax_x64 as _jax
+from rigs.jax_precision import float64, jax_x64 as _jax
 from rigs.transforms_jax import rotation_from_rotvec
 
 __all__ = ["RayRows", "Refinement", "refine_poses", "perpendicular_basis", "LOSSES"]
@@ -122,6 +122,7 @@ def _solver(n_cameras: int, estimate_mount: bool, loss: str, k: float, max_steps
     return solve
 
 
+@float64
 def refine_poses(rows: RayRows, camera_from_base0, ee_from_target0, *, estimate_mount: bool = False,
                  loss: str = "huber", loss_scale: float = 3.0, max_steps: int = 200,
                  scale_mm: float = 500.0, mount_scale_mm: float = 100.0) -> Refinement:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rigs.transforms_jax import jax_x64 as _jax
+from rigs.jax_precision import float64, jax_x64 as _jax
 from rigs.screen_optics import apparent_points
 from rigs.transforms_jax import rotation_from_rotvec
 
@@ -37,6 +37,7 @@ class PoseSolution:
     covariance: np.ndarray | None = None
     point_tangent: object = None
 
+    @float64
     def point_changes(self, S: np.ndarray, directions: np.ndarray, U: np.ndarray) -> np.ndarray:
         """(m, K, n, 3) mm: how the working-frame points of screen points ``S`` (K, n, 2) mm, seen
         along ``directions`` (n, 3), move for parameter changes along the m columns of ``U``
@@ -112,6 +113,7 @@ def _residuals(y, args):
     return _eliminated_residuals(jnp, P, w, y.get("c"))
 
 
+@float64
 def refine_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool = False, centre0=None,
                  scale_mm: float = 300.0, max_steps: int = 100, screen=None, directions=None,
                  fit_screen: tuple[str, ...] = (), covariance: bool = False) -> PoseSolution:

@@ -66,7 +66,7 @@ def test_nothing_but_cli_imports_examples():
     assert not bad, "only cli imports examples (docs/ARCHITECTURE.md):\n" + "\n".join(bad)
 
 
-def _module_names(root) -> dict:
+def module_names(root) -> dict:
     """{dotted module name: path} of every module of the project under ``root`` (packages by their ``__init__``)."""
     out = {}
     for path in sorted(root.rglob("*.py")):
@@ -81,7 +81,7 @@ def import_graph(root) -> dict:
     function, relative or absolute. ``from P import n`` counts as importing ``P.n`` when that is a
     module, else ``P``; the parent packages Python initialises on the way are not counted (every
     submodule would otherwise be in a cycle with an ``__init__`` that re-exports it)."""
-    modules = _module_names(root)
+    modules = module_names(root)
     graph = {}
     for name, path in modules.items():
         package = name if path.name == "__init__.py" else name.rpartition(".")[0]
@@ -129,7 +129,8 @@ def import_cycles(graph) -> list[str]:
 
 def test_no_import_cycles():
     cycles = import_cycles(import_graph(ROOT))
-    assert not cycles, "module import cycles (module:line of the import); move what both sides need into a module both import:\n" + "\n".join(cycles)
+    assert not cycles, ("module import cycles (module:line of its import); move what both sides need into a "
+                        "module both import:\n" + "\n".join(cycles))
 
 
 def test_cycle_checker_finds_function_level_and_relative_cycles(tmp_path):

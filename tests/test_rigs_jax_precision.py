@@ -24,12 +24,14 @@ def _extrinsic_error_mm() -> float:
     from calib.extrinsic_icp.refine import RayRows, refine_poses
 
     rng = np.random.default_rng(0)
-    camera_from_base = np.array([invert(look_at(eye, (0.0, 0.0, 0.0))) for eye in ((400.0, 0.0, 300.0), (0.0, -400.0, 350.0))])
+    eyes = ((400.0, 0.0, 300.0), (0.0, -400.0, 350.0))
+    camera_from_base = np.array([invert(look_at(eye, (0.0, 0.0, 0.0))) for eye in eyes])
     ee_from_target = make_transform(rotvec_to_matrix([0.0, 0.1, 0.05]), [5.0, -3.0, 40.0])
     X = np.array([[x, y, 0.0] for x in (-60.0, -20.0, 20.0, 60.0) for y in (-40.0, 0.0, 40.0)])
     rows = []
     for _ in range(5):
-        base_from_ee = make_transform(rotvec_to_matrix(rng.normal(scale=0.3, size=3)), rng.normal(scale=30.0, size=3) + [0, 0, 100])
+        base_from_ee = make_transform(rotvec_to_matrix(rng.normal(scale=0.3, size=3)),
+                                      rng.normal(scale=30.0, size=3) + [0.0, 0.0, 100.0])
         p_base = (base_from_ee @ ee_from_target @ np.c_[X, np.ones(len(X))].T).T
         for c, T in enumerate(camera_from_base):
             p = (T @ p_base.T).T[:, :3]
@@ -75,11 +77,11 @@ def _application(preset: str) -> None:
 
     import jax
 
-    from test_architecture import _module_names
+    from test_architecture import module_names
 
     if preset == "on":
         jax.config.update("jax_enable_x64", True)
-    for name in _module_names(ROOT):
+    for name in module_names(ROOT):
         importlib.import_module(name)
     out = {"after_import": jax.config.jax_enable_x64, "extrinsic_mm": _extrinsic_error_mm()}
     if preset == "off":

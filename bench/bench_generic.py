@@ -17,7 +17,7 @@ run killed for memory still reports its last peak) is its own:
 Pose solvers at 640x480, on the subsample that ``calibrate_generic`` solves its poses on
 (``GenericOptions.pose_pixels``, the same pixels, weights and pinhole-seed start):
 
-* variable projection (``calib.intrinsic_generic.poses.refine_poses``: lines eliminated in closed
+* variable projection (``calib.intrinsic_generic.poses.refine_screen_poses``: lines eliminated in closed
   form, Levenberg-Marquardt on the poses), first call (with jit compilation) and second call;
 * naive alternation (here, a baseline): (1) every line in closed form with the poses fixed
   (``lines.fit_lines``), (2) every pose but the first (the gauge) moved separately by a weighted
@@ -240,7 +240,7 @@ def child_baseline(w: int, h: int, path: str, max_iterations: int) -> dict:
     from calib.intrinsic_generic.estimate import GenericOptions
     from calib.intrinsic_generic.lines import fit_lines, residual_variance, screen_points
     from calib.intrinsic_generic.observations import MIN_POSES, read_observations
-    from calib.intrinsic_generic.poses import refine_poses
+    from calib.intrinsic_generic.poses import refine_screen_poses
     from calib.intrinsic_generic.seed import pinhole_seed
 
     truth, plane, _ = _scene(w, h)
@@ -265,7 +265,7 @@ def child_baseline(w: int, h: int, path: str, max_iterations: int) -> dict:
     times = []
     for _ in range(2):  # first call compiles (jit), the second is the solve alone
         t_ = time.perf_counter()
-        sol = refine_poses(S, var, mask, R0, t0, fixed=0, scale_mm=scale)
+        sol = refine_screen_poses(S, var, mask, R0, t0, fixed=0, scale_mm=scale)
         times.append(time.perf_counter() - t_)
     out["varpro"] = {"seconds_first": times[0], "seconds": times[1], "iterations": sol.steps, "cost": sol.cost,
                      "converged": sol.converged, "accuracy": _accuracy(_full_field(obs, sol.R, sol.t), truth)}

@@ -4,6 +4,8 @@ consumer pipelines need (curves, frames, grasp poses, straight lines, the wire e
 metrology validation with ArUco targets. Imports ``rigs`` only.
 """
 
+from rigs.rays import STATUS, TriangulationInfo, closest_point, point_covariance
+
 from .pixels import ViewSelection, drop_inconsistent_views, expected_rmse_mm, from_pixels, pixel_ray_sigma, rays_from_pixels
 from .uncertainty import (
     WeightedPoints, covariance_from_pixels, has_ray_covariance, ray_covariances, weighted_from_pixels, without_ray_covariance,
@@ -13,7 +15,6 @@ from .geometry import (
     solve_pnp, tangent_angles, wire_end_frame,
 )
 from .lines import Line2D, Line3D, fit_line_3d, fit_line_ransac, line_from_parallel_views, line_from_views
-from .rays import STATUS, TriangulationInfo, closest_point, point_covariance
 from .stereo import Rectification, focal_length_px, moved_camera, parallel_baseline, rectify, two_view
 from .wire import (
     LABEL_POSITIONS, LabelFeatures, LabelOptions, WireAxis, WireOptions, extract_wire, label_features, label_normal,

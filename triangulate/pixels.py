@@ -9,8 +9,7 @@ import numpy as np
 
 from rigs import Rig
 from rigs.camera import as_pixels
-
-from .rays import closest_point
+from rigs.rays import closest_point
 
 __all__ = ["rays_from_pixels", "from_pixels", "pixel_ray_sigma", "expected_rmse_mm", "ViewSelection",
            "drop_inconsistent_views"]

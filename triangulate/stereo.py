@@ -12,9 +12,9 @@ import numpy as np
 
 from rigs import CameraModel, invert, make_transform, rotate_vectors, transform_points
 from rigs.camera import as_pixels
+from rigs.rays import closest_point
 
 from .pixels import pixel_ray_sigma
-from .rays import closest_point
 
 __all__ = ["parallel_baseline", "moved_camera", "two_view", "focal_length_px", "Rectification", "rectify"]
 

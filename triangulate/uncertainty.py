@@ -23,10 +23,10 @@ import numpy as np
 
 from rigs import Rig
 from rigs.camera import as_points
+from rigs.rays import TriangulationInfo, closest_point, point_covariance
 from rigs.transforms import invert, transform_points
 
 from .pixels import _checked, pixel_ray_sigma, rays_from_pixels
-from .rays import TriangulationInfo, closest_point, point_covariance
 
 __all__ = ["has_ray_covariance", "without_ray_covariance", "ray_covariances", "covariance_from_pixels",
            "weighted_from_pixels", "WeightedPoints"]

@@ -20,9 +20,10 @@ _EXPORTS = {
     "ViewResidual": "calibrate", "calibrate_extrinsics": "calibrate",
     "RobotPoses": "rigs.robot_poses", "read_robot_poses": "rigs.robot_poses", "write_robot_poses": "rigs.robot_poses",
     "CornerObservation": "observations", "check_observations": "observations",
-    "rigid_fit": "icp", "point_to_line_icp": "icp", "point_to_ray_distances": "icp",
+    "rigid_fit": "rigs.ray_alignment", "point_to_line_icp": "rigs.ray_alignment",
+    "point_to_ray_distances": "rigs.ray_alignment",
     "detect_captures": "detect", "capture_paths": "detect",
-    "refine_poses": "refine",
+    "refine_rig_extrinsics": "refine",
     "ExtrinsicStudy": "study", "extrinsic_study": "study",
 }
 

@@ -7,9 +7,10 @@ Steps (per camera, then jointly):
    camera's model (camera frame; central or not - the origins are used as they are).
 2. **Seed**: PnP over all views' corners together (``rigs.pnp.pose_from_rays``: the corners of all
    robot poses form one non-planar point set in the base frame) gives ``camera_from_base``.
-3. **Point-to-line ICP** (``icp.point_to_line_icp``, the paper's method) from the seed, weighted
-   by ``1 / scale^2``, until the pose changes by less than ``icp_tolerance`` or ``icp_iterations``.
-4. **Joint robust refinement** (``refine.refine_poses``) of all cameras (and with
+3. **Point-to-line ICP** (``rigs.ray_alignment.point_to_line_icp``, the paper's method) from the
+   seed, weighted by ``1 / scale^2``, until a step moves no corner by ``icp_tolerance_mm`` or
+   ``icp_iterations``.
+4. **Joint robust refinement** (``refine.refine_rig_extrinsics``) of all cameras (and with
    ``estimate_mount`` the mount ``ee_from_target``) on all point-to-ray distances. A corner's
    scale is its detector sigma converted to mm at its distance (angle per pixel of the model x
    distance along the ray), inflated per camera by the ICP residuals' robust spread when those
@@ -34,9 +35,10 @@ from rigs.pnp import pose_from_rays
 from rigs.robot_poses import RobotPoses
 from rigs.transforms import transform_points
 
-from .icp import point_to_line_icp, point_to_ray_distances
+from rigs.ray_alignment import point_to_line_icp, point_to_ray_distances
+
 from .observations import check_observations
-from .refine import RayRows, refine_poses
+from .refine import RayRows, refine_rig_extrinsics
 
 __all__ = ["ExtrinsicOptions", "ViewResidual", "CameraExtrinsics", "ExtrinsicResult", "calibrate_extrinsics"]
 
@@ -50,7 +52,8 @@ class ExtrinsicOptions:
     estimate_mount : also estimate ``ee_from_target`` (robot-world hand-eye), jointly with all cameras
     loss : robust loss of the refinement: "huber", "cauchy" or "linear"
     loss_scale : k of the loss in corner scales
-    icp_iterations, icp_tolerance : ICP stops after this many iterations or below this pose change (mm, rad)
+    icp_iterations, icp_tolerance_mm : ICP stops after this many iterations or when a step moves no
+        corner by this much (mm)
     refine : run the joint refinement (False: the ICP result is final)
     reject_sigma : corners farther than this many scales from their ray are rejected
     outlier_view_factor : views with RMS above this many times the camera's median view RMS are outliers
@@ -62,7 +65,7 @@ class ExtrinsicOptions:
     loss: str = "huber"
     loss_scale: float = 3.0
     icp_iterations: int = 30
-    icp_tolerance: float = 1e-9
+    icp_tolerance_mm: float = 1e-9
     refine: bool = True
     reject_sigma: float = 6.0
     outlier_view_factor: float = 5.0
@@ -273,7 +276,7 @@ def calibrate_extrinsics(rig: Rig, target: Target, robot_poses: RobotPoses,
         dist = np.linalg.norm(transform_points(seed, p) - cam.o, axis=1)
         scale = cam.sigma_px * _rad_per_px(rig[cam.name].model, cam.uv, cam.d) * dist
         icp = point_to_line_icp(cam.o, cam.d, p, seed, 1.0 / scale ** 2, max_iterations=options.icp_iterations,
-                                tolerance=options.icp_tolerance)
+                                tolerance_mm=options.icp_tolerance_mm)
         r = _distances(cam, icp.camera_from_points, p) / scale
         factor = max(1.0, float(np.median(r)) / RAYLEIGH_MEDIAN)
         seeds.append(seed)
@@ -293,8 +296,8 @@ def calibrate_extrinsics(rig: Rig, target: Target, robot_poses: RobotPoses,
                            np.concatenate([c.X[k] for c, k in zip(cams, keep)]),
                            np.concatenate([robot_poses.base_from_ee[c.pose_row[k]] for c, k in zip(cams, keep)]),
                            np.concatenate([s[k] * f for s, k, f in zip(scales, keep, factors)]))
-            ref = refine_poses(rows, T, mount, estimate_mount=options.estimate_mount, loss=options.loss,
-                               loss_scale=options.loss_scale)
+            ref = refine_rig_extrinsics(rows, T, mount, estimate_mount=options.estimate_mount, loss=options.loss,
+                                        loss_scale=options.loss_scale)
             T, steps, converged = ref.camera_from_base, ref.steps, ref.converged
             if options.estimate_mount:
                 mount = ref.ee_from_target

@@ -1,11 +1,17 @@
 """Joint least-squares refinement of every camera pose (and optionally the target mount) on all
 point-to-ray distances, with a robust loss (jax + optimistix Levenberg-Marquardt, x64).
 
+This is not a second rigid point-to-line alignment: :func:`rigs.ray_alignment.point_to_line_icp`
+aligns one camera's rays with fixed known points; here all cameras are solved together with the
+mount ``ee_from_target`` that moves the known points of every camera at once (hand-eye), under a
+robust loss (Huber / Cauchy) that the ICP's closed-form Kabsch step cannot carry. The residual is
+the same: :func:`rigs.ray_alignment.ray_offsets`.
+
 Residuals: a corner's known point in the target frame ``X``, carried to the base by its robot
 pose and the mount, ``p_base = base_from_ee @ ee_from_target @ X``, then into its camera,
-``p_cam = camera_from_base @ p_base``; its two components perpendicular to the corner's ray
-``(o, d)`` (camera frame; any model, the origins are used as they are), divided by the corner's
-scale in mm. The robust loss (Huber or Cauchy, in those normalised units) is applied by scaling
+``p_cam = camera_from_base @ p_base``; its offset across the corner's ray ``(o, d)`` (camera
+frame; any model, the origins are used as they are; ``rigs.ray_alignment.ray_offsets``), divided
+by the corner's scale in mm. The robust loss (Huber or Cauchy, in those normalised units) is applied by scaling
 each residual pair by ``sqrt(rho(r^2)) / |r|``, so that LM minimises ``sum rho``.
 
 Parameters are small corrections: camera ``camera_from_base = [exp(w / L) | t] @ T0`` (rotation
@@ -20,21 +26,13 @@ from functools import lru_cache
 
 import numpy as np
 
+from rigs.ray_alignment import perpendicular_basis, ray_offsets
 from rigs.transforms_jax import jax_x64 as _jax
 from rigs.transforms_jax import rotation_from_rotvec
 
-__all__ = ["RayRows", "Refinement", "refine_poses", "perpendicular_basis", "LOSSES"]
+__all__ = ["RayRows", "Refinement", "refine_rig_extrinsics", "LOSSES"]
 
 LOSSES = ("huber", "cauchy", "linear")
-
-
-def perpendicular_basis(directions) -> tuple[np.ndarray, np.ndarray]:
-    """Two (N, 3) unit vectors ``e1, e2`` perpendicular to each unit direction (N, 3) and to each other."""
-    d = np.asarray(directions, dtype=float)
-    helper = np.where(np.abs(d[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    e1 = np.cross(d, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    return e1, np.cross(d, e1)
 
 
 @dataclass(frozen=True)
@@ -89,13 +87,12 @@ def _solver(n_cameras: int, estimate_mount: bool, loss: str, k: float, max_steps
         return R, t, Rm, tm
 
     def residuals(y, args):
-        T0, M0, cam, o, e1, e2, X, B, s = args
+        T0, M0, cam, o, basis, X, B, s = args
         R, t, Rm, tm = unpack(y, T0, M0)
         p_ee = X @ Rm.T + tm
         p_b = jnp.einsum("mij,mj->mi", B[:, :3, :3], p_ee) + B[:, :3, 3]
         p_c = jnp.einsum("mij,mj->mi", R[cam], p_b) + t[cam]
-        rel = p_c - o
-        r = jnp.stack([jnp.sum(rel * e1, -1), jnp.sum(rel * e2, -1)], -1) / s[:, None]
+        r = ray_offsets(p_c, o, basis) / s[:, None]
         if loss == "linear":
             return r
         d2 = jnp.sum(r * r, -1)
@@ -109,6 +106,9 @@ def _solver(n_cameras: int, estimate_mount: bool, loss: str, k: float, max_steps
             factor = jnp.where(small, 1.0 - d2 / (4 * k * k), jnp.sqrt(k * k * jnp.log1p(d2s / (k * k)) / d2s))
         return r * factor[:, None]
 
+    # optimistix LM (docs/ARCHITECTURE.md, Optimisers): the robust loss and the mount make the
+    # residuals nonlinear beyond the ICP's closed-form step; jax differentiates them exactly, and
+    # the dense (2M, 6C + 6) problem is small
     solver = optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12)
 
     @jax.jit
@@ -122,9 +122,9 @@ def _solver(n_cameras: int, estimate_mount: bool, loss: str, k: float, max_steps
     return solve
 
 
-def refine_poses(rows: RayRows, camera_from_base0, ee_from_target0, *, estimate_mount: bool = False,
-                 loss: str = "huber", loss_scale: float = 3.0, max_steps: int = 200,
-                 scale_mm: float = 500.0, mount_scale_mm: float = 100.0) -> Refinement:
+def refine_rig_extrinsics(rows: RayRows, camera_from_base0, ee_from_target0, *, estimate_mount: bool = False,
+                          loss: str = "huber", loss_scale: float = 3.0, max_steps: int = 200,
+                          scale_mm: float = 500.0, mount_scale_mm: float = 100.0) -> Refinement:
     """Minimise the robust sum of normalised point-to-ray distances over all cameras (and the mount).
 
     Parameters
@@ -142,12 +142,12 @@ def refine_poses(rows: RayRows, camera_from_base0, ee_from_target0, *, estimate_
     _, jnp = _jax()
     T0 = np.asarray(camera_from_base0, dtype=float).reshape(-1, 4, 4)
     C = len(T0)
-    e1, e2 = perpendicular_basis(rows.directions)
-    args = tuple(jnp.asarray(a) for a in (T0, np.asarray(ee_from_target0, dtype=float), np.asarray(rows.camera, dtype=int),
-                                          rows.origins, e1, e2, rows.target_points, rows.base_from_ee, rows.scale_mm))
-    y0 = {"w": jnp.zeros((C, 3)), "t": jnp.zeros((C, 3))}
+    f64 = lambda a: jnp.asarray(np.asarray(a, dtype=float), dtype=jnp.float64)  # noqa: E731
+    args = (f64(T0), f64(ee_from_target0), jnp.asarray(np.asarray(rows.camera, dtype=int)), f64(rows.origins),
+            f64(perpendicular_basis(rows.directions)), f64(rows.target_points), f64(rows.base_from_ee), f64(rows.scale_mm))
+    y0 = {"w": jnp.zeros((C, 3), dtype=jnp.float64), "t": jnp.zeros((C, 3), dtype=jnp.float64)}
     if estimate_mount:
-        y0 |= {"mw": jnp.zeros(3), "mt": jnp.zeros(3)}
+        y0 |= {"mw": jnp.zeros(3, dtype=jnp.float64), "mt": jnp.zeros(3, dtype=jnp.float64)}
     solve = _solver(C, bool(estimate_mount), loss, float(loss_scale), int(max_steps), float(scale_mm), float(mount_scale_mm))
     R, t, Rm, tm, steps, ok, c0, c1 = solve(y0, args)
     T = np.tile(np.eye(4), (C, 1, 1))

@@ -47,6 +47,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from rigs.ray_alignment import rigid_fit
 from rigs.transforms import make_transform, rotvec_to_matrix
 
 from .estimate import GenericCalibration, GenericOptions, calibrate_generic
@@ -200,22 +201,13 @@ def _model(cal: GenericCalibration):
     return L, np.nan_to_num(C)
 
 
-def _kabsch(A, B):
-    """Rigid T (4, 4) minimising |A - T B|^2 for point sets (n, 3)."""
-    ca, cb = A.mean(axis=0), B.mean(axis=0)
-    U, _, Vt = np.linalg.svd((B - cb).T @ (A - ca))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return make_transform(R, ca - R @ cb)
-
-
 def _frame_from_full(fold: GenericCalibration, full_poses, keep, extent):
     """fold_from_full (4, 4) from the screens both calibrations placed (their corners)."""
     (x0, y0), (x1, y1) = extent
     corners = np.array([[x0, y0, 0, 1], [x1, y0, 0, 1], [x0, y1, 0, 1], [x1, y1, 0, 1]], float)
     A = np.concatenate([(fold.camera_from_screen[i] @ corners.T).T[:, :3] for i in range(len(keep))])
     B = np.concatenate([(full_poses[k] @ corners.T).T[:, :3] for k in keep])
-    return _kabsch(A, B)
+    return rigid_fit(B, A)
 
 
 def _skew(x):

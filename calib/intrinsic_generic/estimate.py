@@ -31,7 +31,7 @@ from rigs.raxel_camera import RaxelCamera
 from .gauge import canonical_from_working, transform_covariance, transform_lines
 from .lines import fit_lines, line_residuals, residual_variance, screen_points
 from .observations import MIN_POSES, Observations
-from .poses import refine_poses
+from .poses import refine_screen_poses
 from .screen_model import FITTABLE, ScreenParams
 from .pose_uncertainty import Modes, lateral, line_changes, rigid_point_changes
 from .seed import PinholeSeed, axis_from_angles, fit_stage_axis, max_relative_tilt_deg, pinhole_seed, stage_offsets
@@ -412,8 +412,8 @@ def _solve_poses(S, sig, m, R, t, screen: ScreenParams, fit_screen, stage: bool,
         if stage and not wanted:
             return R, t, screen, None
         D = np.column_stack([np.nan_to_num(fit.lines[:, 2:]), np.ones(len(fit.lines))])
-        sol = refine_poses(S, var, m & (fit.n_obs >= MIN_POSES)[None], R, t, fixed=fixed, scale_mm=scale_mm,
-                           screen=screen, directions=D, fit_screen=wanted)
+        sol = refine_screen_poses(S, var, m & (fit.n_obs >= MIN_POSES)[None], R, t, fixed=fixed, scale_mm=scale_mm,
+                                  screen=screen, directions=D, fit_screen=wanted)
         return sol.R, sol.t, (sol.screen if wanted else screen), sol
 
     R0, t0, declared = R, t, screen
@@ -444,8 +444,8 @@ def _solve_poses(S, sig, m, R, t, screen: ScreenParams, fit_screen, stage: bool,
         wanted = tuple(screen.fitted)
         fit, var = lines(R, t, screen)
         D = np.column_stack([np.nan_to_num(fit.lines[:, 2:]), np.ones(len(fit.lines))])
-        sol = refine_poses(S, var, m & (fit.n_obs >= MIN_POSES)[None], R, t, fixed=fixed, scale_mm=scale_mm,
-                           screen=screen, directions=D, fit_screen=wanted, covariance=True)
+        sol = refine_screen_poses(S, var, m & (fit.n_obs >= MIN_POSES)[None], R, t, fixed=fixed, scale_mm=scale_mm,
+                                  screen=screen, directions=D, fit_screen=wanted, covariance=True)
         R, t = sol.R, sol.t
         if wanted:
             screen = sol.screen
@@ -538,9 +538,9 @@ def _central(obs, per_pixel: _Field, sub, R, t, stage: bool, scale, opts, meta, 
     m &= (m.sum(axis=0) >= MIN_POSES)[None]
     var = residual_variance(R, sig, per_pixel.lines[sub, 2:])
     D = np.column_stack([np.nan_to_num(per_pixel.lines[sub, 2:]), np.ones(len(sub))])
-    sol = refine_poses(np.nan_to_num(S), var, m, R, t, fixed=None if stage else 0, central=True,
-                       centre0=np.zeros(3), scale_mm=float(np.median(np.linalg.norm(t, axis=1))),
-                       screen=screen, directions=D)
+    sol = refine_screen_poses(np.nan_to_num(S), var, m, R, t, fixed=None if stage else 0, central=True,
+                              centre0=np.zeros(3), scale_mm=float(np.median(np.linalg.norm(t, axis=1))),
+                              screen=screen, directions=D)
     t_c = sol.t - sol.centre[None]
     fld = _fit_field(obs, sol.R, t_c, scale=scale, outlier_sigma=opts.outlier_sigma,
                      centre=np.zeros(3), chunk=opts.chunk_pixels, progress=progress, screen=screen)

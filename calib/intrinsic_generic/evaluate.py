@@ -13,7 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from rigs.camera import as_pixels, as_points
-from rigs.transforms import check_transform, make_transform, rotvec_to_matrix
+from rigs.ray_alignment import point_to_line_icp, rotation_fit
+from rigs.rays import closest_point
+from rigs.transforms import check_transform, invert, make_transform
 
 __all__ = ["RayErrors", "ray_errors", "align_rays"]
 
@@ -54,12 +56,6 @@ def _residuals(T, points, origins, directions) -> np.ndarray:
     return rel - np.sum(rel * d, axis=1, keepdims=True) * d
 
 
-def _skew(x) -> np.ndarray:
-    """(M, 3, 3) cross-product matrices: ``_skew(x) @ w == x cross w``."""
-    z = np.zeros(len(x))
-    return np.stack([z, -x[:, 2], x[:, 1], x[:, 2], z, -x[:, 0], -x[:, 1], x[:, 0], z], 1).reshape(-1, 3, 3)
-
-
 def align_rays(points, origins, directions, *, initial=None, truth_directions=None, trim=0.0) -> np.ndarray:
     """Rigid ``truth_from_estimated`` minimising the squared distances of points to rays.
 
@@ -77,8 +73,10 @@ def align_rays(points, origins, directions, *, initial=None, truth_directions=No
     -------
     (4, 4) truth_from_estimated (rotation, translation mm). Rows with a non-finite value are
     skipped. Without ``initial`` the start translation solves the (linear) point-to-line least
-    squares for the start rotation; then Levenberg-Marquardt on the 6-dof pose (rotation about the points' centroid,
-    composed onto the current one) runs until the step is below 1e-12 rad / mm or 50 iterations.
+    squares for the start rotation (the point closest to the rays moved by it,
+    ``rigs.rays.closest_point``); then the point-to-line ICP of the points onto the rays
+    (``rigs.ray_alignment.point_to_line_icp``, trimmed) until a step moves no point by 1e-10 mm,
+    or 200 iterations.
     """
     p, o, d = (as_points(a, n) for a, n in ((points, "points"), (origins, "origins"), (directions, "directions")))
     td = None if truth_directions is None else as_points(truth_directions, "truth_directions")
@@ -92,39 +90,13 @@ def align_rays(points, origins, directions, *, initial=None, truth_directions=No
         raise ValueError(f"need at least 3 finite rays to align, got {int(ok.sum())}")
     p, o, d = p[ok], o[ok], d[ok] / np.linalg.norm(d[ok], axis=1, keepdims=True)
     if initial is not None:
-        T = check_transform(initial, "initial").copy()
+        T = check_transform(initial, "initial")
     else:
-        R = np.eye(3)
-        if td is not None:  # Kabsch: argmin sum |td - R d|^2
-            U, _, Vt = np.linalg.svd(d.T @ td[ok])
-            R = Vt.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
-        dr = d @ R.T
-        P = np.eye(3) - dr[:, :, None] * dr[:, None, :]  # (M, 3, 3) projectors across the rays
-        rhs = np.einsum("mij,mj->i", P, p - o @ R.T)
-        T = make_transform(R, np.linalg.lstsq(P.sum(0), rhs, rcond=None)[0])
-    lam, c = 1e-6, p.mean(0)
-    for _ in range(50):
-        r = _residuals(T, p, o, d)
-        dist2 = np.sum(r ** 2, axis=1)
-        keep = dist2 <= np.quantile(dist2, 1.0 - trim) if trim > 0 else np.ones(len(p), bool)
-        dr = d[keep] @ T[:3, :3].T
-        P = np.eye(3) - dr[:, :, None] * dr[:, None, :]
-        # residual of E^-1 p, E = rotation w about c then shift v: r + P ([p - c]x w - v)
-        J = np.concatenate([P @ _skew(p[keep] - c), -P], axis=2).reshape(-1, 6)
-        JtJ, g, cost = J.T @ J, J.T @ r[keep].ravel(), dist2[keep].sum()
-        while True:
-            step = np.linalg.lstsq(JtJ + lam * np.diag(np.diag(JtJ)), -g, rcond=None)[0]
-            Rw = rotvec_to_matrix(step[:3])
-            T_new = make_transform(Rw, c + step[3:] - Rw @ c) @ T
-            new = np.sum(_residuals(T_new, p[keep], o[keep], d[keep]) ** 2)
-            if new <= cost or lam > 1e8:
-                break
-            lam *= 10.0
-        if new <= cost:
-            T, lam = T_new, max(lam / 10.0, 1e-12)
-        if np.max(np.abs(step)) < 1e-12 or new > cost:
-            break
-    return T
+        R = np.eye(3) if td is None else rotation_fit(d, td[ok])
+        t, _ = closest_point((p - o @ R.T)[None], (d @ R.T)[None], allow_behind=True, min_angle=0.0)
+        T = make_transform(R, t[0])
+    icp = point_to_line_icp(o, d, p, invert(T), trim=trim, max_iterations=200, tolerance_mm=1e-10)
+    return invert(icp.camera_from_points)
 
 
 def ray_errors(estimated, truth, *, depths_mm=(450.0, 650.0), step_px=8, uv=None, align=True, trim=0.0) -> RayErrors:

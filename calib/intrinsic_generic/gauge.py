@@ -11,22 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["canonical_from_working", "closest_point_to_lines", "transform_lines", "transform_covariance"]
+from rigs.rays import closest_point
+
+__all__ = ["canonical_from_working", "transform_lines", "transform_covariance"]
 
 
 def _unit_dirs(lines: np.ndarray) -> np.ndarray:
     d = np.concatenate([lines[..., 2:4], np.ones(lines.shape[:-1] + (1,))], axis=-1)
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
-
-
-def closest_point_to_lines(lines: np.ndarray) -> np.ndarray:
-    """(3,) mm: the point with the least sum of squared distances to lines (n, 4) (NaN rows skipped)."""
-    lines = lines[np.isfinite(lines).all(axis=1)]
-    d = _unit_dirs(lines)
-    o = np.column_stack([lines[:, :2], np.zeros(len(lines))])
-    A = len(d) * np.eye(3) - d.T @ d  # sum of (I - d d^T)
-    b = o.sum(axis=0) - d.T @ np.einsum("ni,ni->n", d, o)
-    return np.linalg.solve(A, b)
 
 
 def canonical_from_working(grid_lines: np.ndarray) -> np.ndarray:
@@ -49,7 +41,9 @@ def canonical_from_working(grid_lines: np.ndarray) -> np.ndarray:
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     R = np.stack([x, y, z])
-    c = closest_point_to_lines(grid_lines.reshape(-1, 4))
+    lines = grid_lines[ok]  # the rays' least-squares centre
+    c = closest_point(np.column_stack([lines[:, :2], np.zeros(len(lines))])[None], d[ok][None], allow_behind=True,
+                      min_angle=0.0)[0][0]
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = -R @ c

@@ -17,7 +17,7 @@ from rigs.transforms_jax import jax_x64 as _jax
 from rigs.screen_optics import apparent_points
 from rigs.transforms_jax import rotation_from_rotvec
 
-__all__ = ["PoseSolution", "refine_poses"]
+__all__ = ["PoseSolution", "refine_screen_poses"]
 
 
 @dataclass(frozen=True)
@@ -112,9 +112,9 @@ def _residuals(y, args):
     return _eliminated_residuals(jnp, P, w, y.get("c"))
 
 
-def refine_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool = False, centre0=None,
-                 scale_mm: float = 300.0, max_steps: int = 100, screen=None, directions=None,
-                 fit_screen: tuple[str, ...] = (), covariance: bool = False) -> PoseSolution:
+def refine_screen_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool = False, centre0=None,
+                        scale_mm: float = 300.0, max_steps: int = 100, screen=None, directions=None,
+                        fit_screen: tuple[str, ...] = (), covariance: bool = False) -> PoseSolution:
     """Optimise the screen poses (and a central model's centre) on the line-eliminated cost.
 
     Parameters

@@ -1,4 +1,5 @@
-"""closest_point / point_covariance against closed forms, brute-force minimisation and Monte Carlo."""
+"""closest_point / point_covariance (rigs.rays, re-exported by triangulate) against closed forms,
+brute-force minimisation and Monte Carlo."""
 
 import numpy as np
 import pytest
@@ -6,7 +7,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.optimize import minimize
 
-from triangulate import STATUS, closest_point, point_covariance
+from rigs.rays import STATUS, closest_point, point_covariance
 
 
 def rays_through(points, origins, rng=None, sigma_mm=0.0):

@@ -1,5 +1,8 @@
 """The point closest to n rays: closed-form weighted least squares, robust ray dropping, covariance.
 
+The one closest-point-to-rays of raxel: triangulation (``triangulate`` re-exports these names)
+and the camera frame of generic intrinsics (the rays' least-squares centre) both use it.
+
 For point ``x`` and rays ``(o_i, d_i)`` (unit ``d_i``) the squared distance to ray i is
 ``|P_i (x - o_i)|^2`` with ``P_i = I - d_i d_i^T``. Minimising ``sum_i w_i |P_i (x - o_i)|^2``
 gives the 3x3 normal equations ``A x = b`` with ``A = sum_i w_i P_i`` and ``b = sum_i w_i P_i o_i``,

@@ -37,6 +37,7 @@ def pose_from_rays(directions, object_points, method: str = "sqpnp") -> tuple[np
         raise ValueError(f"PnP ({method}): only {int(ok.sum())} points have a forward ray (need >= {need})")
     xy = np.ascontiguousarray(d[ok, :2] / d[ok, 2:3])
     Xo = np.ascontiguousarray(X[ok])
+    # OpenCV (docs/ARCHITECTURE.md, Optimisers): closed-form PnP starts (SQPnP, EPnP), then its LM polish
     found, rvec, tvec = cv2.solvePnP(Xo, xy, np.eye(3), None, flags=flags[method])
     if not found:
         raise ValueError(f"PnP ({method}) found no pose")

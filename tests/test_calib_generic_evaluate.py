@@ -109,6 +109,32 @@ def test_trim_ignores_outliers_in_the_alignment_but_reports_them():
     np.testing.assert_allclose(T, BIG, atol=1e-8)
 
 
+def test_noisy_alignment_is_the_least_squares_pose():
+    """With noise the alignment is the least-squares pose: scipy's Levenberg-Marquardt on the same
+    point-to-ray distances (an independent solver; it replaced a hand-written LM here) finds the
+    same pose within 1e-6 mm at every point, and the pose is within its noise of the truth."""
+    from scipy.optimize import least_squares
+
+    rng = np.random.default_rng(3)
+    _, d = TRUTH.pixel_to_ray(TRUTH.pixel_grid()[::53])
+    o = rng.normal(0, 1, d.shape)
+    p = o + rng.uniform(400, 700, (len(d), 1)) * d + rng.normal(0, 0.05, d.shape)  # 50 um of scatter
+    pt = p @ BIG[:3, :3].T + BIG[:3, 3]
+    T = align_rays(pt, o, d, truth_directions=d @ BIG[:3, :3].T)
+
+    def residuals(x):
+        M = make_transform(rotvec_to_matrix(x[:3] / 500.0), x[3:]) @ T
+        oo, dd = o @ M[:3, :3].T + M[:3, 3], d @ M[:3, :3].T
+        rel = pt - oo
+        return (rel - np.sum(rel * dd, axis=1, keepdims=True) * dd).ravel()
+
+    ref = least_squares(residuals, np.zeros(6), method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    T_ref = make_transform(rotvec_to_matrix(ref.x[:3] / 500.0), ref.x[3:]) @ T
+    moved = lambda A: o @ A[:3, :3].T + A[:3, 3]  # noqa: E731
+    assert np.max(np.linalg.norm(moved(T) - moved(T_ref), axis=1)) < 1e-6
+    assert np.max(np.linalg.norm(moved(T) - moved(BIG), axis=1)) < 0.03  # measured 0.015 mm: ~740 rays of 50 um
+
+
 @given(st.lists(st.floats(-1, 1), min_size=3, max_size=3).filter(lambda a: np.linalg.norm(a) > 1e-3),
        st.floats(0.0, np.pi), st.lists(st.floats(-577.0, 577.0), min_size=3, max_size=3))
 def test_any_rigid_gauge_is_recovered(axis, angle, t):

@@ -275,6 +275,7 @@ def calibrate_extrinsics(rig: Rig, target: Target, robot_poses: RobotPoses,
             raise ValueError(f"camera {cam.name!r}: {err}") from None
         dist = np.linalg.norm(transform_points(seed, p) - cam.o, axis=1)
         scale = cam.sigma_px * _rad_per_px(rig[cam.name].model, cam.uv, cam.d) * dist
+        # the paper's point-to-line ICP (docs/ARCHITECTURE.md, Optimisers), then the joint refinement below
         icp = point_to_line_icp(cam.o, cam.d, p, seed, 1.0 / scale ** 2, max_iterations=options.icp_iterations,
                                 tolerance_mm=options.icp_tolerance_mm)
         r = _distances(cam, icp.camera_from_points, p) / scale

@@ -47,8 +47,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rigs.ray_alignment import rigid_fit
-from rigs.transforms import make_transform, rotvec_to_matrix
+from rigs.ray_alignment import point_to_ray_distances, rigid_fit
+from rigs.transforms import make_transform, rotate_vectors, rotvec_to_matrix, transform_points
 
 from .estimate import GenericCalibration, GenericOptions, calibrate_generic
 from .evaluate import align_rays
@@ -242,7 +242,12 @@ def _step(T, x, c, scale):
 
 def _solve_pose(cal, T, L, C, S, sig, m, outlier_sigma=5.0, iterations=30):
     """Re-solve the rigid pose T of one held-out screen with the lines fixed (Gauss-Newton,
-    weights from the predicted variances, then robust rejection); returns (T, mask)."""
+    weights from the predicted variances, then robust rejection); returns (T, mask).
+
+    Hand-written on purpose (docs/ARCHITECTURE.md, Optimisers): the weights and the refracted
+    screen points are re-evaluated at every iterate (iteratively reweighted), which a library
+    least-squares solver would either differentiate through (a different estimator) or need this
+    loop around."""
     m = m.copy()
     scale = float(np.linalg.norm(T[:3, 3])) or 1.0
     for rnd in range(3):
@@ -405,10 +410,7 @@ def _halves(obs_s, options, z_w):
     Xa = np.column_stack([La[ok, 0] + La[ok, 2] * z_w, La[ok, 1] + La[ok, 3] * z_w, np.full(ok.sum(), z_w)])
     ob = np.column_stack([Lb[ok, :2], np.zeros(ok.sum())])
     T = align_rays(Xa, ob, _dirs(Lb[ok]), truth_directions=_dirs(La[ok]))
-    o = ob @ T[:3, :3].T + T[:3, 3]
-    d = _dirs(Lb[ok]) @ T[:3, :3].T
-    rel = Xa - o
-    dist = np.linalg.norm(rel - (rel * d).sum(axis=1, keepdims=True) * d, axis=1)
+    dist = point_to_ray_distances(transform_points(T, ob), rotate_vectors(T, _dirs(Lb[ok])), Xa)
     zb = ((Xa - T[:3, 3]) @ T[:3, :3])[:, 2]  # the point's depth in the second half's frame
     pred = np.sqrt(_ray_var(Ca[ok], np.full(ok.sum(), z_w)).sum(axis=1) + _ray_var(Cb[ok], zb).sum(axis=1))
     diff = np.full(len(La), np.nan)

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from rigs.camera import as_pixels, as_points
-from rigs.ray_alignment import point_to_line_icp, rotation_fit
+from rigs.ray_alignment import point_to_line_icp, point_to_ray_distances, rotation_fit
 from rigs.rays import closest_point
-from rigs.transforms import check_transform, invert, make_transform
+from rigs.transforms import check_transform, invert, make_transform, rotate_vectors, transform_points
 
 __all__ = ["RayErrors", "ray_errors", "align_rays"]
 
@@ -46,14 +46,6 @@ class RayErrors:
                  "rms_um": lambda x: np.sqrt(np.mean(x ** 2))}
         out = {k: (float(f(d)) if d.size else None) for k, f in stats.items()}
         return out | {"n": int(d.size), "n_missing": int(self.distance_mm.size - d.size)}
-
-
-def _residuals(T, points, origins, directions) -> np.ndarray:
-    """(M, 3) perpendicular offsets (I - d d^T)(p - o) of points from the rays mapped by ``T``."""
-    o = origins @ T[:3, :3].T + T[:3, 3]
-    d = directions @ T[:3, :3].T
-    rel = points - o
-    return rel - np.sum(rel * d, axis=1, keepdims=True) * d
 
 
 def align_rays(points, origins, directions, *, initial=None, truth_directions=None, trim=0.0) -> np.ndarray:
@@ -143,5 +135,5 @@ def ray_errors(estimated, truth, *, depths_mm=(450.0, 650.0), step_px=8, uv=None
     rep = lambda a: np.repeat(a[:, None, :], len(z), axis=1)[ok]  # noqa: E731  (N, 3) -> (M, 3)
     T = align_rays(pts[ok], rep(eo), rep(ed), truth_directions=rep(td), trim=trim) if align else np.eye(4)
     dist = np.full(ok.shape, np.nan)
-    dist[ok] = np.linalg.norm(_residuals(T, pts[ok], rep(eo), rep(ed)), axis=1)
+    dist[ok] = point_to_ray_distances(transform_points(T, rep(eo)), rotate_vectors(T, rep(ed)), pts[ok])
     return RayErrors(uv=uv, depths_mm=z, distance_mm=dist, truth_from_estimated=T)

@@ -174,6 +174,8 @@ def refine_screen_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central:
     if central:
         y0["c"] = jnp.zeros(3) if centre0 is None else jnp.asarray(centre0, dtype=float)
     initial = float(jnp.sum(_residuals(y0, args) ** 2))
+    # optimistix LM (docs/ARCHITECTURE.md, Optimisers): jax differentiates the line elimination and the
+    # screen model exactly, jit reuses one compilation per layout; the problem is dense and small.
     # normal equations (J^T J is 6K x 6K) are 3-4x faster than QR of the tall Jacobian, same result
     solver = optx.LevenbergMarquardt(rtol=1e-8, atol=1e-8, linear_solver=lx.Normal(lx.Cholesky()))
     sol = optx.least_squares(_residuals, solver, y0, args=args, max_steps=max_steps, throw=False)

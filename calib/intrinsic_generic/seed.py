@@ -69,6 +69,7 @@ def pinhole_seed(obs: Observations, *, stage_offsets_mm=None, points_per_pose: i
     usable = [i for i, o in enumerate(obj) if len(o) >= 50]
     if len(usable) < 3:
         raise ValueError(f"{obs.source}: fewer than 3 poses with 50 valid pixels; cannot seed the calibration")
+    # OpenCV (docs/ARCHITECTURE.md, Optimisers): Zhang's closed-form start and the 12-coefficient model
     rms, K, dist, rvecs, tvecs = cv2.calibrateCamera([obj[i] for i in usable], [img[i] for i in usable], (w, h),
                                                      None, None, flags=flags, criteria=crit)
     planar_rms = float(rms)
@@ -164,6 +165,8 @@ def _axis_fit(obj, img, ds, p0, pupil: bool, axis_free: bool = True):
         X = obj + ds[:, None] * axis_from_angles(np.arctan(p[_N_LENS:]))[None]
         return (_project(p, X) - img).ravel()
 
+    # scipy TRF (docs/ARCHITECTURE.md, Optimisers): a small dense fit of the numpy projection above;
+    # x_scale="jac" evens out pixels, distortion coefficients and the axis tangents
     sol = least_squares(resid, p0[free], method="trf", x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
     r = sol.fun
     s2 = float(r @ r) / max(len(r) - int(free.sum()), 1)

@@ -147,6 +147,7 @@ def _fit(points, uv, layout: _Parameters, p0, directions: bool) -> np.ndarray:
         K, dist, centre = layout.unpack(p)
         return (_project(points, K, dist, centre, directions) - uv).ravel()
 
+    # scipy (MINPACK LM; docs/ARCHITECTURE.md, Optimisers): a small dense fit of the numpy pinhole projection
     sol = least_squares(residuals, p0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=200 * (len(p0) + 1))
     return sol.x
 

@@ -234,6 +234,8 @@ def bundle_adjust(names, detections, single, camera_from_rig, poses, options):
                                         for ci, n in enumerate(names) for fi, f in enumerate(frames) if f in poses[n])
     x0 = layout.pack([camera_from_rig[n] for n in names], rig_from_board)
     pattern = sparsity(layout, obs)
+    # scipy TRF (docs/ARCHITECTURE.md, Optimisers): the bundle is large and sparse; TRF + LSMR uses the
+    # sparse analytic Jacobian that a dense LM (optimistix) would factor as a dense matrix
     sol = least_squares(residuals, x0, jac=lambda x, *args: jacobian(x, *args, pattern), args=(layout, obs), method="trf",
                         x_scale="jac", xtol=1e-10, ftol=1e-10, max_nfev=100, tr_options={"atol": 1e-12, "btol": 1e-12})
     sq = np.sum(residuals(sol.x, layout, obs).reshape(-1, 2) ** 2, axis=1)

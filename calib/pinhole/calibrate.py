@@ -199,7 +199,7 @@ def calibrate_camera(
         if options.initial is not None:
             K0 = options.initial.K.copy()
             d0 = cv_dist(options.initial.dist, n_dist)
-        try:
+        try:  # OpenCV (docs/ARCHITECTURE.md, Optimisers): the reference calibration, with its closed-form start
             rms, K, dist, rvecs, tvecs, std_i, _, _ = cv2.calibrateCameraExtended(
                 obj, img, image_size, K0, d0, flags=flags,
                 criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12),

@@ -112,7 +112,7 @@ def _pnp_views(camera: PinholeCamera, detections: dict[str, Detection], image_si
             rejected[name] = f"only {len(det)} corners (need 6)"
             continue
         P, uv = np.ascontiguousarray(det.object_points, float), np.ascontiguousarray(det.uv, float)
-        ok, rvec, tvec = cv2.solvePnP(P, uv, camera.K, d)
+        ok, rvec, tvec = cv2.solvePnP(P, uv, camera.K, d)  # OpenCV PnP (docs/ARCHITECTURE.md, Optimisers)
         if not ok:
             rejected[name] = "no board pose (solvePnP failed)"
             continue

@@ -58,6 +58,7 @@ def calibrate_multiview(names, detections, single, poses, options):
     if not options.refine_intrinsics:
         intr_flags |= cv2.CALIB_FIX_INTRINSIC
     try:
+        # OpenCV (docs/ARCHITECTURE.md, Optimisers): OpenCV 5's reference multi-camera solver
         out = cv2.calibrateMultiviewExtended(
             obj, image_points, [tuple(single[n].camera.image_size) for n in names], mask,
             np.full(len(names), cv2.CALIB_MODEL_PINHOLE, np.uint8), K0, D0, None, None,
@@ -105,7 +106,7 @@ def stereo_calibrate(names, detections, single, camera_from_rig, options):
     flags = (cv_flags(replace(options.intrinsics, initial=None)) | cv2.CALIB_USE_INTRINSIC_GUESS
              if options.refine_intrinsics else cv2.CALIB_FIX_INTRINSIC)
     T0 = camera_from_rig[b] @ invert(camera_from_rig[a])
-    try:
+    try:  # OpenCV (docs/ARCHITECTURE.md, Optimisers): the reference two-camera solver users compare with
         out = cv2.stereoCalibrateExtended(
             obj, img1, img2, ca.K.copy(), cv_dist(ca.dist, n_dist), cb.K.copy(), cv_dist(cb.dist, n_dist), tuple(ca.image_size),
             T0[:3, :3].copy(), T0[:3, 3].reshape(3, 1).copy(), flags=flags | cv2.CALIB_USE_EXTRINSIC_GUESS,

@@ -151,9 +151,9 @@ def test_non_finite_and_zero_weight_rows_are_left_out():
 
 def test_ray_offsets_are_the_same_in_jax():
     """The residual the jax refinement of the extrinsics evaluates is this one, on jax arrays."""
-    from rigs.transforms_jax import jax_x64
+    import jax
+    import jax.numpy as jnp
 
-    _, jnp = jax_x64()
     rng = np.random.default_rng(0)
     p, o, d = rng.normal(size=(3, 50, 3))
     basis = perpendicular_basis(d)
@@ -163,7 +163,9 @@ def test_ray_offsets_are_the_same_in_jax():
     np.testing.assert_allclose(np.linalg.norm(r, axis=1), np.linalg.norm(rel - (rel * dn).sum(1)[:, None] * dn, axis=1),
                                atol=1e-12)
     np.testing.assert_allclose(np.einsum("nij,nj->ni", basis, dn), 0.0, atol=1e-12)
-    rj = ray_offsets(jnp.asarray(p, dtype=jnp.float64), jnp.asarray(o, dtype=jnp.float64), jnp.asarray(basis, dtype=jnp.float64))
+    with jax.enable_x64(True):
+        rj = jax.jit(ray_offsets)(*(jnp.asarray(a, dtype=jnp.float64) for a in (p, o, basis)))
+        assert rj.dtype == jnp.float64
     np.testing.assert_allclose(np.asarray(rj), r, atol=1e-12)
 
 

@@ -21,7 +21,7 @@ EXACT_MM = 1e-8
 def _extrinsic_error_mm() -> float:
     """Largest camera-position error (mm) of the joint extrinsic refinement on exact rays: two
     non-central cameras, a 4 x 3 grid on a robot at 5 poses, started 5 mm / 1 degree off."""
-    from calib.extrinsic_icp.refine import RayRows, refine_poses
+    from calib.extrinsic_icp.refine import RayRows, refine_rig_extrinsics
 
     rng = np.random.default_rng(0)
     eyes = ((400.0, 0.0, 300.0), (0.0, -400.0, 350.0))
@@ -41,7 +41,7 @@ def _extrinsic_error_mm() -> float:
     cam, o, d, Xs, B = (np.concatenate(a) for a in zip(*rows))
     start = np.array([make_transform(rotvec_to_matrix(rng.normal(scale=0.01, size=3)), [5.0, 0.0, 0.0]) @ T
                       for T in camera_from_base])
-    ref = refine_poses(RayRows(cam, o, d, Xs, B, np.full(len(cam), 0.1)), start, ee_from_target, loss="linear")
+    ref = refine_rig_extrinsics(RayRows(cam, o, d, Xs, B, np.full(len(cam), 0.1)), start, ee_from_target, loss="linear")
     return float(np.abs(ref.camera_from_base[:, :3, 3] - camera_from_base[:, :3, 3]).max())
 
 
@@ -49,7 +49,7 @@ def _generic_error_mm() -> tuple[float, str]:
     """Largest screen-position error (mm) of the generic calibration's pose solve on exact screen
     points (200 random non-central pixel lines, 4 tilted screen poses, pose 0 held), and the dtype
     of the point changes of its covariance."""
-    from calib.intrinsic_generic.poses import refine_poses
+    from calib.intrinsic_generic.poses import refine_screen_poses
 
     rng = np.random.default_rng(1)
     n, K = 200, 4
@@ -64,7 +64,7 @@ def _generic_error_mm() -> tuple[float, str]:
     S = np.einsum("kji,knj->kni", R, P - t[:, None])[..., :2]
     R0 = np.array([R[0]] + [rotvec_to_matrix(rng.normal(scale=0.01, size=3)) @ Rk for Rk in R[1:]])
     t0 = t + np.r_[[np.zeros(3)], rng.normal(scale=3.0, size=(K - 1, 3))]
-    sol = refine_poses(S, np.full((K, n, 2), 1e-4), np.ones((K, n), bool), R0, t0, covariance=True)
+    sol = refine_screen_poses(S, np.full((K, n, 2), 1e-4), np.ones((K, n), bool), R0, t0, covariance=True)
     dP = sol.point_changes(S, dirs / np.linalg.norm(dirs, axis=1, keepdims=True), np.eye(sol.covariance.shape[0])[:, :2])
     return float(np.abs(sol.t - t).max()), str(dP.dtype)
 

@@ -47,7 +47,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rigs.transforms import make_transform, rotvec_to_matrix
+from rigs.ray_alignment import point_to_ray_distances, rigid_fit
+from rigs.transforms import make_transform, rotate_vectors, rotvec_to_matrix, transform_points
 
 from .estimate import GenericCalibration, GenericOptions, calibrate_generic
 from .evaluate import align_rays
@@ -200,22 +201,13 @@ def _model(cal: GenericCalibration):
     return L, np.nan_to_num(C)
 
 
-def _kabsch(A, B):
-    """Rigid T (4, 4) minimising |A - T B|^2 for point sets (n, 3)."""
-    ca, cb = A.mean(axis=0), B.mean(axis=0)
-    U, _, Vt = np.linalg.svd((B - cb).T @ (A - ca))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return make_transform(R, ca - R @ cb)
-
-
 def _frame_from_full(fold: GenericCalibration, full_poses, keep, extent):
     """fold_from_full (4, 4) from the screens both calibrations placed (their corners)."""
     (x0, y0), (x1, y1) = extent
     corners = np.array([[x0, y0, 0, 1], [x1, y0, 0, 1], [x0, y1, 0, 1], [x1, y1, 0, 1]], float)
     A = np.concatenate([(fold.camera_from_screen[i] @ corners.T).T[:, :3] for i in range(len(keep))])
     B = np.concatenate([(full_poses[k] @ corners.T).T[:, :3] for k in keep])
-    return _kabsch(A, B)
+    return rigid_fit(B, A)
 
 
 def _skew(x):
@@ -250,7 +242,12 @@ def _step(T, x, c, scale):
 
 def _solve_pose(cal, T, L, C, S, sig, m, outlier_sigma=5.0, iterations=30):
     """Re-solve the rigid pose T of one held-out screen with the lines fixed (Gauss-Newton,
-    weights from the predicted variances, then robust rejection); returns (T, mask)."""
+    weights from the predicted variances, then robust rejection); returns (T, mask).
+
+    Hand-written on purpose (docs/ARCHITECTURE.md, Optimisers): the weights and the refracted
+    screen points are re-evaluated at every iterate (iteratively reweighted), which a library
+    least-squares solver would either differentiate through (a different estimator) or need this
+    loop around."""
     m = m.copy()
     scale = float(np.linalg.norm(T[:3, 3])) or 1.0
     for rnd in range(3):
@@ -413,10 +410,7 @@ def _halves(obs_s, options, z_w):
     Xa = np.column_stack([La[ok, 0] + La[ok, 2] * z_w, La[ok, 1] + La[ok, 3] * z_w, np.full(ok.sum(), z_w)])
     ob = np.column_stack([Lb[ok, :2], np.zeros(ok.sum())])
     T = align_rays(Xa, ob, _dirs(Lb[ok]), truth_directions=_dirs(La[ok]))
-    o = ob @ T[:3, :3].T + T[:3, 3]
-    d = _dirs(Lb[ok]) @ T[:3, :3].T
-    rel = Xa - o
-    dist = np.linalg.norm(rel - (rel * d).sum(axis=1, keepdims=True) * d, axis=1)
+    dist = point_to_ray_distances(transform_points(T, ob), rotate_vectors(T, _dirs(Lb[ok])), Xa)
     zb = ((Xa - T[:3, 3]) @ T[:3, :3])[:, 2]  # the point's depth in the second half's frame
     pred = np.sqrt(_ray_var(Ca[ok], np.full(ok.sum(), z_w)).sum(axis=1) + _ray_var(Cb[ok], zb).sum(axis=1))
     diff = np.full(len(La), np.nan)

@@ -17,7 +17,7 @@ from rigs.jax_precision import float64, jax_x64 as _jax
 from rigs.screen_optics import apparent_points
 from rigs.transforms_jax import rotation_from_rotvec
 
-__all__ = ["PoseSolution", "refine_poses"]
+__all__ = ["PoseSolution", "refine_screen_poses"]
 
 
 @dataclass(frozen=True)
@@ -114,9 +114,9 @@ def _residuals(y, args):
 
 
 @float64
-def refine_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool = False, centre0=None,
-                 scale_mm: float = 300.0, max_steps: int = 100, screen=None, directions=None,
-                 fit_screen: tuple[str, ...] = (), covariance: bool = False) -> PoseSolution:
+def refine_screen_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool = False, centre0=None,
+                        scale_mm: float = 300.0, max_steps: int = 100, screen=None, directions=None,
+                        fit_screen: tuple[str, ...] = (), covariance: bool = False) -> PoseSolution:
     """Optimise the screen poses (and a central model's centre) on the line-eliminated cost.
 
     Parameters
@@ -176,6 +176,8 @@ def refine_poses(S, var, mask, R0, t0, *, fixed: int | None = 0, central: bool =
     if central:
         y0["c"] = jnp.zeros(3) if centre0 is None else jnp.asarray(centre0, dtype=float)
     initial = float(jnp.sum(_residuals(y0, args) ** 2))
+    # optimistix LM (docs/ARCHITECTURE.md, Optimisers): jax differentiates the line elimination and the
+    # screen model exactly, jit reuses one compilation per layout; the problem is dense and small.
     # normal equations (J^T J is 6K x 6K) are 3-4x faster than QR of the tall Jacobian, same result
     solver = optx.LevenbergMarquardt(rtol=1e-8, atol=1e-8, linear_solver=lx.Normal(lx.Cholesky()))
     sol = optx.least_squares(_residuals, solver, y0, args=args, max_steps=max_steps, throw=False)

@@ -29,7 +29,7 @@ import numpy as np
 
 from rigs.fileio import check_format, read_json, write_json
 
-from .rays import STATUS, TriangulationInfo
+from rigs.rays import STATUS, TriangulationInfo
 
 __all__ = ["load_keypoints", "save_points", "load_points", "inconsistent"]
 

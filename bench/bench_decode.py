@@ -30,7 +30,9 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
+import math
 import os
 import subprocess
 import sys
@@ -48,6 +50,9 @@ from patterns import (DecodeOptions, PhaseDecoder, ReaderOptions, decode_errors,
 from rigs import load_rig, load_screen  # noqa: E402
 from rigs.simulate import Sensor, stage_poses, texture_luminance, view_plane  # noqa: E402
 from timing import best_of  # noqa: E402  (bench/timing.py, beside this script)
+
+#: the decoder before the speed work of issue 18 (the baseline of the same-run comparison)
+BASELINE = "ec34d50"
 
 FRINGES_ENCODE = """
 import sys, json, numpy as np, fringes
@@ -86,8 +91,10 @@ def accuracy(xy, truth, valid, fine):
     return decode_errors(xy, valid, truth, fine).summary()
 
 
-def _decode(seq, frames, sensor, threads):
-    dec = PhaseDecoder(seq, frames[0].shape, DecodeOptions(saturation=sensor.max_dn, threads=threads))
+def _decode(seq, frames, sensor, threads, package=None):
+    """Decode in memory with this repository's decoder, or with ``package`` (a baseline's ``patterns``)."""
+    mod = package or sys.modules["patterns"]
+    dec = mod.PhaseDecoder(seq, frames[0].shape, mod.DecodeOptions(saturation=sensor.max_dn, threads=threads))
     for f, img in zip(seq.frames, frames):
         dec.add(f.index, img, copy=False)
     return dec.result()
@@ -118,58 +125,98 @@ def _compile_seconds() -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scale", type=float, default=0.5, help="camera resolution factor (1 = 4056x3040)")
-    ap.add_argument("--distance", type=float, default=300.0, help="monitor distance, mm")
+    ap.add_argument("--distance", type=float, default=300.0, help="monitor distance, mm (the screen fills the image)")
+    ap.add_argument("--background-distance", type=float, default=615.0,
+                    help="monitor distance of the second scene, mm (615: 36 %% of the image off the screen); 0: none")
+    ap.add_argument("--baseline", default=BASELINE, help="git revision of the decoder to compare with (same run)")
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--fringes-python", default="/tmp/bench-venv/bin/python", help="interpreter with `fringes` installed")
     ap.add_argument("--no-peers", action="store_true", help="floor and raxel only (e.g. at full resolution)")
     ap.add_argument("--no-files", action="store_true", help="skip decoding from PNG / NPY files")
+    ap.add_argument("--no-compile", action="store_true", help="skip measuring the kernels' compile time")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args(argv)
 
-    rng = np.random.default_rng(0)
     screen = load_screen("monitor-27in-4k")
     cam = load_rig()["cam0"].model.scaled(args.scale)
-    view = view_plane(cam, stage_poses(screen, [args.distance])[0], screen)
-    truth = view.screen_xy
     sensor = Sensor()
-    h, w = truth.shape[:2]
     fine = np.array(screen.resolution) / 64
-    print(f"scene: {w}x{h} camera (x{args.scale:g}), {screen.resolution[0]}x{screen.resolution[1]} monitor at "
-          f"{args.distance:g} mm, 12-bit sensor, gamma 2.2")
-
     seq = make_sequence(screen.resolution, gamma=screen.gamma, bit_depth=16)
-    frames = render_captures(view, screen, [render_frame(seq, f) for f in seq.frames], sensor, rng)
-    rows = []
+    base, base_sha = load_baseline(args.baseline) if args.baseline else (None, None)
+    print(f"baseline: the decoder at {args.baseline} ({base_sha[:10]})" if base else "no baseline")
+    compile_s = math.nan if args.no_compile else _compile_seconds()
+    out = {"scale": args.scale, "compile_seconds": compile_s, "baseline": base_sha, "scenes": []}
+    distances = [args.distance] + ([args.background_distance] if args.background_distance else [])
+    for n_scene, distance in enumerate(distances):
+        rng = np.random.default_rng(0)
+        view = view_plane(cam, stage_poses(screen, [distance])[0], screen)
+        truth = view.screen_xy
+        h, w = truth.shape[:2]
+        off = 1 - np.count_nonzero(np.isfinite(truth[..., 0])) / truth[..., 0].size
+        print(f"\nscene: {w}x{h} camera (x{args.scale:g}), {screen.resolution[0]}x{screen.resolution[1]} monitor at "
+              f"{distance:g} mm ({100 * off:.0f} % of the image off the screen), 12-bit sensor, gamma 2.2")
+        frames = render_captures(view, screen, [render_frame(seq, f) for f in seq.frames], sensor, rng)
+        rows = []
 
-    def floor():
-        acc = np.zeros((h, w), np.float32)
-        for img in frames:
-            np.add(acc, img, out=acc)
-        return acc
+        def floor():
+            acc = np.zeros((h, w), np.float32)
+            for img in frames:
+                np.add(acc, img, out=acc)
+            return acc
 
-    t_floor, _ = best_of(floor, args.repeat + 1)
-    rows.append(("floor: read + sum 96 frames", 96, t_floor, None))
+        t_floor, _ = best_of(floor, args.repeat + 1)
+        rows.append(("floor: read + sum 96 frames", 96, t_floor, None))
+        if n_scene == 0:
+            t = time.perf_counter()
+            _decode(seq, [f[:48, :64].copy() for f in frames], sensor, 2)      # warm-up (cached kernels)
+            print(f"numba kernels: compile {compile_s:.1f} s once (empty cache), then {time.perf_counter() - t:.2f} s "
+                  "per process to load them from the cache")
+            if base:
+                _decode(seq, [f[:48, :64].copy() for f in frames], sensor, 2, base)
+        rows.append(_timed("raxel probabilistic, 1 thread", lambda: _decode(seq, frames, sensor, 1), truth, fine,
+                           args.repeat))
+        if base:
+            rows.extend(_against_baseline(seq, frames, sensor, truth, fine, args.repeat, base))
+        else:
+            rows.append(_timed("raxel probabilistic, 2 threads", lambda: _decode(seq, frames, sensor, 2), truth, fine,
+                               args.repeat))
+        if n_scene == 0 and not args.no_files:
+            rows.extend(_from_files(seq, frames, sensor, truth, fine, args.repeat))
+        del frames
+        if n_scene == 0 and not args.no_peers:
+            rows.append(_opencv(view, screen, sensor, rng, truth, fine, args.repeat))
+            rows.append(_fringes(args.fringes_python, view, screen, sensor, rng, truth, fine))
+        out["scenes"].append({"distance_mm": distance, "image": [w, h], "off_screen": off,
+                              "rows": _print_table(rows, t_floor)})
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1))
+    return 0
 
-    compile_s = _compile_seconds()
-    t = time.perf_counter()
-    _decode(seq, [f[:48, :64].copy() for f in frames], sensor, 2)      # warm-up (cached kernels)
-    print(f"numba kernels: compile {compile_s:.1f} s once (empty cache), then {time.perf_counter() - t:.2f} s per "
-          "process to load them from the cache")
-    for threads in (1, 2):
-        def run():
-            return _decode(seq, frames, sensor, threads)
 
-        t, dec = best_of(run, args.repeat)
-        rows.append((f"raxel probabilistic, {threads} thread{'s' if threads > 1 else ''}", 96, t,
-                     accuracy(dec.screen_xy, truth, dec.valid, fine)))
-    if not args.no_files:
-        rows.extend(_from_files(seq, frames, sensor, truth, fine, args.repeat))
-    del frames
+def _timed(name, run, truth, fine, repeat):
+    t, dec = best_of(run, repeat)
+    return (name, 96, t, accuracy(dec.screen_xy, truth, dec.valid, fine))
 
-    if not args.no_peers:
-        rows.append(_opencv(view, screen, sensor, rng, truth, fine, args.repeat))
-        rows.append(_fringes(args.fringes_python, view, screen, sensor, rng, truth, fine))
 
+def _against_baseline(seq, frames, sensor, truth, fine, repeat, base):
+    """Rows: this decoder and the baseline's (2 threads), run alternately (pairs of neighbouring
+    runs: the machine's load changes between minutes, not between neighbouring runs); ``x_old`` is
+    the median ratio of the pairs, and ``same`` the largest differences of the two results."""
+    old_t, new_t, ratios = [], [], []
+    for _ in range(repeat):
+        t_old, old = best_of(lambda: _decode(seq, frames, sensor, 2, base), 1)
+        t_new, new = best_of(lambda: _decode(seq, frames, sensor, 2), 1)
+        old_t.append(t_old)
+        new_t.append(t_new)
+        ratios.append(t_new / t_old)
+    same = compare_decodings(old, new)
+    return [("baseline decoder, 2 threads", 96, min(old_t), accuracy(old.screen_xy, truth, old.valid, fine)),
+            ("raxel probabilistic, 2 threads", 96, min(new_t),
+             accuracy(new.screen_xy, truth, new.valid, fine) | {"x_old": float(np.median(ratios)), "x_old_pairs": ratios,
+                                                                 "same": same})]
+
+
+def _print_table(rows, t_floor) -> list:
     print(f"\n{'method':44s} {'frames':>6s} {'s/pose':>8s} {'x floor':>8s} {'|e| med':>8s} {'|e| p95':>8s} "
           f"{'cover %':>8s} {'gross':>6s} {'off-scr':>7s}")
     results = []
@@ -185,17 +232,63 @@ def main(argv=None) -> int:
         results.append({"method": name, "frames": n, "seconds": t, "ratio_to_floor": t / t_floor, **a})
     print("(errors in screen pixels of the 0.1554 mm monitor; gross = more than half the finest period off)")
     for name, _, t, acc in rows:
+        if acc and "x_old" in acc:
+            pairs = ", ".join(f"{r:.2f}" for r in acc["x_old_pairs"])
+            print(f"({name}: {acc['x_old']:.2f}x the baseline's time run just before it; pairs {pairs}; results "
+                  f"{_same_text(acc['same'])})")
         if acc and "x_memory" in acc:
             pairs = ", ".join(f"{r:.2f}" for r in acc["x_memory_pairs"])
             print(f"({name}: {acc['x_memory']:.2f}x the in-memory decode (2 threads) run just before it; pairs {pairs})")
-    for name, _, t, acc in rows:
         if acc and "wrapped_median_px" in acc:
             print(f"({name}: error modulo its fringe, i.e. before spatial unwrapping: median {acc['wrapped_median_px']:.3f} px; "
                   f"its constant offset was taken from the truth)")
-    if args.json:
-        Path(args.json).write_text(json.dumps({"scale": args.scale, "image": [w, h], "compile_seconds": compile_s,
-                                               "rows": results}, indent=1))
-    return 0
+    return results
+
+
+def compare_decodings(a, b) -> dict:
+    """How two :class:`patterns.PoseDecoding` differ: per array field the largest |difference| where
+    both are finite and whether the NaN patterns agree; per scalar / dict field whether it is equal."""
+    out = {}
+    for name in ("screen_xy", "sigma", "valid", "modulation", "posterior", "noise"):
+        x, y = np.asarray(getattr(a, name), np.float64), np.asarray(getattr(b, name), np.float64)
+        both = np.isfinite(x) & np.isfinite(y)
+        out[name] = {"max_abs": float(np.max(np.abs(x - y)[both], initial=0.0)),
+                     "nan_same": bool(np.array_equal(np.isnan(x), np.isnan(y)))}
+    for name in ("agreement", "orientation", "scatter", "bias", "fusion", "model_error", "modulation_ratio",
+                 "fringe_px", "blur_radius_px"):
+        x, y = getattr(a, name), getattr(b, name)
+        out[name] = {"equal": json.dumps(x, sort_keys=True) == json.dumps(y, sort_keys=True)}
+    return out
+
+
+def _same_text(same: dict) -> str:
+    arrays = [k for k, v in same.items() if "max_abs" in v]
+    if all(same[k]["max_abs"] == 0 and same[k]["nan_same"] for k in arrays) and all(
+            v["equal"] for k, v in same.items() if "equal" in v):
+        return "identical (every array and statistic)"
+    parts = [f"{k} max |d| {v['max_abs']:.3g}{'' if v['nan_same'] else ', NaN pattern differs'}"
+             for k, v in same.items() if "max_abs" in v and (v["max_abs"] or not v["nan_same"])]
+    parts += [f"{k} differs" for k, v in same.items() if "equal" in v and not v["equal"]]
+    return "; ".join(parts)
+
+
+def load_baseline(ref: str):
+    """(the ``patterns`` package at git revision ``ref`` of this repository, imported under its own
+    name, its sha): extracted once into the temporary directory, where numba caches its kernels."""
+    sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", f"{ref}^{{commit}}"], capture_output=True,
+                         text=True, check=True).stdout.strip()
+    name = f"patterns_{sha[:10]}"
+    root = Path(tempfile.gettempdir()) / "raxel-bench-baseline"
+    if not (root / name / "decode.py").exists():
+        root.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=root) as tmp:
+            archive = subprocess.run(["git", "-C", str(ROOT), "archive", sha, "patterns"], capture_output=True,
+                                     check=True).stdout
+            subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
+            os.replace(Path(tmp) / "patterns", root / name)
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    return importlib.import_module(name), sha
 
 
 def _from_files(seq, frames, sensor, truth, fine, repeat):

@@ -612,6 +612,10 @@ def _decode_axis(theta, factor, var_i, extra, groups, lam, sign, offset, max_sd,
     n_f = groups.shape[0]
     h, w = var_i.shape
     top = n_f - 1
+    # pixels without usable data (modulation or phase test failed) all get one fixed input (phase 0,
+    # phase sigma 1 rad), unwrapped once here, and are rejected below; the row kernel unwraps the others
+    fixed = np.empty(4)
+    _unwrap_fixed(lam, lo, hi, length, hierarchical, periodic, fixed)
     for r in numba.prange(h):
         phi, sx = np.empty((n_f, w)), np.empty((n_f, w))
         good = np.ones(w, np.bool_)
@@ -624,12 +628,7 @@ def _decode_axis(theta, factor, var_i, extra, groups, lam, sign, offset, max_sd,
                 good[c] &= math.isfinite(sd) & (sd <= max_sd) & math.isfinite(ph)
                 phi[f, c] = ph - TWO_PI * math.floor(ph / TWO_PI)
                 sx[f, c] = max(sd, 1e-9) * (lam[f] / TWO_PI)
-        for f in range(n_f):
-            for c in range(w):
-                if not good[c]:   # no usable data: a fixed input, rejected below
-                    phi[f, c] = 0.0
-                    sx[f, c] = lam[f] / TWO_PI
-        unwrap_row(phi, sx, lam, lo, hi, length, hierarchical, periodic, u, s, p, c2)
+        _unwrap_good(phi, sx, good, lam, lo, hi, length, hierarchical, periodic, fixed, u, s, p, c2)
         for c in range(w):
             ok = good[c] & (p[c] >= min_posterior) & (c2[c] <= chi2_max) & (u[c] >= lo - 3 * s[c]) & (u[c] <= hi + 3 * s[c])
             xy[r, c, a] = u[c] + origin
@@ -645,6 +644,50 @@ def _decode_axis(theta, factor, var_i, extra, groups, lam, sign, offset, max_sd,
                     for f in range(top):
                         z_out[f, r // every, c] = ((_order_coordinate(phi[f, c], lam[f], u[c]) - x_top)
                                                    / math.sqrt(sx[f, c] ** 2 + sx[top, c] ** 2))
+
+
+@numba.njit(cache=True, error_model="numpy", nogil=True)
+def _unwrap_fixed(lam, lo, hi, length, hierarchical, periodic, out):
+    """``out`` (4,) = (u, sd, posterior, chi2) of the fixed input of pixels without usable data:
+    phase 0 and phase sigma 1 rad at every frequency (fringe widths ``lam``, coarse to fine)."""
+    n_f = lam.shape[0]
+    phi, sx = np.zeros((n_f, 1)), np.empty((n_f, 1))
+    for f in range(n_f):
+        sx[f, 0] = lam[f] / TWO_PI
+    res = np.empty((4, 1))
+    unwrap_row(phi, sx, lam, lo, hi, length, hierarchical, periodic, res[0], res[1], res[2], res[3])
+    out[:] = res[:, 0]
+
+
+@numba.njit(cache=True, error_model="numpy", nogil=True)
+def _unwrap_good(phi, sx, good, lam, lo, hi, length, hierarchical, periodic, fixed, u, s, p, c2):
+    """:func:`patterns.unwrapping.unwrap_row` of the pixels ``good`` of a row (phi, sx (F, n)),
+    gathered into contiguous arrays (each pixel's result depends on its inputs alone); the others
+    get ``fixed`` (see :func:`_unwrap_fixed`)."""
+    n_f, n = phi.shape
+    m = 0
+    for c in range(n):
+        m += good[c]
+    if m == n:
+        unwrap_row(phi, sx, lam, lo, hi, length, hierarchical, periodic, u, s, p, c2)
+        return
+    at = np.empty(m, np.int64)
+    i = 0
+    for c in range(n):
+        if good[c]:
+            at[i] = c
+            i += 1
+    gp, gs = np.empty((n_f, m)), np.empty((n_f, m))
+    for f in range(n_f):
+        for i in range(m):
+            gp[f, i] = phi[f, at[i]]
+            gs[f, i] = sx[f, at[i]]
+    res = np.empty((4, m))
+    unwrap_row(gp, gs, lam, lo, hi, length, hierarchical, periodic, res[0], res[1], res[2], res[3])
+    u[:], s[:], p[:], c2[:] = fixed[0], fixed[1], fixed[2], fixed[3]
+    for i in range(m):
+        c = at[i]
+        u[c], s[c], p[c], c2[c] = res[0, i], res[1, i], res[2, i], res[3, i]
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)

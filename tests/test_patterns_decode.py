@@ -627,3 +627,63 @@ def test_heterodyne_s_shaped_response_keeps_coverage_and_honest_sigma(steepness)
         assert dec.model_error["x"] == 0 and 0.8 < dec.scatter < 1.25
     else:
         assert dec.model_error["x"] > 0.01 and dec.scatter > 10   # the disagreement before the term
+
+
+@pytest.mark.parametrize("method", ["probabilistic", "hierarchical"])
+def test_unmodulated_background_keeps_the_invalid_conventions(border_scene, method):
+    """The dark background fails the modulation test: it is invalid with NaN coordinates and
+    sigmas, its posterior is that of the fixed input such pixels get (phase 0, phase sigma 1 rad at
+    every frequency, unwrapped once instead of per pixel), and modulation and noise stay reported."""
+    screen, seq, view, sensor, frames = border_scene
+    dec = decode_frames(seq, frames, DecodeOptions(method=method, saturation=sensor.max_dn))
+    background = ~view.hit
+    assert background.mean() > 0.1
+    assert dec.valid[background].mean() < 1e-3
+    invalid = ~dec.valid
+    assert np.isnan(dec.screen_xy[invalid]).all() and np.isnan(dec.sigma[invalid]).all()
+    assert np.isfinite(dec.modulation).all() and np.isfinite(dec.noise).all()
+    for a, axis in enumerate("xy"):
+        periods = sorted(p for ax, p in seq.groups() if ax == axis)
+        origin = seq.origin[axis]
+        fixed = unwrap(np.zeros((len(periods), 1)), np.ones((len(periods), 1)), periods, seq.length[axis],
+                       (-0.5 - origin, seq.extent(axis) - 0.5 - origin), method).posterior[0]
+        same = dec.posterior[background, a] == np.float32(fixed)
+        assert same.mean() > 0.99, (axis, same.mean())   # all but the screen's rim (blurred fringes)
+
+
+@pytest.mark.parametrize("method, periods", [("probabilistic", (1.0, 8.0, 64.0)), ("hierarchical", (1.0, 8.0, 64.0)),
+                                             ("probabilistic", (7.0, 8.0, 9.0))])   # spanning and heterodyne sets
+def test_unwrapping_only_the_usable_pixels_changes_nothing(rng, method, periods):
+    """The decoder unwraps only the pixels whose phases are usable and gives the others the result
+    of the fixed input: bit for bit what unwrapping the whole row with that input in their place
+    gives (the decoder did that before)."""
+    from patterns.decode import _unwrap_fixed, _unwrap_good
+    from patterns.unwrapping import TWO_PI, unwrap_row
+
+    length, n = 1000.0, 3000
+    lam = length / np.array(periods)
+    lo, hi = -0.5, length - 0.5
+    u = rng.uniform(lo, hi, n)
+    sd = rng.choice([0.01, 0.05, 0.3], n)[None] * np.ones((len(lam), 1))
+    phi = np.mod(TWO_PI * u / lam[:, None] + sd * rng.standard_normal((len(lam), n)), TWO_PI)
+    sx = sd * (lam / TWO_PI)[:, None]
+    good = rng.random(n) < 0.6
+    good[:5] = False   # runs of unusable pixels at the start, the end and between
+    good[-7:] = False
+    good[1000:1400] = False
+    hierarchical = method == "hierarchical"
+    before_phi, before_sx = phi.copy(), sx.copy()
+    before_phi[:, ~good] = 0.0
+    before_sx[:, ~good] = (lam / TWO_PI)[:, None]
+    expected = np.empty((4, n))
+    unwrap_row(before_phi, before_sx, lam, lo, hi, length, hierarchical, True, *expected)
+    fixed = np.empty(4)
+    _unwrap_fixed(lam, lo, hi, length, hierarchical, True, fixed)
+    got = np.empty((4, n))
+    _unwrap_good(phi, sx, good, lam, lo, hi, length, hierarchical, True, fixed, *got)
+    np.testing.assert_array_equal(got, expected)
+    all_good = np.empty((4, n))
+    _unwrap_good(phi, sx, np.ones(n, bool), lam, lo, hi, length, hierarchical, True, fixed, *all_good)
+    whole = np.empty((4, n))
+    unwrap_row(phi, sx, lam, lo, hi, length, hierarchical, True, *whole)
+    np.testing.assert_array_equal(all_good, whole)

@@ -10,6 +10,14 @@ decoded; every figure is measured in the same run:
   ``add(..., copy=False)`` as ``raxel decode`` does with the frames it reads), 1 and 2 threads;
   its numba kernels are compiled (or loaded from numba's cache) on a small image first, and the
   one-time compile time is measured in a child process with an empty cache;
+* baseline: the ``patterns`` package of another git revision (``--baseline``, default the
+  decoder before the speed work of issue 18), extracted once into the temporary directory and
+  imported under its own name; it and raxel run alternately on the same frames (2 threads), the
+  median ratio of the pairs is reported with the largest differences of the two results (every
+  array of :class:`patterns.PoseDecoding`, NaN patterns and statistics) - "identical" when none;
+* scenes: the monitor at ``--distance`` (300 mm: it fills the image) and at
+  ``--background-distance`` (615 mm: 36 % of the image sees the dark background, whose pixels
+  fail the modulation test), each with its own floor; the files and the peers run on the first;
 * fringes (PyPI ``fringes``, run in its own interpreter because it needs a non-headless OpenCV):
   its own 2 x 4 x 12 sequence (periods 1, 4, 16, 64), ``Fringes.decode`` (numba, after warm-up);
 * files: the same frames written as 16-bit PNG (and NPY) into a pose folder and decoded with
@@ -25,6 +33,7 @@ Usage::
 
     .venv/bin/python bench/bench_decode.py [--scale 0.5] [--fringes-python /tmp/bench-venv/bin/python]
     .venv/bin/python bench/bench_decode.py --scale 0.25 --no-peers     # files vs memory at x0.25 (and --scale 1)
+    .venv/bin/python bench/bench_decode.py --no-peers --no-files [--scale 1]   # speed against the baseline
 """
 
 from __future__ import annotations

@@ -41,7 +41,8 @@ remain). What sigma means per number of shifts N:
 Validity (each test physically motivated, none tuned to a simulator):
 
 * modulation against noise: every frequency's phase standard deviation ``sigma_I sqrt(q) <=
-  max_phase_sigma``, ``sigma_I`` as above; the dark background and the bezel have no modulation;
+  max_phase_sigma``, ``sigma_I`` as above; the dark background and the bezel have no modulation
+  (pixels that fail it are not unwrapped: their posterior is that of phase 0 at sigma 1 rad);
 * saturation: a run of samples at the ceiling - at least 2 samples of a group (or of the white /
   black frames) there, or a single one cut further than the fit's residual explains (see
   :meth:`PhaseDecoder.saturated`); a sample touching the ceiling once per cycle is valid;

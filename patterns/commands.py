@@ -271,7 +271,10 @@ def _harmonics_warning(dec, seq) -> str | None:
 
     if not (math.isfinite(dec.scatter) and not MIN_SCATTER <= dec.scatter <= MAX_SCATTER):
         return None
-    shifts = "/".join(map(str, sorted({len(frames) for frames in seq.groups().values()})))
+    from .phase import aliased_harmonics, shift_design
+
+    counts = sorted({len(frames) for frames in seq.groups().values()})
+    shifts = "/".join(map(str, counts))
     gamma = "not pre-compensated" if seq.gamma in (None, 1.0) else f"pre-compensated for {seq.gamma:g}"
     fix = (f"(display gamma {gamma} in the sequence?); generate the frames for the display's gamma "
            f"(raxel patterns generate --gamma 2.2, the default) or with 12 shifts")
@@ -281,10 +284,13 @@ def _harmonics_warning(dec, seq) -> str | None:
     eps = max(dec.model_error.values(), default=0.0)
     held = (f"sigma includes the systematic phase error this implies ({eps:.3f} rad, PoseDecoding.model_error)" if eps > 0
             else "sigma does not hold it")
-    return (f"the frequencies agree {math.sqrt(dec.scatter):.1f}x worse than the noise predicts: harmonics that "
-            f"{shifts} shifts alias into the phase (an S-shaped camera or display response?) bias it; {held}; "
-            f"compensate the response (raxel's own frames: raxel patterns generate --gamma 2.2, the default; this "
-            f"sequence is {gamma}) or capture with 8 or more shifts")
+    orders = sorted({h for frames in seq.groups().values() for h in aliased_harmonics(shift_design([f.shift for f in frames]))})
+    more = counts[0] + 4   # N equally spaced shifts alias the orders N -+ 1: 4 more shifts push them 4 orders up
+    return (f"the frequencies agree {math.sqrt(dec.scatter):.1f}x worse than the noise predicts: harmonics of the "
+            f"fringe profile (an S-shaped camera or display response?) that {shifts} shifts alias into the phase "
+            f"(orders {', '.join(map(str, orders))}) bias it; {held}; compensate the response (raxel's own frames: "
+            f"raxel patterns generate --gamma 2.2, the default; this sequence is {gamma}) or capture with {more} or "
+            f"more equally spaced shifts (they alias orders {more - 1} and {more + 1}, weaker in a smooth response)")
 
 
 def _check_method(method: str, seq) -> None:
@@ -364,8 +370,18 @@ def _check_pose(dec, pose, seq, args) -> None:
     defocus = _defocus_warning(dec)
     defocus = f"; or {defocus}" if defocus else ""
     if math.isfinite(dec.agreement) and dec.agreement < MIN_AGREEMENT:
+        if dec.joint_agreement >= MIN_AGREEMENT:   # the frequencies agree; the method's chain does not (NaN: no)
+            raise ValueError(f"{pose}: the fringe orders of --method {args.method} failed: the frequencies admit one "
+                             f"screen coordinate at {100 * dec.joint_agreement:.1f} % of the modulated pixels (the joint "
+                             f"orders of --method probabilistic; the noise predicts 99 %), so the captures match the "
+                             f"sequence {described}, but the {args.method} chain's orders agree at only "
+                             f"{100 * dec.agreement:.1f} %: the chain takes each frequency's order from the previous "
+                             f"frequency alone, and one noisy frequency (low modulation, moire) derails it; use "
+                             f"--method probabilistic")
+        joint = (f" (with the joint fringe orders of --method probabilistic {100 * dec.joint_agreement:.1f} %)"
+                 if args.method != "probabilistic" and math.isfinite(dec.joint_agreement) else "")
         raise ValueError(f"{pose}: the captures do not match the sequence {described}: the frequencies agree at only "
-                         f"{100 * dec.agreement:.1f} % of the modulated pixels where the noise predicts 99 % "
+                         f"{100 * dec.agreement:.1f} % of the modulated pixels{joint} where the noise predicts 99 % "
                          f"(captured with other periods, shifts or screen size, or in another order?){defocus}")
     if dec.valid.mean() < MIN_VALID:
         hint = (f"--saturation {args.saturation:g} marks pixels at or above it clipped" if args.saturation is not None

@@ -182,8 +182,13 @@ class PoseDecoding:
         handedness (det d(x, y)/d(u, v) > 0): 1 for a camera facing the screen, 0 when the
         captures are mirrored or the sequence's axes are swapped against them; NaN with one axis
         or fewer than 100 triples
-    scatter : median chi-square of the frequencies' agreement over its expected median with the
-        noise alone (before ``model_error``), the lowest over the axes: 1 when the noise estimate
+    joint_agreement : the same fraction with the fringe orders of the probabilistic method (the
+        frequencies admit one screen coordinate), measured on ``BIAS_ROWS`` evenly spaced rows when
+        the method is hierarchical (= agreement with the probabilistic method): near 0.99 while
+        agreement is low, the captures match the sequence and the method's chain failed
+    scatter : median chi-square of the frequencies' agreement (at the joint fringe orders of the
+        probabilistic method, whatever the method) over its expected median with the noise alone
+        (before ``model_error``), the lowest over the axes: 1 when the noise estimate
         is right; far below 1 when the fit residuals hold more than noise (sigma pessimistic); far
         above 1 when harmonics aliased into the phase bias it (then ``model_error`` > 0); NaN as
         agreement
@@ -223,6 +228,7 @@ class PoseDecoding:
     noise: np.ndarray
     agreement: float = math.nan
     orientation: float = math.nan
+    joint_agreement: float = math.nan
     scatter: float = math.nan
     bias: dict = field(default_factory=dict)
     fusion: dict = field(default_factory=dict)
@@ -457,6 +463,7 @@ class PhaseDecoder:
         axis_ok = np.ones((h, w), bool)
         saturated = self.saturated()
         n_freq, bias, fusion, model_error, raw_scatter = {}, {}, {}, {}, {}
+        joint = np.full((len(self._stat_rows), w, 2), np.nan, np.float32)   # hierarchical: chi2 of the joint orders
         every = max(1, -(-h // BIAS_ROWS))   # the rows r % every == 0 measure the bias
         sampled = self._stat_rows
         usable = ~saturated[sampled]
@@ -475,12 +482,16 @@ class PhaseDecoder:
             args = (groups, lam, float(seq.sign), float(seq.phase_offset), opts.max_phase_sigma, float(lo), float(hi),
                     float(length), opts.method == "hierarchical", periodic, opts.min_posterior, float(chi2_max),
                     float(origin), a)
+            # the joint (probabilistic) orders: the phases' own disagreement, whatever the method's chain does
+            joint_args = args[:8] + (False,) + args[9:]
             extra = 0.0
             if len(keys) > 1:
-                extra, raw_scatter[axis] = self._model_error(var_i, sampled, usable, args, len(keys))
+                extra, raw_scatter[axis] = self._model_error(var_i, sampled, usable, joint_args, len(keys))
                 model_error[axis] = math.sqrt(extra)
             with _kernel_threads(opts.threads):
                 _decode_axis(self._theta, self._factor, var_i, extra, *args, every, xy, sig, post, axis_ok, chi2, z)
+            if opts.method == "hierarchical" and len(keys) > 1:
+                joint[..., a] = self._joint_chi2(var_i, extra, joint_args)[..., a]
             bias[axis] = _bias(z, usable, periods)
             finest = len(keys) > 1 and (opts.fuse == "finest" or (
                 opts.fuse == "auto" and _systematic(bias[axis])))
@@ -495,10 +506,12 @@ class PhaseDecoder:
         with _kernel_threads(opts.threads):
             _finish(xy, sig, valid, saturated, self._bsum, max(1, len(self._groups)), var_i, modulation, noise)
         agreement = _agreement(chi2, n_freq)
+        joint_agreement = _agreement(joint, n_freq) if opts.method == "hierarchical" else agreement
         measured = [v for v in raw_scatter.values() if math.isfinite(v)]
         scatter = min(measured) if measured else math.nan
         ratio, fringe, radius = self._defocus(var_i, saturated)
         return PoseDecoding(xy, sig, valid, modulation, post, noise, agreement=agreement, orientation=_orientation(xy, valid),
+                            joint_agreement=joint_agreement,
                             scatter=scatter, bias=bias, fusion=fusion, model_error=model_error,
                             modulation_ratio=ratio, fringe_px=fringe, blur_radius_px=radius)
 
@@ -551,9 +564,23 @@ class PhaseDecoder:
                 blocks.append((ratio[1:].reshape(-1, n), nu[1:].reshape(-1, n), nu[0].reshape(n)))
         return ratios, fringes, fit_blur_radius(blocks)
 
+    def _joint_chi2(self, var_i, extra, args) -> np.ndarray:
+        """(rows, W, 2) float32: the chi-square of the fringe orders of ``args`` (those of
+        :func:`_decode_axis`, the probabilistic method's) of axis ``args[-1]`` on the rows
+        ``_stat_rows`` (NaN where unmodulated; the other channel NaN)."""
+        rows = self._stat_rows
+        h, w = len(rows), self.shape[1]
+        xy, sig, post, chi2 = (np.full((h, w, 2), np.nan, np.float32) for _ in range(4))
+        with _kernel_threads(self.options.threads):
+            _decode_axis(self._theta[:, rows], self._factor[:, rows], np.ascontiguousarray(var_i[rows]), extra,
+                         *args, 1, xy, sig, post, np.ones((h, w), bool), chi2,
+                         np.empty((len(args[0]) - 1, h, w), np.float32))
+        return chi2
+
     def _model_error(self, var_i, rows, usable, args, n_freq) -> tuple[float, float]:
         """(phase variance eps^2 added to every frequency of an axis, rad^2; the frequencies'
-        scatter without it): when they disagree beyond the noise (median chi-square over its
+        scatter without it), at the fringe orders of ``args`` (the joint ones, so that a failing
+        hierarchical chain is not taken for a phase error): when they disagree beyond the noise (median chi-square over its
         expected median above ``MODEL_SCATTER``) - a systematic phase error of every frequency
         alike, e.g. the 3rd harmonic of an S-shaped response aliased by 4 shifts - eps^2 is the
         value that brings the median back to 1 (bisection on a few rows); 0 when it is not needed,

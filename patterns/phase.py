@@ -20,7 +20,7 @@ import numpy as np
 
 from .fastmath import atan2_f32
 
-__all__ = ["ShiftDesign", "shift_design", "fit_group", "fit_frames"]
+__all__ = ["ShiftDesign", "shift_design", "fit_group", "fit_frames", "aliased_harmonics"]
 
 MAX_HARMONIC = 3
 
@@ -77,6 +77,22 @@ def shift_design(shifts) -> ShiftDesign:
     null = u[:, R.shape[1]:].T
     return ShiftDesign(shifts, harmonics, fit.astype(np.float32), np.ascontiguousarray(null, dtype=np.float32),
                        normal_inv[1:3, 1:3].copy())
+
+
+def aliased_harmonics(design: ShiftDesign, count: int = 2, gain: float = 0.1) -> list[int]:
+    """The ``count`` lowest harmonic orders above the fitted ones that alias into the phase: a
+    harmonic ``cos(h (theta + delta_k))`` of the fringe profile reaches the fitted (C, S) with a
+    gain above ``gain`` (N equally spaced shifts: orders N - 1 and N + 1, with gain 1; uneven
+    shifts leak lower orders partly). Searched up to order 4 N + 1."""
+    cs = design.fit[1:3].astype(np.float64)
+    out = []
+    for h in range(design.harmonics + 1, 4 * len(design.shifts) + 2):
+        columns = np.column_stack([np.cos(h * design.shifts), np.sin(h * design.shifts)])
+        if np.linalg.norm(cs @ columns, 2) > gain:
+            out.append(h)
+            if len(out) == count:
+                break
+    return out
 
 
 def fit_group(design: ShiftDesign, intensities: np.ndarray, shot_offset: float | None = None):

@@ -65,6 +65,13 @@ _EXP_PRUNE = math.exp(-PRUNE)
 _NDTR_Z = 0.5 * math.erfc(math.sqrt(PRUNE))  # P(Z > sqrt(2 PRUNE))
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 _EXP_UNDERFLOW = 746.0  # exp(-q) is exactly 0 beyond
+_FAST = 1e-6   # the fast path accepts a chain when the rest weighs at most this much of it
+# an accepted chain leads every runner-up by >= log(2 / _FAST) log units (its predictive
+# sigma ``sqrt(s2) <= lam / sqrt(2 log(2 / _FAST))``), so each finer level's sum over its orders
+# is at most ``1 + sqrt(2 pi s2) / lam`` <= this (the fast path's bound on the coarse twins)
+_LOG_SUM_ORDERS = math.log1p(math.sqrt(math.pi / math.log(2 / _FAST)))
+_COARSE_Z = 40.0   # coarse twins further than this many coarse sigmas beyond the extent weigh < e^-800
+_MAX_HALF_CHI2 = 600.0   # chi2 / 2 of an accepted chain: its runners-up dropped by underflow stay < e^-146
 _JIT = dict(cache=True, error_model="numpy", nogil=True)
 
 
@@ -219,23 +226,33 @@ def _unwrap_chunks(phi, sx, lam, lo, hi, length, hierarchical, periodic, out):
 
 
 @numba.njit(**_JIT)
-def _greedy(phi, sx, lam, lo, hi, u, sd, posterior, chi2, clear):
-    """Nearest fringe orders to the fused estimate, level by level; ``clear`` where that is surely the MAP.
+def _coarse(phi0, lam0, lo, hi):
+    """The coarsest frequency's coordinate (phase phi0, fringe lam0) at its order nearest the extent
+    [lo, hi]: in [lo - g / 2, hi + g / 2) for the gap ``g = lam0 - (hi - lo) >= 0`` between a fringe
+    and the screen (in [lo, lo + lam0) when the fringe is shorter than the screen)."""
+    base = phi0 / TWO_PI * lam0
+    return base + math.ceil((lo - 0.5 * max(lam0 - (hi - lo), 0.0) - base) / lam0) * lam0
 
-    Clear: one coarsest-frequency candidate within 5 sigma of the extent, and every runner-up order
-    at least ~14 log-likelihood units (posterior > 1 - 1e-6) behind. Loops run over the pixels
-    (vectorised); the rare transcendental terms are added in separate scalar passes.
+
+@numba.njit(**_JIT)
+def _greedy(phi, sx, lam, lo, hi, u, sd, posterior, chi2, clear):
+    """The greedy chain (coarse order nearest the extent, then level by level the order nearest the
+    fused estimate) and, where ``clear``, the proof that it is the MAP with posterior >= 1 - 1e-6
+    (module docstring, "fast path"); ``posterior`` is then the proof's lower bound, within 1e-6 of
+    the exact value. Loops run over the pixels (vectorised); the transcendental terms, needed only
+    where a runner-up is not negligible, are added in separate scalar passes.
     """
     n = phi.shape[1]
     sw, swx, swxx = np.empty(n), np.empty(n), np.empty(n)
-    log_post, q, den = np.zeros(n), np.empty(n), np.empty(n)   # q / den: a ratio needed only where small
+    rest = np.zeros(n)   # bound on the chains that leave the greedy one at a finer level, over its weight
+    edge, q, den, miss = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     lam0 = lam[0]
+    gap = 0.5 * max(lam0 - (hi - lo), 0.0)
     inv = 1.0 / TWO_PI   # multiplications by reciprocals: divisions bound the vector loops
     for j in range(n):
-        margin = 5 * sx[0, j] + 0.5
         base = phi[0, j] * inv * lam0
-        x = base + math.ceil((lo - margin - base) / lam0) * lam0
-        clear[j] = (x <= hi + margin) & (x + lam0 > hi + margin)
+        x = base + math.ceil((lo - gap - base) / lam0) * lam0   # _coarse, inlined for the vector loop
+        edge[j] = min(lo - x, x - hi) + lam0   # the other coarse orders lie at least this far beyond the extent
         w0 = 1.0 / (sx[0, j] * sx[0, j])
         sw[j] = w0
         swx[j] = w0 * x
@@ -249,15 +266,18 @@ def _greedy(phi, sx, lam, lo, hi, u, sd, posterior, chi2, clear):
             s2 = var_u + sx[f, j] * sx[f, j]
             fringe = phi[f, j] * inv
             xf = (fringe + math.floor(uj * inv_lf - fringe + 0.5)) * lf
-            # runner-up order at lam - d; the ones beyond are bounded by the same term
-            q[j] = lf * (lf - 2 * abs(xf - uj))
+            d = xf - uj
+            q[j] = lf * (lf - 2 * abs(d))   # / den: log-likelihood lead over the runner-up order (at lf - |d|)
             den[j] = 2 * s2
+            miss[j] = d * d                 # / den: the greedy chain's own misfit at this level
             sw[j] += wf
             swx[j] += wf * xf
             swxx[j] += wf * xf * xf
         for j in range(n):
-            if q[j] < _EXP_UNDERFLOW * den[j]:
-                log_post[j] -= math.log1p(2 * math.exp(-q[j] / den[j]))
+            if rest[j] > 0:   # the chains that left earlier: this level's misfit of the greedy chain, and their sum over its orders
+                rest[j] *= math.exp(miss[j] / den[j]) * (1 + math.sqrt(math.pi * den[j]) * inv_lf)
+            if q[j] < _EXP_UNDERFLOW * den[j]:   # the orders k lf -+ |d| away, k >= 1
+                rest[j] += 2 * math.exp(-q[j] / den[j]) / -math.expm1(-lf * lf / den[j])
     for j in range(n):
         var_u = 1.0 / sw[j]
         uj = swx[j] * var_u
@@ -265,11 +285,20 @@ def _greedy(phi, sx, lam, lo, hi, u, sd, posterior, chi2, clear):
         sd[j] = math.sqrt(var_u)
         chi2[j] = max(swxx[j] - sw[j] * uj * uj, 0.0)
         q[j] = min(hi - uj, uj - lo)
+        edge[j] = edge[j] / sx[0, j]
+    tail = (phi.shape[0] - 1) * _LOG_SUM_ORDERS
     for j in range(n):
-        if q[j] < 8 * sd[j]:   # within 8 sigma of an edge (see _log_window)
-            log_post[j] += _log_ndtr(q[j] / sd[j])
-        clear[j] = clear[j] and log_post[j] > -1e-6
-        posterior[j] = math.exp(log_post[j]) if log_post[j] != 0 else 1.0
+        log_w = _log_ndtr(q[j] / sd[j]) if q[j] < 8 * sd[j] else 0.0   # the greedy chain's window (see _log_window)
+        half = 0.5 * chi2[j]
+        bound = rest[j]
+        z = edge[j]
+        if 0 <= z < _COARSE_Z:   # the coarse orders beyond the extent, at >= z of their sigmas
+            s0 = sx[0, j]
+            bound += math.exp(_LOG2 + _log_ndtr(-z) - math.log(-math.expm1(-0.5 * (lam0 / s0) ** 2))
+                              + math.log(s0 / sd[j]) + tail + half)
+        ratio = bound * math.exp(-log_w)
+        clear[j] = (z >= 0) & (half < _MAX_HALF_CHI2) & (ratio <= _FAST)
+        posterior[j] = 1.0 / (1.0 + ratio)
 
 
 @numba.njit(**_JIT)
@@ -278,7 +307,8 @@ def _exact(phi, sx, lam, lo, hi, work):
     first pass's pruned mass is not negligible. Returns (u, sd, posterior, chi2, work)."""
     u, sd, best, log_z, log_b, chi2, work = _search(phi, sx, lam, lo, hi, -math.inf, work)
     if log_b - log_z > _LOG_EXACT:
-        u, sd, best, log_z, log_b, chi2, work = _search(phi, sx, lam, lo, hi, best, work)
+        anchor = max(best, _nearest_score(phi, sx, lam, lo, hi))   # a complete chain's score
+        u, sd, best, log_z, log_b, chi2, work = _search(phi, sx, lam, lo, hi, anchor, work)
     posterior = math.exp(best - _logaddexp(log_z, log_b))
     if not math.isfinite(posterior):
         posterior = 0.0
@@ -286,12 +316,32 @@ def _exact(phi, sx, lam, lo, hi, work):
 
 
 @numba.njit(**_JIT)
+def _nearest_score(phi, sx, lam, lo, hi):
+    """Score ``-chi2 / 2 + log P(lo <= U <= hi)`` of one pixel's greedy chain (coarse order nearest
+    the extent, then the orders nearest the fused estimate): a lower bound on the best chain's."""
+    x = _coarse(phi[0], lam[0], lo, hi)
+    sw = 1.0 / (sx[0] * sx[0])
+    swx, swxx = sw * x, sw * x * x
+    for f in range(1, phi.shape[0]):
+        t = phi[f] / TWO_PI
+        x = (t + math.floor(swx / sw / lam[f] - t + 0.5)) * lam[f]
+        w = 1.0 / (sx[f] * sx[f])
+        sw += w
+        swx += w * x
+        swxx += w * x * x
+    u = swx / sw
+    return -0.5 * max(swxx - sw * u * u, 0.0) + _log_window(u, math.sqrt(1.0 / sw), lo, hi)
+
+
+@numba.njit(**_JIT)
 def _search(phi, sx, lam, lo, hi, anchor, work):
     """Depth-first-by-level enumeration of the fringe-order chains of one pixel (coarse to fine).
 
     A chain's score is ``-chi2 / 2 + log P(lo <= U <= hi)`` (module docstring). Each level keeps
-    every order within ``sqrt(2 PRUNE)`` predictive sigmas of the chain's estimate; a chain whose
-    bound on all its completions falls ``PRUNE`` below the reference is dropped. The reference is
+    every order within ``sqrt(2 (PRUNE + e))`` predictive sigmas of the chain's estimate, ``e`` the
+    lead of the chain's partial score over ``anchor`` (0 unanchored), so that what lies beyond is
+    bounded at ``e^-PRUNE`` of the anchor however badly the best chain fits; a chain whose bound on
+    all its completions falls ``PRUNE`` below the reference is dropped. The reference is
     ``anchor`` (the score of a complete chain, so a lower bound on the best) or, with
     ``anchor = -inf``, the best partial score at that level (a heuristic the caller checks).
     Returns (u, sd, best score, log of the kept chains' total, log of the bound on everything
@@ -309,8 +359,11 @@ def _search(phi, sx, lam, lo, hi, anchor, work):
     for f in range(n_f - 2, -1, -1):
         g = f + 1
         log_fut[f] = log_fut[g] + 0.5 * math.log(s2[g]) - math.log(sx[g]) + math.log1p(_SQRT_2PI * sx[g] / lam[g])
-    # level 0: every coarse order within Z sigma of the extent; the ones beyond are bounded
-    z = math.sqrt(2 * PRUNE)
+    # level 0: every coarse order within z sigma of the extent; the ones beyond are bounded. Anchored,
+    # z grows with the anchor's distance below 0 (the coarse chains' score) so that the bound stays
+    # e^-PRUNE of the anchor: Phi(-sqrt(2 (P + e))) <= e^-e Phi(-sqrt(2 P))
+    top = anchor if anchor > -math.inf else math.inf   # unanchored: no widening
+    z = math.sqrt(2 * (PRUNE + max(-top, 0.0)))
     base = phi[0] / TWO_PI * lam[0]
     n_min = math.ceil((lo - z * sx[0] - base) / lam[0])
     c = max(int(math.floor((hi + z * sx[0] - base) / lam[0]) - n_min) + 1, 0)
@@ -329,16 +382,19 @@ def _search(phi, sx, lam, lo, hi, anchor, work):
         if f > 0:
             wf = 1.0 / (sx[f] * sx[f])
             t = phi[f] / TWO_PI
-            r = math.sqrt(2 * PRUNE * s2[f])
             inv2 = 0.5 / s2[f]
-            # per unit parent mass, the orders beyond r (both sides): <= 2 (g(r) + integral beyond r / lam)
+            # per unit parent mass, the orders beyond r = sqrt(2 PRUNE s2) (both sides): <= 2 (g(r) +
+            # integral beyond r / lam); a chain e above the anchor takes the orders within
+            # sqrt(2 (PRUNE + e) s2), whose tail is <= e^-e that (as at level 0)
             log_tail = _LOG2 + math.log(_EXP_PRUNE + math.sqrt(TWO_PI * s2[f]) / lam[f] * _NDTR_Z) + log_fut[f]
             parents = -math.inf   # their total is bounded by c times the largest (no exp per chain)
             m = 0
             for i in range(c):
                 ll, a1, a2 = work[cur, i], work[cur + 1, i], work[cur + 2, i]
                 u = a1 / sw
-                parents = max(parents, ll)
+                lead = max(ll - top, 0.0)
+                r = math.sqrt(2 * (PRUNE + lead) * s2[f])
+                parents = max(parents, ll - lead)
                 first = math.ceil((u - r) / lam[f] - t)
                 last = math.floor((u + r) / lam[f] - t)
                 for n in range(int(first), int(last) + 1):
@@ -398,7 +454,8 @@ def _outside(v, lo, hi):
 
 @numba.njit(**_JIT)
 def _hierarchical(phi, sx, lam, lo, hi, length, periodic):
-    x_prev = phi[0] / TWO_PI * lam[0]
+    """The classical chain of one pixel (module docstring): (u, sd, posterior, chi2)."""
+    x_prev = _coarse(phi[0], lam[0], lo, hi)
     w0 = 1.0 / (sx[0] * sx[0])
     sw = w0
     swx = w0 * x_prev
@@ -421,7 +478,9 @@ def _hierarchical(phi, sx, lam, lo, hi, length, periodic):
     chi2 = max(swxx - sw * u * u, 0.0)
     sd = math.sqrt(1.0 / sw)
     if periodic:
-        # the fringes repeat after `length`: take the twin u + k length nearest to the extent
+        # whole period counts: every frequency repeats after `length`, so a coarse phase that noise
+        # wrapped across the seam leaves the chain consistent one `length` away: take the twin
+        # u + k length nearest to the extent (with fractional counts the finer levels disagree there)
         for shift in (-length, length):
             if _outside(u + shift, lo, hi) < _outside(u, lo, hi):
                 u = u + shift

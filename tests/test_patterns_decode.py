@@ -627,3 +627,28 @@ def test_heterodyne_s_shaped_response_keeps_coverage_and_honest_sigma(steepness)
         assert dec.model_error["x"] == 0 and 0.8 < dec.scatter < 1.25
     else:
         assert dec.model_error["x"] > 0.01 and dec.scatter > 10   # the disagreement before the term
+
+
+@pytest.mark.parametrize("shifts, steepness", [(4, 6.0), (8, 12.0)])
+def test_harmonics_warning_names_what_the_shifts_alias(shifts, steepness):
+    """A logistic S-shaped response: N equally spaced shifts alias its harmonics of orders N - 1
+    and N + 1 into the phase, and the warning says so for the capture's own N, advising N + 4 or
+    more shifts - it advised "8 or more shifts" to captures that had 8."""
+    from patterns.commands import _harmonics_warning
+
+    seq = make_sequence((640, 480), periods=(1, 4, 16), shifts=shifts, axes=("x",))
+    v, u = np.mgrid[:96, :160]
+    x = 10 + 3.8 * u + 0.1 * v
+    s = lambda t: 1 / (1 + np.exp(-steepness * (t - 0.5)))   # noqa: E731
+    rng = np.random.default_rng(0)
+    images = []
+    for f in seq.frames:
+        val = 0.5 + 0.4 * np.cos(2 * np.pi * f.periods * x / 640 + f.shift)
+        img = 100 + 3000 * (s(val) - s(0)) / (s(1) - s(0)) + rng.normal(0, 1, x.shape)
+        images.append((f.index, np.clip(np.rint(img), 0, 65535).astype(np.uint16)))
+    dec = decode_frames(seq, images)
+    assert dec.scatter > 10   # the aliased harmonics bias the phases far beyond the 1 DN noise
+    text = _harmonics_warning(dec, seq)
+    assert f"that {shifts} shifts alias into the phase (orders {shifts - 1}, {shifts + 1})" in text, text
+    assert f"capture with {shifts + 4} or more equally spaced shifts (they alias orders {shifts + 3} and {shifts + 5}" in text, text
+    assert f"with {shifts} or more" not in text and "8 or more shifts" not in text, text

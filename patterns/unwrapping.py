@@ -11,35 +11,66 @@ prior of ``u`` over the screen extent ``[lo, hi]``, the posterior weight
 
 (``chi2_n = sum_f (x_f - u_n)^2 / s_f^2``; the Gaussian normalisers are the same for every chain).
 
+What "exact" is conditional on: each wrapped phase is the true phase plus independent Gaussian
+noise of the standard deviation given (the decoder's sigma, model error included), no other error
+(no harmonic bias, no mixed or moving pixels: the chi-square test is what catches those); the
+coordinate is a priori uniform over ``[lo, hi]`` and the fringe orders are whatever that implies
+(every order combination is a hypothesis, none excluded). The posterior is the probability of the
+chosen orders under that model, not a calibrated error rate when the model fails.
+
 * ``probabilistic``: the chain of largest weight, and its **exact** posterior: the weight over the
-  sum over all chains, heterodyne sets (no frequency spanning the screen) included. Most pixels
-  take a vectorised greedy pass (nearest orders level by level, coarse to fine) that proves its
-  chain wins with posterior > 1 - 1e-6 (one coarse order on the screen, every runner-up order
-  >= 14 log units behind); it reports that posterior within 1e-6. Every other pixel is
-  enumerated (:func:`_search`): all coarse orders on the screen (+ ``sqrt(2 PRUNE)`` sigma), then
-  level by level every order within ``sqrt(2 PRUNE)`` predictive sigmas ``sqrt(1 / W_<f + s_f^2)``
-  of each chain. The rest is not guessed but bounded: the orders beyond that window by the
+  sum over all chains, heterodyne sets (no frequency spanning the screen) included.
+
+  Fast path (most pixels, vectorised, :func:`_greedy`): the greedy chain g takes the coarse order
+  nearest the extent, then level by level the order nearest the fused estimate. Its posterior is
+  written sequentially, ``chi2_n = sum_f>=1 (x_f - u_<f)^2 / s2_f`` with the predictive variance
+  ``s2_f = 1 / W_<f + s_f^2`` (the same for every chain). Every other chain leaves g at one first
+  level f; over all of those (orders ``k lam_f -+ d_f`` away, ``d_f`` g's residual there), times
+  all their completions, the weight relative to g's is at most
+  ``B_f C_f exp(R_f) / P_g`` with ``B_f = 2 exp(-lam_f (lam_f - 2 d_f) / (2 s2_f)) / (1 -
+  exp(-lam_f^2 / (2 s2_f)))`` (the runner-ups' lead, the farther orders a geometric series),
+  ``C_f = prod_g>f (1 + sqrt(2 pi s2_g) / lam_g)`` (a later level's sum over its orders is at most
+  one Gaussian peak plus its integral over the order spacing), ``R_f`` = **g's own misfit after f**
+  (``sum_g>f (x_g - u_<g)^2 / (2 s2_g)``: an alternative may fit those levels perfectly) and
+  ``P_g = P(lo <= U <= hi)`` of g (the alternatives' window is <= 1). The chains through another
+  coarse order (all >= ``D`` beyond the extent) weigh at most ``2 Phi(-D / s_0) / (1 -
+  exp(-lam_0^2 / (2 s_0^2))) (s_0 sqrt(W)) C_0 exp(chi2_g / 2) / P_g`` (the integral over the
+  extent of their coarse Gaussian, the finer levels bounded as above). The pass accepts g when the
+  sum ``S`` of these bounds is <= 1e-6, and reports ``1 / (1 + S)``: a lower bound within 1e-6 of
+  the exact posterior, so g is the MAP (an earlier version bounded each level's runner-up alone,
+  not ``R_f``, and reported a chain beaten by another at posterior > 1 - 1e-6 whenever g's later
+  misfit exceeded its lead; the chi-square gate hid most, not all, such pixels).
+
+  Every other pixel is enumerated (:func:`_search`): all coarse orders on the screen (+ ``sqrt(2
+  PRUNE)`` sigma), then level by level every order within ``sqrt(2 PRUNE)`` predictive sigmas of
+  each chain. The rest is not guessed but bounded: the orders beyond that window by the
   Gaussian tail; a chain is dropped only when a bound on everything its completions can weigh -
   its weight so far times ``prod_g>f sqrt(1 / (W_<g s_g^2) + 1) (1 + sqrt(2 pi) s_g / lam_g)``
   (each later level's sum over orders, at most one full Gaussian plus its integral over the order
   spacing) times its window - falls ``PRUNE`` = 40 log units below the best; and every bound is
   added to the normaliser. If those bounds reach 1e-12 of the kept mass (the leading chains
-  collapsed at a finer level), the search is redone with the first pass's winner (a complete
-  chain, so a lower bound on the best) as the reference, which makes the dropped mass at most
-  ``e^-40`` of the winner per chain. The reported posterior is thus exact to ~1e-12 and never
-  above the truth (the tests check it against an enumeration of every order combination).
-* ``hierarchical``: at each level the fringe order is the one nearest to the previous level's
+  collapsed at a finer level, or the best chain fits badly), the search is redone anchored on a
+  complete chain's score (the first pass's winner or the greedy chain, a lower bound on the best),
+  with each chain's window widened to ``sqrt(2 (PRUNE + e))`` sigmas, ``e`` its lead over the
+  anchor, which makes the dropped mass at most ``e^-40`` of the winner per chain. The reported
+  posterior is thus exact to ~1e-12 and never above the truth (the tests check it against an
+  enumeration of every order combination, and the fast path against this search).
+* ``hierarchical``: the coarse order is the one nearest the extent ``[lo, hi]`` (not order 0:
+  with a fractional period count or the origin elsewhere than the low edge the coordinate need
+  not lie in ``[0, lam_0)``), then at each level the fringe order nearest to the previous level's
   coordinate (the classical method); its posterior is the product of the per-level
   probabilities of that choice against its two neighbours, times that of the coarse order
   against its twins ``u + k lam_0`` on the screen. It never questions the coarsest order, so it
   needs a coarsest fringe at least as long as the screen: :func:`unwrap` (and the decoder)
   refuse it otherwise (:func:`check_method`), and its posterior stays <= 2/3 there (1/2 away
-  from the screen edges).
+  from the screen edges). It takes each level's order from the previous level alone: one
+  frequency noisier than its neighbours derails it where the joint posterior is sure.
 
 The screen extent matters at the borders: a pixel just inside the first column has a coarse
 phase near 0 that noise may wrap to 2 pi; with integer period counts the fringes of all
 frequencies repeat after ``length``, so only the extent prior (probabilistic) or folding the
-result back into the extent (hierarchical) places such a pixel correctly.
+result back into the extent (hierarchical, whole period counts only) places such a pixel
+correctly.
 
 Both are numba kernels over a row of pixels (:func:`unwrap_row`), which the decoder calls for
 each image row; :func:`unwrap` runs them over arrays.

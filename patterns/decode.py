@@ -61,7 +61,9 @@ per-pixel noise that the chi-square test sees; the image-wide median does see it
 
 Per pose, :class:`PoseDecoding` also reports whether the captures are those of the sequence:
 ``agreement`` (the fraction of modulated pixels whose frequencies pass the consistency test at
-its 99 % quantile - 0.99 by the noise model, ~1 % when the periods differ) and ``orientation``
+its 99 % quantile - 0.99 by the noise model, ~1 % when the periods differ; ``joint_agreement``
+the same at the probabilistic method's joint fringe orders, which tells a hierarchical chain that
+failed from captures that do not match) and ``orientation``
 (the fraction of the image where the decoded coordinates keep its handedness - 0 when the axes
 are swapped). ``raxel decode`` stops on either. ``modulation_ratio`` (each period's fringe
 amplitude over the coarsest one's), ``fringe_px`` and ``blur_radius_px`` tell how much contrast the

@@ -52,7 +52,9 @@ chosen orders under that model, not a calibrated error rate when the model fails
   collapsed at a finer level, or the best chain fits badly), the search is redone anchored on a
   complete chain's score (the first pass's winner or the greedy chain, a lower bound on the best),
   with each chain's window widened to ``sqrt(2 (PRUNE + e))`` sigmas, ``e`` its lead over the
-  anchor, which makes the dropped mass at most ``e^-40`` of the winner per chain. The reported
+  anchor (at most 100), which makes the dropped mass at most ``e^-40`` of the winner per chain
+  wherever the winner's ``chi2 / 2 < 100`` (beyond, far past any consistency gate, the posterior
+  remains a lower bound). The reported
   posterior is thus exact to ~1e-12 and never above the truth (the tests check it against an
   enumeration of every order combination, and the fast path against this search).
 * ``hierarchical``: the coarse order is the one nearest the extent ``[lo, hi]`` (not order 0:
@@ -102,6 +104,7 @@ _FAST = 1e-6   # the fast path accepts a chain when the rest weighs at most this
 # is at most ``1 + sqrt(2 pi s2) / lam`` <= this (the fast path's bound on the coarse twins)
 _LOG_SUM_ORDERS = math.log1p(math.sqrt(math.pi / math.log(2 / _FAST)))
 _COARSE_Z = 40.0   # coarse twins further than this many coarse sigmas beyond the extent weigh < e^-800
+_MAX_LEAD = 100.0   # widest anchored window: sqrt(2 (PRUNE + this)) sigmas (exact while chi2 / 2 of the best < this)
 _MAX_HALF_CHI2 = 600.0   # chi2 / 2 of an accepted chain: its runners-up dropped by underflow stay < e^-146
 _JIT = dict(cache=True, error_model="numpy", nogil=True)
 
@@ -394,7 +397,7 @@ def _search(phi, sx, lam, lo, hi, anchor, work):
     # z grows with the anchor's distance below 0 (the coarse chains' score) so that the bound stays
     # e^-PRUNE of the anchor: Phi(-sqrt(2 (P + e))) <= e^-e Phi(-sqrt(2 P))
     top = anchor if anchor > -math.inf else math.inf   # unanchored: no widening
-    z = math.sqrt(2 * (PRUNE + max(-top, 0.0)))
+    z = math.sqrt(2 * (PRUNE + min(max(-top, 0.0), _MAX_LEAD)))
     base = phi[0] / TWO_PI * lam[0]
     n_min = math.ceil((lo - z * sx[0] - base) / lam[0])
     c = max(int(math.floor((hi + z * sx[0] - base) / lam[0]) - n_min) + 1, 0)
@@ -423,7 +426,7 @@ def _search(phi, sx, lam, lo, hi, anchor, work):
             for i in range(c):
                 ll, a1, a2 = work[cur, i], work[cur + 1, i], work[cur + 2, i]
                 u = a1 / sw
-                lead = max(ll - top, 0.0)
+                lead = min(max(ll - top, 0.0), _MAX_LEAD)
                 r = math.sqrt(2 * (PRUNE + lead) * s2[f])
                 parents = max(parents, ll - lead)
                 first = math.ceil((u - r) / lam[f] - t)

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from patterns import unwrap
-from patterns.unwrapping import TWO_PI, _exact, _greedy
+from patterns.unwrapping import _MAX_LEAD, TWO_PI, _exact, _greedy
 
 # ----------------------------------------------------------------------------------------------
 # the greedy fast path is a proof: it accepts only chains the exact enumeration confirms
@@ -81,7 +81,8 @@ def test_fast_path_posterior_bounds_the_later_misfit():
 def test_fast_path_agrees_with_the_exact_enumeration(seed, periods, length, noise, origin):
     """Random period sets (fractional counts, heterodyne or not), sigmas, extents and coordinates
     (borders crowded, some phases shifted by a large error): wherever the fast path accepts, its
-    coordinate is the exact enumeration's and its posterior is within 1e-6 below it."""
+    coordinate is the exact enumeration's and its posterior is within 1e-6 below it (where the best
+    chain's chi2 / 2 exceeds _MAX_LEAD the enumeration's posterior is itself only a lower bound)."""
     rng = np.random.default_rng(seed)
     periods = np.asarray(periods)
     n = 200
@@ -98,7 +99,8 @@ def test_fast_path_agrees_with_the_exact_enumeration(seed, periods, length, nois
     sure = clear & (exact[:, 2] > 0.5)
     np.testing.assert_allclose(got.coordinate[sure], exact[sure, 0], atol=1e-9 * length)
     assert np.all(clear <= (exact[:, 2] > 1 - 1e-6))
-    assert np.all(got.posterior[clear] <= exact[clear, 2] + 1e-12)
+    tight = clear & (exact[:, 3] / 2 < _MAX_LEAD)   # beyond, the exact search's posterior is a lower bound only
+    assert np.all(got.posterior[tight] <= exact[tight, 2] + 1e-12)
     assert np.all(got.posterior[clear] >= exact[clear, 2] - 1e-6)
     np.testing.assert_allclose(got.posterior[~clear], exact[~clear, 2], atol=1e-12)
 

@@ -250,7 +250,7 @@ def _reader_options(args):
 #: a pose needs this fraction of valid pixels (an honest partial view of the screen has far more)
 MIN_VALID = 0.01
 #: below this fraction of agreeing frequencies (0.99 predicted by the noise; measured >= 0.93 on
-#: honest low-modulation, blurred, partial and gamma-distorted decodes, <= 0.014 with other
+#: honest low-modulation, blurred, partial and gamma-distorted decodes, <= 0.08 with other
 #: periods) the captures are not those of the sequence
 MIN_AGREEMENT = 0.5
 #: below this fraction of cells with the image's handedness (honest >= 0.9997, swapped axes 0)

@@ -61,7 +61,7 @@ per-pixel noise that the chi-square test sees; the image-wide median does see it
 
 Per pose, :class:`PoseDecoding` also reports whether the captures are those of the sequence:
 ``agreement`` (the fraction of modulated pixels whose frequencies pass the consistency test at
-its 99 % quantile - 0.99 by the noise model, ~1 % when the periods differ; ``joint_agreement``
+its 99 % quantile - 0.99 by the noise model, < 10 % when the periods differ; ``joint_agreement``
 the same at the probabilistic method's joint fringe orders, which tells a hierarchical chain that
 failed from captures that do not match) and ``orientation``
 (the fraction of the image where the decoded coordinates keep its handedness - 0 when the axes
@@ -177,7 +177,7 @@ class PoseDecoding:
     noise : (H, W) float32, intensity noise standard deviation used, intensity units
     agreement : fraction of the well-modulated pixels whose frequencies agree (chi-square below its
         99 % quantile), the lowest over the axes: 0.99 when the frames are those of the sequence
-        (the noise predicts it), about 1 % when the captures show other periods; NaN when it
+        (the noise predicts it), < 10 % when the captures show other periods; NaN when it
         cannot be measured (one frequency per axis, fewer than 100 modulated pixels)
     orientation : fraction of the valid pixel triples (a pixel and its neighbours 1/32 of the
         image to the right and below) where the decoded screen coordinates keep the image's

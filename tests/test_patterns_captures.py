@@ -229,7 +229,7 @@ def test_cli_decode_refuses_captures_of_another_sequence(captures, tmp_path, cap
 
 
 def test_decoding_reports_agreement_and_orientation(captures):
-    """The statistics behind the check: honest ~0.99 / 1, other periods ~0.01, swapped axes 0."""
+    """The statistics behind the check: honest ~0.99 / 1, other periods ~0.08, swapped axes 0."""
     from patterns import decode_pose_folder
 
     root, seq = captures
@@ -237,7 +237,8 @@ def test_decoding_reports_agreement_and_orientation(captures):
     honest = decode_pose_folder(pose, seq)
     assert honest.agreement > 0.97 and honest.orientation > 0.99
     other = decode_pose_folder(pose, make_sequence(seq.screen_size, periods=(1, 2, 8), shifts=6, gamma=2.2))
-    assert other.agreement < 0.05
+    # 0.08: the exact search finds each pixel's best (still inconsistent) orders, some within the 99 % quantile by chance
+    assert other.agreement < 0.15
     swapped = decode_pose_folder(pose, make_sequence(seq.screen_size, periods=(1, 4, 16), shifts=6, gamma=2.2, axes=("y", "x")))
     assert swapped.agreement > 0.97 and swapped.orientation < 0.01
 

@@ -213,6 +213,13 @@ class PoseDecoding:
         like noise, and the frequencies' disagreement measures it: eps^2 brings their median
         chi-square to its expected value, measured on ``BIAS_ROWS`` rows. ``scatter`` is the
         disagreement before it
+    noise_px : {axis: value}, screen pixels: the median, over the valid pixels of ``BIAS_ROWS``
+        rows, of the reported sigma without the model error (what the intensity noise alone gives)
+    model_error_px : {axis: value}, screen pixels: the median of the part the model error adds to
+        sigma in quadrature, ``sqrt(sigma^2 - sigma_noise^2)`` - the size of the phase-periodic
+        bias in the reported coordinate (0 without a model error). Unlike the noise it repeats with
+        every fringe and is correlated between neighbouring pixels (``calib generic`` refuses poses
+        where it exceeds the noise: ``calib.intrinsic_generic.observations.biased_poses``)
     """
 
     screen_xy: np.ndarray
@@ -227,6 +234,8 @@ class PoseDecoding:
     bias: dict = field(default_factory=dict)
     fusion: dict = field(default_factory=dict)
     model_error: dict = field(default_factory=dict)
+    noise_px: dict = field(default_factory=dict)
+    model_error_px: dict = field(default_factory=dict)
     modulation_ratio: dict = field(default_factory=dict)
     fringe_px: dict = field(default_factory=dict)
     blur_radius_px: float = math.nan
@@ -456,7 +465,7 @@ class PhaseDecoder:
         chi2 = np.full((h, w, 2), np.nan, np.float32)
         axis_ok = np.ones((h, w), bool)
         saturated = self.saturated()
-        n_freq, bias, fusion, model_error, raw_scatter = {}, {}, {}, {}, {}
+        n_freq, bias, fusion, model_error, raw_scatter, parts = {}, {}, {}, {}, {}, {}
         every = max(1, -(-h // BIAS_ROWS))   # the rows r % every == 0 measure the bias
         sampled = self._stat_rows
         usable = ~saturated[sampled]
@@ -489,6 +498,7 @@ class PhaseDecoder:
                     _report_finest(self._theta, self._factor, var_i, extra, groups[-1], lam[-1], float(seq.sign),
                                    float(seq.phase_offset), float(origin), a, xy, sig)
             fusion[axis] = "finest" if finest else "all"
+            parts[axis] = (groups[-1:] if finest else groups, lam[-1:] if finest else lam, extra)
         valid = axis_ok
         modulation = np.empty((h, w), np.float32)
         noise = np.empty((h, w), np.float32)
@@ -498,8 +508,11 @@ class PhaseDecoder:
         measured = [v for v in raw_scatter.values() if math.isfinite(v)]
         scatter = min(measured) if measured else math.nan
         ratio, fringe, radius = self._defocus(var_i, saturated)
+        rows, f_rows, v_rows = valid[sampled] & usable, self._factor[:, sampled], var_i[sampled]
+        split = {axis: _sigma_parts(f_rows[g], v_rows, lam_g, extra, rows) for axis, (g, lam_g, extra) in parts.items()}
         return PoseDecoding(xy, sig, valid, modulation, post, noise, agreement=agreement, orientation=_orientation(xy, valid),
                             scatter=scatter, bias=bias, fusion=fusion, model_error=model_error,
+                            noise_px={a: v[0] for a, v in split.items()}, model_error_px={a: v[1] for a, v in split.items()},
                             modulation_ratio=ratio, fringe_px=fringe, blur_radius_px=radius)
 
     def _defocus(self, var_i, saturated) -> tuple[dict, dict, float]:
@@ -665,6 +678,23 @@ def _order_coordinate(phi, lam, u):
     """The coordinate of a frequency (phase phi, fringe lam) at its fringe order nearest to u."""
     t = phi / TWO_PI
     return (t + math.floor(u / lam - t + 0.5)) * lam
+
+
+def _sigma_parts(factor, var_i, lam, extra: float, ok) -> tuple[float, float]:
+    """(noise_px, model_error_px) of :class:`PoseDecoding` for one axis: the medians over the
+    pixels ``ok`` (rows, W) of the reported sigma without the model error and of the part it adds
+    in quadrature, screen pixels; ``factor`` (F, rows, W) the fused frequencies' variance factors,
+    ``lam`` (F,) their fringes (screen px), ``extra`` eps^2 (rad^2). The fused variance is
+    ``1 / sum_f 1 / ((q_f var_I + eps^2) (lam_f / 2 pi)^2)`` (:mod:`patterns.unwrapping`)."""
+    k = (np.asarray(lam, np.float64) / TWO_PI)[:, None, None] ** 2
+    v = factor.astype(np.float64) * var_i.astype(np.float64)[None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s0 = 1.0 / np.sum(1.0 / (v * k), axis=0)
+        s1 = 1.0 / np.sum(1.0 / ((v + extra) * k), axis=0)
+    ok = ok & np.isfinite(s0) & np.isfinite(s1)
+    if np.count_nonzero(ok) < MIN_MEASURED:
+        return math.nan, math.nan
+    return float(np.sqrt(np.median(s0[ok]))), float(np.median(np.sqrt(np.maximum(s1[ok] - s0[ok], 0.0))))
 
 
 def _bias(z, usable, periods) -> dict:

@@ -1,4 +1,4 @@
-"""``registration.h5``: decoded screen coordinates per pose (format "raxel.registration" v1).
+"""``registration.h5``: decoded screen coordinates per pose (format "raxel.registration" v2).
 
 Layout::
 
@@ -10,8 +10,12 @@ Layout::
                 /posterior  (H, W, 2) float32, fringe-order probability per axis
                 /noise      (H, W) float32, intensity noise sigma
                 attrs: image_size [W, H], source, reader (optional JSON: channel, weights, files),
-                       decoding (JSON: agreement, orientation, scatter, fusion, model_error and bias
-                       per axis, modulation_ratio and fringe_px per axis and period, blur_radius_px)
+                       decoding (JSON: agreement, orientation, scatter, fusion, model_error,
+                       model_error_px, noise_px and bias per axis, modulation_ratio and fringe_px per
+                       axis and period, blur_radius_px)
+
+Version 2 added ``model_error_px`` and ``noise_px`` (:class:`~patterns.decode.PoseDecoding`) to
+``decoding``; version 1 files are read, their poses' ``read.decoding`` lacking those two keys.
 
 Datasets are chunked and gzip-compressed. The writer builds the file under a temporary name and
 renames it only when every pose is written.
@@ -31,7 +35,8 @@ from .sequence import PhaseSequence
 __all__ = ["RegistrationWriter", "read_registration", "open_registration", "FORMAT", "VERSION"]
 
 FORMAT = "raxel.registration"
-VERSION = 1
+VERSION = 2
+READABLE = (1, 2)  # versions the reader accepts
 DATASETS = ("screen_xy", "sigma", "valid", "modulation", "posterior", "noise")
 
 
@@ -92,6 +97,8 @@ def _summary(decoding: PoseDecoding) -> dict:
     return {"agreement": number(decoding.agreement), "orientation": number(decoding.orientation),
             "scatter": number(decoding.scatter), "fusion": dict(decoding.fusion),
             "model_error": {axis: number(v) for axis, v in decoding.model_error.items()},
+            "model_error_px": {axis: number(v) for axis, v in decoding.model_error_px.items()},
+            "noise_px": {axis: number(v) for axis, v in decoding.noise_px.items()},
             "bias": {axis: {f"{p:g}": number(v) for p, v in row.items()} for axis, row in decoding.bias.items()},
             "modulation_ratio": {axis: {f"{p:g}": number(v) for p, v in row.items()}
                                  for axis, row in decoding.modulation_ratio.items()},
@@ -105,7 +112,7 @@ def read_registration(path, datasets=None) -> tuple[dict, dict[str, dict[str, np
     ``attrs`` holds ``screen_size`` (w, h) and ``sequence`` (a :class:`PhaseSequence`).
     ``datasets`` (names) reads only those of every pose (each must be present), e.g.
     ``("screen_xy", "sigma", "valid")`` to save memory; None reads all.
-    Raises ValueError naming the file when it is not a raxel.registration v1 file.
+    Raises ValueError naming the file when it is not a raxel.registration v1 or v2 file.
     """
     with open_registration(path) as (attrs, poses):
         return attrs, {name: read() for name, read in poses(datasets)}
@@ -116,8 +123,9 @@ def open_registration(path):
     """Open a registration file for reading pose by pose (to keep memory at one pose).
 
     Yields ``(attrs, poses)``; ``poses(datasets=None)`` iterates ``(name, read)`` in file order,
-    where ``read()`` returns ``{dataset: array}`` of that pose and ``read.reader`` is how its frames
-    were read (the JSON attribute, a dict, or None). Format errors raise ValueError
+    where ``read()`` returns ``{dataset: array}`` of that pose, ``read.reader`` is how its frames
+    were read (the JSON attribute, a dict, or None) and ``read.decoding`` its decode statistics
+    (the ``decoding`` JSON attribute, a dict; ``{}`` when absent). Format errors raise ValueError
     naming the file.
     """
     import json
@@ -134,8 +142,10 @@ def open_registration(path):
     with h5:
         if h5.attrs.get("format") != FORMAT:
             raise ValueError(f"{path}: format is {h5.attrs.get('format')!r}, expected {FORMAT!r}")
-        if h5.attrs.get("version") != VERSION:
-            raise ValueError(f"{path}: {FORMAT} version {h5.attrs.get('version')!r} is not supported (this raxel reads [{VERSION}])")
+        version = h5.attrs.get("version")
+        if version not in READABLE:
+            shown = version.item() if isinstance(version, np.generic) else version
+            raise ValueError(f"{path}: {FORMAT} version {shown!r} is not supported (this raxel reads {list(READABLE)})")
         attrs = {"screen_size": tuple(int(v) for v in h5.attrs["screen_size"]),
                  "sequence": PhaseSequence.from_dict(json.loads(h5.attrs["sequence"]), f"{path}:sequence")}
 
@@ -151,6 +161,7 @@ def open_registration(path):
                     return {k: g[k][()] for k in keys}
 
                 read.reader = json.loads(g.attrs["reader"]) if "reader" in g.attrs else None  # how its frames were read
+                read.decoding = json.loads(g.attrs["decoding"]) if "decoding" in g.attrs else {}
                 yield name, read
 
         yield attrs, poses

@@ -55,7 +55,7 @@ def test_cli_decode_writes_registration(captures, tmp_path):
         err = np.abs(pose["screen_xy"][valid] - t[valid])
         assert np.median(err) < 3 * np.median(pose["sigma"][valid]) and err.max() < 0.5 * 480 / 16
     with h5py.File(out) as h5:
-        assert h5.attrs["format"] == "raxel.registration" and h5.attrs["version"] == 1
+        assert h5.attrs["format"] == "raxel.registration" and h5.attrs["version"] == 2
         ds = h5["pose_00/screen_xy"]
         assert ds.chunks is not None and ds.compression == "gzip"
         stats = json.loads(h5["pose_00"].attrs["decoding"])

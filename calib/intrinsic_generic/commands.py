@@ -17,7 +17,7 @@ __all__ = ["register"]
 def register(cli) -> None:
     """Add ``calib generic``."""
     s = cli.calib.add_parser("generic", help="raxel model (one non-central ray per pixel) from a registration.h5")
-    s.add_argument("registration", help="registration file of one camera (raxel decode: raxel.registration v1)")
+    s.add_argument("registration", help="registration file of one camera (raxel decode: raxel.registration v1 or v2)")
     s.add_argument("--pitch-mm", type=float, metavar="P", help="screen pixel pitch, mm")
     s.add_argument("--screen", metavar="NAME|TOML", help="shipped screen name or screens TOML (gives the pitch)")
     s.add_argument("--stage-positions-mm", metavar="S0,S1,...",
@@ -34,6 +34,11 @@ def register(cli) -> None:
     variant.add_argument("--smooth", action="store_true", help="write the smooth (B-spline) variant")
     s.add_argument("--knot-spacing-px", type=float, metavar="N", help="B-spline knot spacing of the smooth variant (default image width / 40, >= 8)")
     s.add_argument("--outlier-sigma", type=float, default=5.0, help="reject observations beyond this many robust sigmas (default 5)")
+    s.add_argument("--keep-biased-poses", action="store_true",
+                   help="keep the poses the model-error rule leaves out (a phase-periodic bias above --max-bias-ratio x "
+                        "the noise: few shifts alias a display's harmonics into the phase)")
+    s.add_argument("--max-bias-ratio", type=float, default=1.0, metavar="R",
+                   help="leave out poses whose decoder's model error exceeds R x their noise (default 1)")
     s.add_argument("--no-compare", action="store_true", help="fit only the written variant (no variant comparison)")
     s.add_argument("--cross-validate", type=int, metavar="K",
                    help="K folds over the poses (held-out poses predicted by the others, even vs odd halves compared; "
@@ -104,7 +109,8 @@ def _options(args, source):
         fit = args.fit_screen.strip()
         fit = "auto" if fit == "auto" else () if fit == "none" else tuple(f.strip() for f in fit.split(",") if f.strip())
         return GenericOptions(stage_positions_mm=positions, stage_axis=axis, variant=variant, compare=compare,
-                              knot_spacing_px=args.knot_spacing_px, outlier_sigma=args.outlier_sigma, fit_screen=fit)
+                              knot_spacing_px=args.knot_spacing_px, outlier_sigma=args.outlier_sigma, fit_screen=fit,
+                              max_bias_ratio=args.max_bias_ratio, keep_biased_poses=args.keep_biased_poses)
     except ValueError as err:
         raise ValueError(f"{source}: {err}") from None
 
@@ -187,6 +193,7 @@ def _print_report(path, obs, result, depths, approx, approx_depths, variant: str
             print(f"screen: as declared (glass {scr['glass_mm']:g} mm, bow {scr['bow_mm'][0]:g} / {scr['bow_mm'][1]:g} mm)"
                   + ("; auto tried " + ", ".join(info["screen_auto"]["tried"]) + ": none differs from the declared "
                      "values beyond the noise" if info.get("screen_auto") else ""))
+    _print_model_error(info.get("model_error"))
     extra = [f"noise scale {float(info['noise_scale']):.3f}"] if "noise_scale" in info else []
     if "central_pose_steps" in info:
         extra.append(f"central solve {info['central_pose_steps']} steps")
@@ -217,6 +224,28 @@ def _print_report(path, obs, result, depths, approx, approx_depths, variant: str
     where = ", ".join(f"{d:.0f}" for d in approx_depths)
     print(f"best OpenCV 12-coefficient pinhole of the {variant} model at {where} mm: "
           f"RMS {approx.rms_px:.4f} px, max {approx.max_px:.4f} px from the generic field")
+
+
+def _print_model_error(report) -> None:
+    """The poses with a decoder's model error and what the rule did with them."""
+    if not report or not report["poses"]:
+        return
+
+    def px(d):
+        return " / ".join(f"{a} {v:.3g}" if v is not None else f"{a} ?" for a, v in d.items())
+
+    print(f"model error (a phase-periodic bias the decoder carried in sigma; poses above {report['max_bias_ratio']:g}x "
+          "the noise are left out" + (", kept by --keep-biased-poses" if report["keep_biased_poses"] else "") + "):")
+    for name, e in report["poses"].items():
+        what = "left out" if e["excluded"] else "kept (over the limit)" if e["flagged"] else "kept"
+        ratio = f"{e['ratio']:.1f}x" if e["ratio"] is not None else "?"
+        print(f"  {name:16s} bias {px(e['bias_px'])} px, noise {px(e['noise_px'])} px ({ratio}"
+              + (", derived from a v1 file" if e["derived"] else "") + f"): {what}"
+              + (f" - {e['flagged']}" if e["flagged"] else ""))
+    if report["excluded"]:
+        print(f"  {len(report['excluded'])} pose(s) left out: {', '.join(report['excluded'])} "
+              "(their error repeats with the fringes and does not average across neighbouring rays; "
+              "--keep-biased-poses keeps them, 8+ shifts or a compensated response avoid it)")
 
 
 def _print_cross_validation(cv) -> None:
@@ -294,6 +323,16 @@ def _cmd_calib_generic(args, cli) -> int:
         result = calibrate_generic(obs, options, progress=bars)
     finally:
         bars.close()
+    if result.pose_names != obs.pose_names:   # the model-error rule left poses out: the rest goes on
+        from dataclasses import replace
+
+        from .observations import pose_subset
+
+        keep = [obs.pose_names.index(n) for n in result.pose_names]
+        obs = pose_subset(obs, keep)
+        if options.stage_positions_mm is not None:
+            options = replace(options, stage_positions_mm=tuple(options.stage_positions_mm[k] for k in keep))
+        folds = default_folds(obs.n_poses, args.cross_validate) if obs.n_poses >= 4 else 0
     depths = _pose_depths(obs, result.camera_from_screen)
     good = depths[np.isfinite(depths) & (depths > 0)]
     approx_depths = (float(np.median(good)),) if good.size else (500.0,)

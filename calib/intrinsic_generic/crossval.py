@@ -52,7 +52,7 @@ from rigs.transforms import make_transform, rotvec_to_matrix
 from .estimate import GenericCalibration, GenericOptions, calibrate_generic
 from .evaluate import align_rays
 from .lines import fit_lines, residual_variance
-from .observations import MIN_POSES, Observations
+from .observations import MIN_POSES, Observations, pose_subset
 from .screen_model import ScreenParams
 
 __all__ = ["CrossValidation", "cross_validate", "pose_subset", "strided", "default_folds", "describe_estimate",
@@ -85,13 +85,6 @@ def default_folds(n_poses: int, requested: int | None = None) -> int:
     if requested is None:
         return min(5, n_poses) if n_poses >= 6 else 0
     return max(0, min(int(requested), n_poses))
-
-
-def pose_subset(obs: Observations, poses) -> Observations:
-    """The observations of the poses ``poses`` (indices, in that order)."""
-    idx = np.asarray(poses, dtype=int)
-    return replace(obs, screen_mm=obs.screen_mm[idx], sigma_mm=obs.sigma_mm[idx], valid=obs.valid[idx],
-                   pose_names=tuple(obs.pose_names[i] for i in idx))
 
 
 def strided(obs: Observations, stride: int) -> Observations:

@@ -30,7 +30,7 @@ from rigs.raxel_camera import RaxelCamera
 
 from .gauge import canonical_from_working, transform_covariance, transform_lines
 from .lines import fit_lines, line_residuals, residual_variance, screen_points
-from .observations import MIN_POSES, Observations
+from .observations import MAX_BIAS_RATIO, MIN_POSES, Observations, biased_poses, pose_subset
 from .poses import refine_poses
 from .screen_model import FITTABLE, ScreenParams
 from .pose_uncertainty import Modes, lateral, line_changes, rigid_point_changes
@@ -81,6 +81,9 @@ class GenericOptions:
     min_tilt_deg : free poses must differ by at least this rotation (else they count as parallel)
     chunk_pixels : pixels per chunk of the full-field passes (memory)
     compare : the variants fitted beside ``variant`` for the report (() for speed)
+    max_bias_ratio, keep_biased_poses : the model-error rule (:func:`.observations.biased_poses`):
+        poses whose decoder's model error exceeds ``max_bias_ratio`` x their noise (or whose
+        frequencies disagree with no model error in sigma) are left out, unless ``keep_biased_poses``
     """
 
     stage_positions_mm: tuple[float, ...] | None = None
@@ -97,6 +100,8 @@ class GenericOptions:
     chunk_pixels: int = 200_000
     compare: tuple[str, ...] = ("central", "smooth")
     seed: int = 0
+    max_bias_ratio: float = MAX_BIAS_RATIO
+    keep_biased_poses: bool = False
 
     def __post_init__(self):
         for v in (self.variant, *self.compare):
@@ -118,6 +123,8 @@ class GenericOptions:
                 raise ValueError(f"stage positions must be finite numbers (mm), got {self.stage_positions_mm}")
             if np.ptp(s) == 0:
                 raise ValueError("stage positions are all equal: the depth scale needs the screen to move")
+        if not self.max_bias_ratio > 0:
+            raise ValueError(f"max_bias_ratio must be > 0, got {self.max_bias_ratio}")
 
 
 @dataclass(frozen=True)
@@ -313,6 +320,40 @@ def _robust_scale(normalized: np.ndarray, fit_dof: np.ndarray, n_obs: np.ndarray
         return 1.0
     shrink = np.sqrt(max(fit_dof.sum(), 1) / max(2 * n_obs.sum(), 1))  # residuals are smaller than the noise
     return float(max(1.4826 * np.median(r) / shrink, 1e-6))
+
+
+def _model_error_rule(obs: Observations, opts: GenericOptions):
+    """(observations, options, report) after the model-error rule (:func:`.observations.biased_poses`):
+    the poses it names are left out (with their stage positions) unless ``keep_biased_poses``;
+    the report (``info["model_error"]``) lists every pose with a model error and what was done."""
+    from dataclasses import replace
+
+    flagged = biased_poses(obs, opts.max_bias_ratio)
+    report = {"rule": f"a pose whose model error (the phase-periodic bias the decoder added to sigma) exceeds "
+                      f"{opts.max_bias_ratio:g}x its noise on an axis, or whose frequencies disagree with no model "
+                      "error in sigma, is left out (keep_biased_poses / --keep-biased-poses keeps it)",
+              "max_bias_ratio": opts.max_bias_ratio, "keep_biased_poses": opts.keep_biased_poses,
+              "excluded": [] if opts.keep_biased_poses else list(flagged),
+              "poses": {n: e.to_summary() | {"flagged": flagged.get(n), "excluded": n in flagged and not opts.keep_biased_poses}
+                        for n, e in obs.model_errors.items() if n in obs.pose_names and (any(e.eps_rad.values()) or n in flagged)}}
+    if opts.keep_biased_poses or not flagged:
+        return obs, opts, report
+    keep = [k for k, n in enumerate(obs.pose_names) if n not in flagged]
+    if len(keep) < MIN_POSES:
+        raise ValueError(f"{obs.source}: the model-error rule leaves {len(keep)} of {obs.n_poses} poses (fewer than "
+                         f"{MIN_POSES}): " + "; ".join(f"{n}: {why}" for n, why in flagged.items())
+                         + ". Capture with more phase shifts (8+) or a compensated display response, or keep them "
+                         "(--keep-biased-poses; their error then repeats with the fringes across the rays)")
+    if opts.stage_positions_mm is not None:
+        _check_stage_count(obs, opts.stage_positions_mm)
+        opts = replace(opts, stage_positions_mm=tuple(opts.stage_positions_mm[k] for k in keep))
+    return pose_subset(obs, keep), opts, report
+
+
+def _check_stage_count(obs: Observations, positions) -> None:
+    if len(positions) != obs.n_poses:
+        raise ValueError(f"{obs.source}: {len(positions)} stage positions for {obs.n_poses} poses "
+                         f"({', '.join(obs.pose_names)}); give one position per pose, in that order")
 
 
 def _check_stage(obs: Observations, positions, seed: PinholeSeed) -> float:
@@ -576,19 +617,17 @@ def calibrate_generic(obs: Observations, options: GenericOptions = GenericOption
     ``progress(stage, done, total)`` is called as the full-image passes advance (pixels).
     Raises ``ValueError`` for parallel free poses, mismatched stage positions or unusable data.
     """
-    opts = options
+    obs, opts, model_error = _model_error_rule(obs, options)
     rng = np.random.default_rng(opts.seed)
     w, h = obs.image_size
     K = obs.n_poses
     screen = opts.screen if opts.screen is not None else ScreenParams.from_plane(_flat_plane(obs))
     mode = "free" if opts.stage_positions_mm is None else "stage"
     fit_screen = _screen_request(opts.fit_screen, mode, obs.source)
-    info: dict = {}
+    info: dict = {"model_error": model_error}
     stage = None
     if mode == "stage":
-        if len(opts.stage_positions_mm) != K:
-            raise ValueError(f"{obs.source}: {len(opts.stage_positions_mm)} stage positions for {K} poses "
-                             f"({', '.join(obs.pose_names)}); give one position per pose, in that order")
+        _check_stage_count(obs, opts.stage_positions_mm)
         seed = pinhole_seed(obs, stage_offsets_mm=stage_offsets(opts.stage_positions_mm, (0.0, 0.0, 1.0)), seed=opts.seed)
         info["stage_misfit"] = _check_stage(obs, opts.stage_positions_mm, seed)
         axis = _stage_axis(obs, opts, seed, info)

@@ -1,21 +1,107 @@
 """Dense screen correspondences of one camera, read from a ``raxel.registration`` file.
 
 Every pose holds, per camera pixel, the screen point it sees (mm in that screen's frame: texture
-pixel (x, y) at ``(x * pitch, y * pitch, 0)``), its standard deviation and a validity flag.
+pixel (x, y) at ``(x * pitch, y * pitch, 0)``), its standard deviation and a validity flag, and
+per pose the decoder's model error (:class:`PoseModelError`).
+
+Model error. With few phase shifts (4: the 3rd harmonic of an S-shaped or gamma-mismatched
+response) a display's or camera's harmonics alias into the phase: a bias of every pixel that
+depends on its phase, so it repeats with every fringe and is correlated between neighbouring
+pixels. The decoder sizes it from the frequencies' disagreement and adds it to sigma in
+quadrature (``patterns.decode.PoseDecoding.model_error``), so each observation's sigma is already
+``sqrt(sigma_noise^2 + b^2)``, ``b`` the bias size, and the line fit weighs a biased pose down by
+it. Over one pixel's tilted poses the bias is effectively independent (each pose shows the pixel
+another part of a fringe), and the per-ray covariance stays honest; what does not average like
+noise is its pattern across pixels (a fringe-periodic ripple of the ray field) and, on a linear
+stage, the pixels near the stage axis, which see the same fringe phase at every position. The
+rule (:func:`biased_poses`): a pose whose bias exceeds ``max_ratio`` (default 1) times its noise
+on either axis - most of its error is then that correlated pattern - or whose frequencies
+disagree beyond the noise with no model error in its sigma, is left out of the calibration, unless
+the caller keeps it (``GenericOptions.keep_biased_poses``, ``--keep-biased-poses``). Leaving a
+pose out costs its information: on the whole-chain scene with 3 of 10 poses biased 3x their noise
+(``tests/test_calib_generic_model_error.py``) the rays at 450 mm are 86 um RMS from the truth
+without them, 75 um with them kept; both honest against the reported sigma.
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Observations", "read_observations", "MIN_POSES"]
+__all__ = ["Observations", "PoseModelError", "read_observations", "biased_poses", "pose_subset", "MIN_POSES", "MAX_BIAS_RATIO"]
 
 #: A pixel needs this many poses for its line to be tested (two points always fit a line).
 MIN_POSES = 3
+#: a pose whose model error (bias, screen px) exceeds this many times its noise is left out
+MAX_BIAS_RATIO = 1.0
+
+
+@dataclass(frozen=True)
+class PoseModelError:
+    """The decoder's model error of one pose (``patterns.decode.PoseDecoding``), per axis.
+
+    eps_rad : {axis: radians}, the systematic phase error added to every frequency's sigma
+    bias_px : {axis: screen px}, the median part it adds to the reported sigma (in quadrature)
+    noise_px : {axis: screen px}, the median reported sigma without it
+    scatter : the frequencies' disagreement before it (median chi-square over its expectation, 1 = noise)
+    derived : the sizes were derived (``raxel.registration`` v1, which stored only ``eps_rad``):
+        ``bias = eps x finest fringe / 2 pi``, ``noise = sqrt(median sigma^2 - bias^2)``
+    """
+
+    eps_rad: dict
+    bias_px: dict
+    noise_px: dict
+    scatter: float = float("nan")
+    derived: bool = False
+
+    @property
+    def ratio(self) -> float:
+        """The largest bias / noise over the axes (0 without a model error, NaN when unknown)."""
+        r = [b / n for a, b in self.bias_px.items() if b is not None and (n := self.noise_px.get(a))]
+        if not r and any(self.bias_px.values()):
+            return float("nan")
+        return max(r, default=0.0)
+
+    @property
+    def unsized(self) -> bool:
+        """The frequencies disagree beyond the noise (``scatter`` above the decoder's threshold) but
+        an axis's sigma holds no model error (decoded with ``--no-model-error``, or the error beyond
+        the decoder's largest)."""
+        from patterns.decode import MODEL_SCATTER
+
+        return bool(self.scatter > MODEL_SCATTER) and any(not v for v in self.eps_rad.values())
+
+    def to_summary(self) -> dict:
+        return {"eps_rad": self.eps_rad, "bias_px": self.bias_px, "noise_px": self.noise_px, "ratio": _finite(self.ratio),
+                "scatter": _finite(self.scatter), "derived": self.derived}
+
+
+def _finite(v):
+    import math
+
+    return float(v) if v is not None and math.isfinite(v) else None
+
+
+def biased_poses(obs: "Observations", max_ratio: float = MAX_BIAS_RATIO) -> dict[str, str]:
+    """{pose name: reason} of the poses the model-error rule leaves out (see the module docstring):
+    bias above ``max_ratio`` x noise on an axis, or a disagreement beyond the noise that sigma does
+    not hold. Poses without the decoder's statistics (``model_errors`` lacks them) pass."""
+    out = {}
+    for name in obs.pose_names:
+        e = obs.model_errors.get(name)
+        if e is None:
+            continue
+        if e.unsized:
+            out[name] = (f"its frequencies disagree {e.scatter:.1f}x beyond the noise and its sigma holds no model error "
+                         "(decoded with --no-model-error, or an error beyond the decoder's 0.15 rad)")
+        elif e.ratio > max_ratio:
+            worst = max((a for a in e.bias_px if e.noise_px.get(a)), key=lambda a: e.bias_px[a] / e.noise_px[a])
+            out[name] = (f"model error {e.bias_px[worst]:.3g} px ({worst}) = {e.ratio:.1f}x its noise "
+                         f"{e.noise_px[worst]:.3g} px > {max_ratio:g}x")
+    return out
 
 
 @dataclass(frozen=True)
@@ -29,6 +115,8 @@ class Observations:
     pitch_mm : the declared pitch the screen pixels were scaled by (a number, or (x, y))
     screen_size : (width, height) screen pixels of the decoded sequence (None: unknown)
     source : where the data came from (file path) and ``digest`` its SHA-256
+    model_errors : {pose name: PoseModelError} from the registration's decode statistics (poses
+        without them are absent)
     """
 
     screen_mm: np.ndarray
@@ -39,6 +127,7 @@ class Observations:
     source: str = ""
     digest: str = ""
     screen_size: tuple[int, int] | None = None
+    model_errors: dict = field(default_factory=dict)
 
     @property
     def image_size(self) -> tuple[int, int]:
@@ -56,6 +145,15 @@ class Observations:
         sig = self.sigma_mm.reshape(k, -1, 2)[:, index].astype(np.float64)
         m = self.valid.reshape(k, -1)[:, index].copy()
         return S, sig, m
+
+
+def pose_subset(obs: Observations, poses) -> Observations:
+    """The observations of the poses ``poses`` (indices, in that order)."""
+    from dataclasses import replace
+
+    idx = np.asarray(poses, dtype=int)
+    return replace(obs, screen_mm=obs.screen_mm[idx], sigma_mm=obs.sigma_mm[idx], valid=obs.valid[idx],
+                   pose_names=tuple(obs.pose_names[i] for i in idx))
 
 
 def _stack_consuming(arrays: list) -> np.ndarray:
@@ -96,11 +194,13 @@ def read_observations(path, pitch_mm, subpixels: str = "none") -> Observations:
     if not (np.isfinite(pitch).all() and (pitch > 0).all()):
         raise ValueError(f"the screen pixel pitch must be a positive number of mm (or x, y), got {pitch_mm!r}")
     scale = pitch.astype(np.float32)
-    names, shapes, screen, sigma, valid = [], {}, [], [], []
+    names, shapes, screen, sigma, valid, errors = [], {}, [], [], [], {}
     with open_registration(path) as (attrs, poses):
         screen_size = attrs["screen_size"]  # pose by pose: memory stays at the result + one pose
         for name, read in poses(("screen_xy", "sigma", "valid")):
             p = read()
+            if error := _model_error(read.decoding, attrs["sequence"], p):
+                errors[name] = error
             if subpixels != "none":
                 from rigs.screens import subpixel_offset_px
 
@@ -124,4 +224,24 @@ def read_observations(path, pitch_mm, subpixels: str = "none") -> Observations:
                          + ", ".join(f"{n} {int(v.sum())}" for n, v in zip(names, valid)) + ")")
     screen, sigma, names = _stack_consuming(screen), _stack_consuming(sigma), tuple(names)
     stored = float(pitch[0]) if pitch[0] == pitch[1] else (float(pitch[0]), float(pitch[1]))
-    return Observations(screen, sigma, valid, names, stored, str(path), _sha256(path), tuple(screen_size))
+    return Observations(screen, sigma, valid, names, stored, str(path), _sha256(path), tuple(screen_size), errors)
+
+
+def _model_error(decoding: dict, sequence, pose: dict) -> PoseModelError | None:
+    """The pose's :class:`PoseModelError` from its ``decoding`` statistics (None without them);
+    a v1 file's sizes are derived from ``eps`` (see :attr:`PoseModelError.derived`)."""
+    eps = {a: v for a, v in (decoding.get("model_error") or {}).items()}
+    if not eps:
+        return None
+    scatter = decoding.get("scatter")
+    scatter = float("nan") if scatter is None else float(scatter)
+    if "model_error_px" in decoding:
+        return PoseModelError(eps, dict(decoding["model_error_px"]), dict(decoding.get("noise_px") or {}), scatter)
+    bias, noise = {}, {}
+    for a, e in eps.items():
+        finest = max(f.periods for f in sequence.frames if f.kind == "phase" and f.axis == a)
+        bias[a] = (e or 0.0) * sequence.length[a] / finest / (2 * np.pi)
+        s = pose["sigma"][..., "xy".index(a)][pose["valid"]]
+        s = s[np.isfinite(s)]
+        noise[a] = float(np.sqrt(max(np.median(s) ** 2 - bias[a] ** 2, 0.0))) if s.size else None
+    return PoseModelError(eps, bias, noise, scatter, derived=True)

@@ -149,6 +149,7 @@ BAD = {
     "bad stage axis": ("stage.h5", PITCH + ["--stage-positions-mm", ",".join(map(str, POSITIONS)), "--stage-axis", "0,1"], "--stage-axis"),
     "stage axis without positions": ("free.h5", PITCH + ["--stage-axis", "0,0,1"], "--stage-axis needs"),
     "negative pitch": ("free.h5", ["--pitch-mm", "-0.1"], "positive"),
+    "zero bias ratio": ("free.h5", PITCH + ["--max-bias-ratio", "0"], "--max-bias-ratio 0: must be positive"),
     "unknown screen": ("free.h5", ["--screen", "nope"], "unknown screen"),
 }
 

@@ -105,6 +105,8 @@ def _options(args, source):
                              "(add --smooth)")
     if not args.outlier_sigma > 0:
         raise ValueError(f"{source}: --outlier-sigma {args.outlier_sigma:g}: must be positive")
+    if not args.max_bias_ratio > 0:
+        raise ValueError(f"{source}: --max-bias-ratio {args.max_bias_ratio:g}: must be positive")
     try:
         fit = args.fit_screen.strip()
         fit = "auto" if fit == "auto" else () if fit == "none" else tuple(f.strip() for f in fit.split(",") if f.strip())

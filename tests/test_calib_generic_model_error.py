@@ -140,6 +140,7 @@ def biased_kept(captures):
     return calibrate_generic(obs, GenericOptions(compare=(), keep_biased_poses=True))
 
 
+@pytest.mark.slow   # two whole-chain calibrations (~5 min on 2 cores): make test-slow
 def test_every_pose_biased_is_refused_unless_kept_and_then_sigma_says_it(captures, biased_kept):
     """All 10 poses S-shaped: refused by default (naming the poses and the way out); kept, the rays
     are 2.7x farther from the truth than the linear capture's, and their reported sigma grows with
@@ -156,6 +157,7 @@ def test_every_pose_biased_is_refused_unless_kept_and_then_sigma_says_it(capture
     assert 0.7 < normalised < 1.2, (rms, normalised)
 
 
+@pytest.mark.slow   # two whole-chain calibrations (~5 min on 2 cores): make test-slow
 def test_biased_poses_of_a_mixed_capture_are_left_out(captures, biased_kept, capsys):
     """Poses 7-9 S-shaped, 0-6 linear: the rule names and leaves out exactly 7-9; the rays are then
     those of the 7 linear poses - honest (error / sigma ~1) and below the all-biased ones (measured

@@ -7,6 +7,7 @@ import pytest
 from calib.extrinsic_icp import CornerObservation, ExtrinsicOptions, calibrate_extrinsics
 from calib.extrinsic_icp.synthetic import perturb_poses, pose_errors, project_corners, robot_cell
 from rigs import make_transform, rotvec_to_matrix
+from rigs.transforms import matrix_to_rotvec
 
 
 @pytest.fixture(scope="module")
@@ -37,17 +38,52 @@ def test_noise_free_corners_give_the_true_poses(cell):
     assert res.refine_converged
 
 
+def pose_covariance(cell, name, sigma_px):
+    """(6, 6) Cramer-Rao covariance of camera ``name``'s pose from its corners with Gaussian pixel
+    noise ``sigma_px`` per axis: the reprojection Jacobian (central differences through the
+    camera's own model) of the camera centre in the base frame (mm, first 3) and a rotation vector
+    (rad, last 3; base_from_camera = true @ rot(v)), ``sigma^2 (J^T J)^-1``. Independent of the
+    estimator (point-to-ray distances, ICP, Huber)."""
+    ids, X = cell.target.features()
+    Xb = np.concatenate([X @ cell.base_from_target(int(i))[:3, :3].T + cell.base_from_target(int(i))[:3, 3]
+                         for i in cell.poses.indices])
+    T0 = cell.rig.rig_from_camera(name)
+    model = cell.rig[name].model
+
+    def uv(p):
+        return model.project((Xb - T0[:3, 3] - p[:3]) @ T0[:3, :3] @ rotvec_to_matrix(p[3:])).ravel()
+
+    J = np.empty((2 * len(Xb), 6))
+    for k, h in enumerate((1e-4,) * 3 + (1e-7,) * 3):
+        e = np.zeros(6)
+        e[k] = h
+        J[:, k] = (uv(e) - uv(-e)) / (2 * h)
+    return sigma_px ** 2 * np.linalg.inv(J.T @ J)
+
+
 def test_pixel_noise_within_tolerance_and_rmse_matches_it(cell):
+    """README: with 0.15 px corner noise within 0.3 mm / 0.02 deg. The pose errors are held to their
+    Cramer-Rao covariance (RMS 0.068-0.071 mm, 0.0067-0.0070 deg here; the README's bound is 4x
+    that): the Mahalanobis distance of each camera's 6-vector error is chi-square with 6 dof
+    (< 22.5 at 99.9 %), the three pooled chi-square 18 (< 42.3 at 99.9 %; measured 13.9 / 16.4 /
+    19.0 for noise seeds 3 / 4 / 5). A 3x larger error puts the pooled sum at ~160."""
     sigma = 0.15
     res = calibrate_extrinsics(cell.rig, cell.target, cell.poses, project_corners(cell, sigma, rng=3))
+    pooled = 0.0
     for name, c in res.cameras.items():
-        dt, dr = pose_errors(cell.rig.rig_from_camera(name), c.base_from_camera)
-        assert dt < 0.3 and dr < 0.02, (name, dt, dr)
+        T0 = cell.rig.rig_from_camera(name)
+        dt, dr = pose_errors(T0, c.base_from_camera)
+        assert dt < 0.3 and dr < 0.02, (name, dt, dr)  # the README's figure
+        e = np.r_[c.base_from_camera[:3, 3] - T0[:3, 3], matrix_to_rotvec(T0[:3, :3].T @ c.base_from_camera[:3, :3])]
+        m = float(e @ np.linalg.solve(pose_covariance(cell, name, sigma), e))
+        assert m < 22.5, (name, m, dt, dr)
+        pooled += m
         # point-to-ray distance of 2D Gaussian pixel noise: RMS sqrt(2) sigma (in mm at the corner)
         expected = np.sqrt(2.0) * sigma * _mm_per_px(cell, name)
         assert 0.8 < c.rmse_mm / expected < 1.2, (name, c.rmse_mm, expected)
         assert c.icp_converged and c.icp_iterations <= 30
         assert not c.outliers and c.noise_scale < 1.1
+    assert pooled < 42.3, pooled
 
 
 def test_robot_noise_rmse_matches_its_sigma(cell):

@@ -87,8 +87,12 @@ def test_project_round_trip(cam, rng):
     back = cam.project(P)
     err = np.linalg.norm(back - uv, axis=1)
     assert np.isfinite(err[ok]).mean() > 0.999
-    assert np.nanmax(err[ok]) < 1e-3
-    assert np.isnan(back[~ok]).all() or np.nanmax(err[~ok]) < 1e-3
+    # README (bench_raxel_camera): round trip 1e-12 px; measured here 6-9e-14 px (seeds 1, 2, 12345).
+    # Newton stops once its step is below 1e-9 px and converges quadratically, so the error is far
+    # below the step; 1e-12 px is the README's figure (a stalled or linear iteration misses it by
+    # orders of magnitude)
+    assert np.nanmax(err[ok]) < 1e-12
+    assert np.isnan(back[~ok]).all()
 
 
 @given(st.floats(0, 159), st.floats(0, 119), st.floats(30, 3000))
@@ -98,7 +102,7 @@ def test_project_inverts_pixel_to_ray(u, v, depth):
     if np.isnan(d).any():
         return
     back = cam.project(o + depth * d)
-    assert np.linalg.norm(back - [u, v]) < 1e-3
+    assert np.linalg.norm(back - [u, v]) < 1e-12  # as test_project_round_trip, anywhere in the image
 
 
 _CAM = field_of(truth_lens())
@@ -165,17 +169,50 @@ def test_truncated_file_is_refused(cam, tmp_path):
         load_camera(path)
 
 
-def test_ray_sigma_at_is_the_lateral_covariance(cam):
+def line_fit_covariance(rng, n):
+    """(n, 4, 4) covariances of ``(ox, oy, a, b)`` as a line fit to 6 points at 150-450 mm with a
+    lateral noise of 1-5 um (x and y coupled at random) gives them: origin and slope strongly
+    anti-correlated (the origin lies at z = 0, far from the data)."""
+    out = np.empty((n, 4, 4))
+    for i in range(n):
+        c, s = np.cos(t := rng.uniform(0, np.pi)), np.sin(t)
+        Q = np.array([[c, -s], [s, c]])
+        S_inv = np.linalg.inv(Q @ np.diag(rng.uniform(1e-3, 5e-3, 2) ** 2) @ Q.T)
+        F = np.zeros((4, 4))
+        for z in rng.uniform(150, 450, 6):
+            A = np.array([[1, 0, z, 0], [0, 1, 0, z]])
+            F += A.T @ S_inv @ A
+        out[i] = np.linalg.inv(F)
+    return out
+
+
+def test_ray_sigma_at_matches_the_scatter_of_drawn_lines(cam, rng):
+    """Monte Carlo: lines drawn from each pixel's 4 x 4 covariance cross the plane of the point's
+    depth with a 2D scatter whose mean square is 2 ray_sigma_at^2 (the isotropic sigma is the RMS
+    over the two axes), at depths within and beyond the calibrated range.
+
+    Margin: 4000 draws per point give the mean square to <= sqrt(2 / 4000) = 2.2 % (one axis
+    dominant), the sigma to 1.1 %: 5 % per point is 4.5 standard errors, 1.5 % pooled over the 60
+    points."""
     h, w = cam.lines.shape[:2]
-    C = np.zeros((h, w, 4, 4))
-    C[..., 0, 0], C[..., 2, 2], C[..., 0, 2], C[..., 2, 0] = 4e-6, 1e-10, -1e-8, -1e-8
-    C[..., 1, 1], C[..., 3, 3] = 9e-6, 4e-10
+    uv = np.column_stack([rng.permutation(60), rng.integers(0, 50, 60)]).astype(float)
+    C = random_covariance(rng, h, w).astype(float)
+    C[uv[:, 1].astype(int), uv[:, 0].astype(int)] = line_fit_covariance(rng, len(uv))
     model = RaxelCamera(cam.lines, cam.valid, None, C)
-    z = 300.0
-    s = model.ray_sigma_at([[10, 10]], [[0, 0, z]])
-    var_x = 4e-6 - 2 * z * 1e-8 + z * z * 1e-10
-    var_y = 9e-6 + z * z * 4e-10
-    assert np.isclose(s[0], np.sqrt((var_x + var_y) / 2), rtol=1e-5)
+    z = rng.uniform(50, 900, len(uv))
+    lines = model.interpolate(uv)
+    X = np.column_stack([lines[:, 0] + lines[:, 2] * z, lines[:, 1] + lines[:, 3] * z, z])  # on the rays
+    draws = np.array([rng.multivariate_normal(np.zeros(4), c, 4000) for c in model.line_covariance(uv)])
+    lateral = draws[..., :2] + draws[..., 2:] * z[:, None, None]  # (60, 4000, 2) offset at depth z
+    ms = np.mean(np.sum(lateral**2, axis=2), axis=1)
+    sigma = model.ray_sigma_at(uv, X)
+    ratio = np.sqrt(ms / (2 * sigma**2))
+    assert np.all(np.abs(ratio - 1) < 0.05), ratio
+    assert abs(np.sqrt(np.mean(ms) / np.mean(2 * sigma**2)) - 1) < 0.015
+    # the test has the power to tell: without the origin-slope cross terms sigma is 2.1-2.5x off (seeds 1, 2, 12345)
+    Cu = model.line_covariance(uv)
+    naive = np.sqrt((Cu[:, 0, 0] + Cu[:, 1, 1] + z**2 * (Cu[:, 2, 2] + Cu[:, 3, 3])) / 2)
+    assert np.median(naive / sigma) > 1.5
 
 
 def test_scaled_keeps_the_lens(lens):

@@ -49,12 +49,27 @@ def test_free_poses_model_report_and_table(free_run):
     assert sorted(p.name for p in out.parent.iterdir()) == ["camera-report", "camera.h5"]  # no temporaries left
     summary = json.loads((report / "summary.json").read_text())
     assert set(summary["variants"]) == {"per-pixel", "central", "smooth"}
-    assert summary["recommended"] in summary["variants"] and len(summary["pose_depths_mm"]) == 6
+    assert len(summary["pose_depths_mm"]) == 6 and summary["cross_validation"] is None
     per_pixel = summary["variants"]["per-pixel"]
-    # 0.02 screen px of noise: the fit is at the noise the decoder's sigma predicts
-    assert 0.8 < per_pixel["normalized_rms"] < 1.2
-    assert 0.5 * summary["predicted_rms_um"] < per_pixel["rms_um"] < 1.5 * summary["predicted_rms_um"]
-    assert summary["best_pinhole"]["rms_px"] > 0 and summary["cross_validation"] is None
+    # 0.02 screen px of noise, exact sigma: the normalised RMS is 1 (README: 1.00 +- 0.05; here 6
+    # poses x 18000 pixels, its sampling scatter is < 0.5 %) and the RMS what the sigma predicts
+    # (README: within 10 %)
+    assert abs(per_pixel["normalized_rms"] - 1) < 0.05
+    assert abs(per_pixel["rms_um"] / summary["predicted_rms_um"] - 1) < 0.1
+    # the recommendation follows the documented rule on a lens whose answer is known (non-central:
+    # the central variant cannot fit it, README 1.2; the smooth field can): the simplest variant
+    # within 10 % of the per-pixel normalised RMS, i.e. smooth
+    norm = {name: v["normalized_rms"] for name, v in summary["variants"].items()}
+    assert norm["central"] > 1.1 * norm["per-pixel"] and norm["smooth"] <= 1.1 * norm["per-pixel"]
+    assert summary["recommended"] == "smooth"
+    # the best OpenCV pinhole of the calibrated field misses the lens at least as much as the same
+    # fit to the TRUE lens does (the pupil shift and the 0.03 px wave no OpenCV model has): measured
+    # 0.054 px against 0.034 px for the truth (1.6x; the rays' noise, ~0.001 px at these depths,
+    # does not explain the excess - not investigated here). 0.9-2x the truth's: a calibration 3x
+    # further from the lens fails, as does a report that fits the noise-free truth better than it can
+    best = summary["best_pinhole"]
+    truth_rms = _truth_pinhole_rms(cam, best["depths_mm"])
+    assert 0.9 * truth_rms < best["rms_px"] < 2.0 * truth_rms, (best["rms_px"], truth_rms)
     # the printed report: per-pose table, overall against predicted, variants, recommendation, seed
     assert "per-pose RMS (um)" in text
     for k in range(6):
@@ -64,6 +79,22 @@ def test_free_poses_model_report_and_table(free_run):
     assert all(f"  {v} " in text for v in ("per-pixel", "central", "smooth"))
     assert f"the data supports: {summary['recommended']}" in text
     assert "OpenCV 12-coefficient pinhole, RMS" in text and "variable projection" in text
+
+
+def _truth_pinhole_rms(cam, depths_mm) -> float:
+    """RMS (px) of the best OpenCV 12-coefficient pinhole of the TRUE lens, fitted as ``calib generic``
+    fits it to its model (same depths), with the true rays expressed in ``cam``'s frame."""
+    from calib.intrinsic_generic.evaluate import ray_errors
+    from calib.pinhole import ApproximationOptions, fit_pinhole
+    from rigs.raxel_camera import lines_from_rays
+
+    T = ray_errors(cam, LENS, step_px=4).truth_from_estimated
+    o, d = LENS.pixel_to_ray(LENS.pixel_grid())
+    o, d = (o - T[:3, 3]) @ T[:3, :3], d @ T[:3, :3]  # estimated_from_truth applied to the true rays
+    w, h = LENS.image_size
+    truth = RaxelCamera(lines_from_rays(o, d).reshape(h, w, 4), np.ones((h, w), bool))
+    fit = fit_pinhole(truth, ApproximationOptions(model="opencv12", depths_mm=tuple(depths_mm), fit_centre=len(depths_mm) > 1))
+    return fit.rms_px
 
 
 def test_convert_and_info_on_the_model(free_run, tmp_path):

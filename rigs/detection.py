@@ -40,10 +40,14 @@ class DetectionOptions:
     min_perimeter_rate : smallest marker perimeter as a fraction of the image's larger side
     max_sigma_px : corners whose predicted 1-sigma uncertainty exceeds this are rejected
     max_sigma_ratio : ... or exceeds this many times the 10th percentile of the image's corners
-    min_aspect : markers narrower across a side than this fraction of their mean side (seen more
-        than ~57 degrees off axis) are rejected: there the edge fit is biased by up to 0.2 px
-        while its residual stays small (bench/bench_corners.py: 0.55 gives p99 0.074 px, max
-        0.13 px on held-out renders with views to 78 deg; 0.5 gives p99 0.12 px, max 0.24 px)
+    min_aspect : markers narrower across a side than this fraction of their mean side are
+        rejected (a square tilted by theta about a side has the aspect 2 cos(theta) / (1 + cos(theta)):
+        0.65 rejects beyond ~61 degrees off axis, 0.55 beyond ~68): there the edge fit is biased
+        by up to 0.2 px while its residual stays small. Tuned on the tuning set of
+        bench/bench_corners.py (the strictest of 0.40-0.70 that keeps every corner of the views up
+        to 55 degrees: 0.65, p99 0.047 px, max 0.084 px; 0.55: 0.074 / 0.131 px); on its held-out
+        set (other seeds, more blur and noise, other grazing angles) 0.65 gives p99 0.087 px, max
+        0.123 px and keeps every corner up to 55 degrees (0.55: 0.107 / 0.178 px; 0.70 loses 20)
     min_border_px : markers whose black border (one cell) is thinner than this across a side, in
         the image, are rejected: the blur mixes the inner bits into the edge (foreshortening)
     """
@@ -54,7 +58,7 @@ class DetectionOptions:
     min_perimeter_rate: float = 0.01
     max_sigma_px: float = 0.3
     max_sigma_ratio: float = 2.5
-    min_aspect: float = 0.55
+    min_aspect: float = 0.65
     min_border_px: float = 2.0
 
     def parameters(self):
@@ -365,7 +369,7 @@ def _refine_quad(image: np.ndarray, quad: np.ndarray, iterations: int = 3, model
             depth = float(np.min(np.abs((opposite - a) @ n)))  # marker extent across this side
             border = depth / bits
             if depth < min_aspect * mean_side:
-                return None, f"foreshortened: marker aspect {depth / mean_side:.2f} (< {min_aspect:g}, seen beyond ~{np.degrees(np.arccos(min_aspect)):.0f} deg)"
+                return None, f"foreshortened: marker aspect {depth / mean_side:.2f} (< {min_aspect:g}, seen beyond ~{np.degrees(np.arccos(min_aspect / (2 - min_aspect))):.0f} deg)"
             if border < min_border_px:
                 return None, f"foreshortened: black border {border:.1f} px (< {min_border_px:g} px)"
             reach_in = min(0.7 * border, 4.0)

@@ -148,3 +148,29 @@ def heldout_views(rng, n_regular: int = 16, grazing_deg=(62.0, 70.0, 78.0), came
                 poses.append(T)
                 break
     return poses, angles
+
+
+@dataclass(frozen=True)
+class RenderSet:
+    """One set of held-out-style renders: its seed, blur (sigma, camera px), noise (DN) and grazing views."""
+
+    name: str
+    seed: int
+    blur_px: float
+    noise: float
+    grazing_deg: tuple[float, ...]
+
+    def shots(self, n_regular: int = 16, camera: HeldoutCamera = HeldoutCamera(), dictionary: str = "DICT_4X4_50"):
+        """[(image (H, W) uint8, truth (48, 2) px, view angle deg)] of the set's views."""
+        rng = np.random.default_rng(self.seed)
+        poses, angles = heldout_views(rng, n_regular, self.grazing_deg, camera)
+        renderer = Renderer(camera, dictionary)
+        return [(renderer.render(T, rng, blur_px=self.blur_px, noise=self.noise), renderer.truth(T), ang)
+                for T, ang in zip(poses, angles)]
+
+
+# The detector's thresholds (DetectionOptions.min_aspect) are tuned on the first set only
+# (bench/bench_corners.py); its accuracy is reported, and tested, on the second: other seeds (other
+# views and noise), more blur and noise, other grazing angles.
+TUNING_SET = RenderSet("tuning set", 0, 0.6, 1.5, (62.0, 70.0, 78.0))
+HELDOUT_SET = RenderSet("held-out set", 1, 0.8, 2.5, (58.0, 66.0, 74.0))

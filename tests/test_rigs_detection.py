@@ -62,44 +62,61 @@ def test_flat_quad_cannot_be_refined():
 # -- accuracy on held-out-style renders (tests/heldout_render.py, independent of rigs.simulate) ---------
 
 
-def _heldout_errors(use_model: bool, n_regular=16, grazing=(62.0, 70.0, 78.0), seed=0, options=None):
-    from heldout_render import HeldoutCamera, Renderer, heldout_views
+@pytest.fixture(scope="module")
+def heldout_shots():
+    """The held-out set (other seeds, blur 0.8 px, noise 2.5 DN, grazing views at 58 / 66 / 74 deg):
+    not the tuning set that DetectionOptions.min_aspect was chosen on (bench/bench_corners.py)."""
+    from heldout_render import HELDOUT_SET
+
+    return HELDOUT_SET.shots(16)
+
+
+def _heldout_errors(shots, use_model: bool, options=None):
+    from heldout_render import HeldoutCamera
 
     cam = HeldoutCamera()
-    rng = np.random.default_rng(seed)
-    poses, angles = heldout_views(rng, n_regular, grazing, cam)
-    renderer = Renderer(cam, "DICT_4X4_50")
     target = parse_target("aruco:4x3:40mm:10mm:DICT_4X4_50")
     model = PinholeCamera(cam.size, cam.K, cam.dist) if use_model else None
     errors, sigma, rejected = [], [], {}
-    for T in poses:
-        det = detect_target(renderer.render(T, rng), target, model, options)
-        errors.append(np.linalg.norm(det.uv - renderer.truth(T)[det.ids], axis=1))
+    for img, truth, _ in shots:
+        det = detect_target(img, target, model, options)
+        errors.append(np.linalg.norm(det.uv - truth[det.ids], axis=1))
         sigma.append(det.sigma_px)
         for reason in det.rejected.values():
             rejected[reason.split(":")[0]] = rejected.get(reason.split(":")[0], 0) + 1
-    return np.concatenate(errors), np.concatenate(sigma), rejected, len(poses)
+    return np.concatenate(errors), np.concatenate(sigma), rejected, len(shots)
 
 
-def test_heldout_corners_are_accurate_or_rejected():
-    """Views up to 55 degrees off axis and grazing ones at 62-78: with the camera model p99 < 0.1 px
-    and every returned corner within 0.3 px (0.15 px with a 0.04 px sigma limit); every corner of
-    the views up to 55 degrees is kept; grazing markers are rejected with the reason, not returned
-    wrong; the predicted sigma is honest on the rest."""
-    e, s, rejected, views = _heldout_errors(True)
+def test_heldout_corners_are_accurate_or_rejected(heldout_shots):
+    """Views up to 55 degrees off axis and grazing ones at 58-74, on the held-out set: every corner
+    of the views up to 55 degrees is kept; grazing markers are rejected with the reason, not
+    returned wrong; the predicted sigma is honest on the rest.
+
+    Measured on this set (bench/bench_corners.py, min_aspect 0.65 as tuned on the tuning set):
+    with the model 832 corners, median 0.020 px, p99 0.087 px, max 0.123 px, |e| / sigma ratio
+    0.90; with the sigma limit 828, p99 0.084, max 0.123 px. Margins: 1.3x each figure (a tail of
+    a few corners moves by ~20 % from one render seed to another), sigma ratio 0.75-1.25 (832
+    corners: a sampling error of 2.5 %, the rest for the sigma model), so a 3x regression fails."""
+    e, s, rejected, views = _heldout_errors(heldout_shots, True)
+    ratio = np.sqrt(np.mean(e**2 / (2 * s**2)))  # sigma is per axis: |e|^2 has mean 2 sigma^2 for unbiased corners
+    print("with the model", len(e), np.median(e), np.percentile(e, 99), e.max(), rejected, ratio)
     assert len(e) >= 48 * (views - 3)  # all but the three grazing views' corners survive
-    assert np.percentile(e, 99) < 0.1 and e.max() < 0.3, (np.percentile(e, 99), e.max())
+    assert np.median(e) < 1.3 * 0.020 and np.percentile(e, 99) < 1.3 * 0.087 and e.max() < 1.3 * 0.123, \
+        (np.median(e), np.percentile(e, 99), e.max())
+    assert 0.75 < ratio < 1.25, ratio
     # with an absolute sigma limit (for images whose markers are large enough) the tail goes too
-    strict, *_ = _heldout_errors(True, options=DetectionOptions(max_sigma_px=0.04, min_border_px=3.0))
+    strict, *_ = _heldout_errors(heldout_shots, True, options=DetectionOptions(max_sigma_px=0.04, min_border_px=3.0))
+    print("strict", len(strict), np.percentile(strict, 99), strict.max())
     assert len(strict) > 0.8 * 48 * views
-    assert np.percentile(strict, 99) < 0.1 and strict.max() < 0.15, (np.percentile(strict, 99), strict.max())
-    assert rejected.get("foreshortened", 0) >= 16  # the 78-degree view
+    assert np.percentile(strict, 99) < 1.3 * 0.084 and strict.max() < 1.3 * 0.123, (np.percentile(strict, 99), strict.max())
+    assert rejected.get("foreshortened", 0) >= 16  # the 74-degree view
     assert set(rejected) <= {"foreshortened", "predicted sigma too large", "marker side shorter than 6 px", "low contrast",
                              "refinement moved a corner by more than 3 px"}
-    # sigma is per axis: |e|^2 has mean 2 sigma^2 for unbiased corners
-    assert 0.5 < np.sqrt(np.mean(e**2 / (2 * s**2))) < 2.5
 
 
-def test_heldout_corners_without_the_model():
-    e, _, _, _ = _heldout_errors(False)
-    assert e.max() < 0.3 and np.percentile(e, 99) < 0.2
+def test_heldout_corners_without_the_model(heldout_shots):
+    """Measured on the held-out set: median 0.042 px, p99 0.115 px, max 0.137 px (the lens's
+    curvature of the sides is left in); 1.3x each."""
+    e, _, _, _ = _heldout_errors(heldout_shots, False)
+    print("without the model", len(e), np.median(e), np.percentile(e, 99), e.max())
+    assert np.median(e) < 1.3 * 0.042 and np.percentile(e, 99) < 1.3 * 0.115 and e.max() < 1.3 * 0.137

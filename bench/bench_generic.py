@@ -14,6 +14,12 @@ run killed for memory still reports its last peak) is its own:
   about 30 000 pixels) - the targets of issue 9: 640x480 under 60 s, 4056x3040 under 10 minutes
   and 12 GB on 2 cores.
 
+With ``--against DIR`` (another checkout of the project, e.g. the main branch) every calibration
+runs a second time with that checkout's code on the same registration, in the same run, and the
+table gives both times and peaks, their ratios, and the largest difference of every variant's rays
+(their lateral offset at the canonical plane z = 0 and at 600 mm), so a speed-up is measured
+against its baseline on the same machine load and shown not to change the result.
+
 Pose solvers at 640x480, on the subsample that ``calibrate_generic`` solves its poses on
 (``GenericOptions.pose_pixels``, the same pixels, weights and pinhole-seed start):
 
@@ -30,6 +36,7 @@ the ray accuracy of the per-pixel lines over the whole image fitted with their p
 Usage::
 
     .venv/bin/python bench/bench_generic.py [--sizes 640x480,1014x760,2028x1520] [--full] [--keep] [--out DIR]
+        [--against ../main]
 """
 
 from __future__ import annotations
@@ -98,7 +105,7 @@ def child_generate(w: int, h: int, path: str) -> dict:
     return {"seconds": time.perf_counter() - t0, "peak_gb": _peak_gb(), "file_gb": os.path.getsize(path) / 1e9}
 
 
-def child_calibrate(w: int, h: int, path: str, profile: str | None) -> dict:
+def child_calibrate(w: int, h: int, path: str, profile: str | None, save: str | None = None) -> dict:
     from calib.intrinsic_generic.estimate import GenericOptions, calibrate_generic
     from calib.intrinsic_generic.observations import read_observations
 
@@ -141,6 +148,8 @@ def child_calibrate(w: int, h: int, path: str, profile: str | None) -> dict:
     marks["after the passes"] = t1 + t_cal - prev
     acc = _accuracy(result.camera, truth)
     info = {k: v for k, v in result.info.items() if isinstance(v, (int, float, bool, str))}
+    if save:
+        np.savez(save, **{name: v.camera.lines for name, v in result.variants.items()})
     return {"read_seconds": t_read, "seconds": t_cal, "peak_gb": peak, "import_peak_gb": base_gb, "read_peak_gb": read_gb,
             "stages": marks, "accuracy": acc, "valid_fraction": float(result.camera.valid.mean()),
             "recommended": result.recommended, "info": info}
@@ -282,12 +291,14 @@ def child_baseline(w: int, h: int, path: str, max_iterations: int) -> dict:
 
 
 def child_main(spec: dict) -> None:
+    if spec.get("root"):  # another checkout's code (--against)
+        sys.path.insert(0, spec["root"])
     kind = spec["kind"]
     w, h = spec["size"]
     if kind == "generate":
         res = child_generate(w, h, spec["path"])
     elif kind == "calibrate":
-        res = child_calibrate(w, h, spec["path"], spec.get("profile"))
+        res = child_calibrate(w, h, spec["path"], spec.get("profile"), spec.get("save"))
     else:
         res = child_baseline(w, h, spec["path"], spec["max_iterations"])
     print("RESULT " + json.dumps(res), flush=True)
@@ -307,9 +318,10 @@ def _status_gb(pid: int, key: str) -> float | None:
 
 def run_child(spec: dict, max_gb: float) -> dict:
     """Run one step in a fresh interpreter; its JSON result, or {'error': ...} with the last polled peak."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    root = spec.get("root") or str(ROOT)
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.Popen([sys.executable, __file__, "--child", json.dumps(spec)], stdout=subprocess.PIPE,
-                            text=True, env=env, cwd=str(ROOT))
+                            text=True, env=env, cwd=root)
     polled = [0.0]
     killed = [False]
 
@@ -342,6 +354,23 @@ def _size(s: str) -> tuple[int, int]:
     return int(w), int(h)
 
 
+def ray_differences(a: str, b: str, depth_mm: float = 600.0) -> dict:
+    """{variant: (max lateral difference at z = 0, at ``depth_mm``, um; pixels valid in one only)}
+    of the rays saved by two calibrations (npz of (H, W, 4) lines per variant)."""
+    A, B = np.load(a), np.load(b)
+    out = {}
+    for name in A.files:
+        if name not in B.files:
+            continue
+        La, Lb = A[name], B[name]
+        fa, fb = np.isfinite(La).all(axis=2), np.isfinite(Lb).all(axis=2)
+        d = (La - Lb)[fa & fb]
+        at0 = np.hypot(d[:, 0], d[:, 1])
+        atz = np.hypot(d[:, 0] + depth_mm * d[:, 2], d[:, 1] + depth_mm * d[:, 3])
+        out[name] = (float(at0.max(initial=0) * 1e3), float(atz.max(initial=0) * 1e3), int((fa != fb).sum()))
+    return out
+
+
 def _fmt(x, f):
     return "-" if x is None else format(x, f)
 
@@ -358,6 +387,8 @@ def main(argv=None) -> int:
     ap.add_argument("--max-gb", type=float, default=20.0, help="kill a step whose RSS exceeds this (GB)")
     ap.add_argument("--profile", help="directory for cProfile dumps of each calibration (calibrate_WxH.prof)")
     ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--against", help="another checkout (directory) whose calibration runs on the same data, "
+                                      "for the time, peak and ray differences against it")
     args = ap.parse_args(argv)
     if args.child:
         child_main(json.loads(args.child))
@@ -390,10 +421,21 @@ def main(argv=None) -> int:
                 continue
             print(f"  {w}x{h}: written in {gen['seconds']:.1f} s ({gen['file_gb']:.2f} GB); calibrating ...", flush=True)
             prof = str(Path(args.profile) / f"calibrate_{w}x{h}.prof") if args.profile else None
-            cal = run_child({"kind": "calibrate", "size": [w, h], "path": path, "profile": prof}, args.max_gb)
+            saves = [str(out_dir / f"lines_{w}x{h}_{tag}.npz") for tag in ("this", "against")] if args.against else [None]
+            cal = run_child({"kind": "calibrate", "size": [w, h], "path": path, "profile": prof, "save": saves[0]},
+                            args.max_gb)
             print(f"  {w}x{h}: " + (f"calibrated in {cal['seconds']:.1f} s, peak {cal['peak_gb']:.2f} GB" if "error" not in cal
                                     else f"FAILED ({cal['error']}, last peak {cal['peak_gb']:.2f} GB)"), flush=True)
-            rows.append({"size": [w, h], "generate": gen, "calibrate": cal})
+            row = {"size": [w, h], "generate": gen, "calibrate": cal}
+            if args.against:
+                print(f"  {w}x{h}: calibrating with {args.against} ...", flush=True)
+                row["against"] = run_child({"kind": "calibrate", "size": [w, h], "path": path, "save": saves[1],
+                                            "root": str(Path(args.against).resolve())}, args.max_gb)
+                if "error" not in cal and "error" not in row["against"]:
+                    row["ray_differences_um"] = ray_differences(*saves)
+                for f in saves:
+                    Path(f).unlink(missing_ok=True)
+            rows.append(row)
             if (w, h) == (640, 480) and not args.no_baseline:
                 print("  640x480: pose solvers (varpro, naive alternation) ...", flush=True)
                 baseline = run_child({"kind": "baseline", "size": [w, h], "path": path,
@@ -420,6 +462,18 @@ def main(argv=None) -> int:
               f"{100 * c['valid_fraction']:5.1f}%")
     print("(calib s: calibrate_generic alone, after read s of read_observations; peak GB: VmHWM of the calibrating "
           "process, including the observations and ~0.3 GB of imports; gen s: writing the registration, not counted)")
+    if args.against:
+        print(f"\nagainst {args.against} (same registrations, same run):")
+        print(f"{'image':>10s} {'calib s':>8s} {'theirs s':>8s} {'ratio':>6s} {'peak GB':>8s} {'theirs GB':>9s} {'ratio':>6s}  "
+              "largest ray difference (um at z = 0 / 600 mm; pixels valid in one only)")
+        for r in rows:
+            c, a = r["calibrate"], r.get("against", {})
+            if "error" in c or "error" in a or not a:
+                print(f"{'x'.join(map(str, r['size'])):>10s}  FAILED: {c.get('error') or a.get('error')}")
+                continue
+            diffs = "; ".join(f"{n} {d0:.1e} / {dz:.1e} ({k})" for n, (d0, dz, k) in r["ray_differences_um"].items())
+            print(f"{'x'.join(map(str, r['size'])):>10s} {c['seconds']:8.1f} {a['seconds']:8.1f} {c['seconds'] / a['seconds']:6.2f} "
+                  f"{c['peak_gb']:8.2f} {a['peak_gb']:9.2f} {c['peak_gb'] / a['peak_gb']:6.2f}  {diffs}")
     for r in rows:
         c = r["calibrate"]
         if "stages" in c:

@@ -21,15 +21,17 @@ Steps (``calibrate_generic``):
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
 from rigs.raxel_camera import RaxelCamera
 
 from .gauge import canonical_from_working, transform_covariance, transform_lines
-from .lines import fit_lines, line_residuals, residual_variance, screen_points
+from .lines import fit_lines, fit_round, fixed_line_residuals, residual_variance, screen_points
 from .observations import MIN_POSES, Observations
 from .poses import refine_poses
 from .screen_model import FITTABLE, ScreenParams
@@ -181,17 +183,36 @@ class GenericCalibration:
 
 
 class _Field:
-    """Accumulates a full-image fit chunk by chunk."""
+    """Accumulates a full-image fit chunk by chunk (``with_cov``: the lines' covariances too)."""
 
-    def __init__(self, h: int, w: int, k: int):
+    def __init__(self, h: int, w: int, k: int, with_cov: bool = True):
         self.lines = np.full((h * w, 4), np.nan)
-        self.cov = np.full((h * w, 10), np.nan, np.float32)
+        self.cov = np.full((h * w, 10), np.nan, np.float32) if with_cov else None
         self.rms = np.full(h * w, np.nan, np.float32)
         self.used = np.zeros((k, h * w), bool)
         self.chi2 = self.dof = self.pred = self.n = 0.0
         self.pose_sq = np.zeros(k)
         self.pose_n = np.zeros(k)
         self.cov_pose = None  # (h * w, 10) float32: the poses' and screen's part (already scaled)
+
+    def add(self, c: "_ChunkFit"):
+        good = c.idx[c.ok]
+        self.lines[good] = c.lines
+        if c.cov is not None:
+            self.cov[good] = c.cov
+        self.rms[good] = c.rms_mm
+        self.used[:, c.idx] = c.used
+        self.chi2 += c.totals.chi2
+        self.dof += c.totals.dof
+        self.pred += c.totals.pred
+        self.n += c.totals.n
+        self.pose_sq += c.pose_sq
+        self.pose_n += c.pose_n
+
+
+def _workers() -> int:
+    """Threads of the full-image passes (the line kernels, numpy and jax release the GIL)."""
+    return max(1, min(4, os.cpu_count() or 1))
 
 
 def _chunks(n: int, size: int):
@@ -211,77 +232,98 @@ def model_points(S: np.ndarray, R: np.ndarray, t: np.ndarray, screen: ScreenPara
     return np.einsum("kij,knj->kni", R, screen.points(np, S, d)) + t[:, None, :]
 
 
-def _fit_chunk(obs: Observations, idx, R, t, scale, outlier_sigma, centre, fixed_lines, masks, screen):
+class _Totals(NamedTuple):
+    """Sums over a chunk's kept pixels: chi2, its dof, the predicted squared distance, observations."""
+
+    chi2: float
+    dof: float
+    pred: float
+    n: float
+
+
+class _ChunkFit(NamedTuple):
+    """One chunk of :func:`_fit_field`.
+
+    idx : (n,) flat pixel indices; ok : (n,) the pixels kept; lines : (n_ok, 4); cov : (n_ok, 10)
+    packed covariances (None for fixed lines); rms_mm : (n_ok,); used : (K, n) observations used;
+    pose_sq, pose_n : (K,) squared distances (mm^2) and observations per pose
+    """
+
+    idx: np.ndarray
+    ok: np.ndarray
+    lines: np.ndarray
+    cov: np.ndarray | None
+    rms_mm: np.ndarray
+    used: np.ndarray
+    totals: _Totals
+    pose_sq: np.ndarray
+    pose_n: np.ndarray
+
+
+def _robust_lines(S, sig, m, R, t, screen, threshold: float, centre):
+    """Lines of one chunk with the weights (and refraction) from the current slopes, outlier
+    observations (normalized residual > ``threshold``) rejected and refitted until none; returns
+    the last :class:`~.lines.RoundFit` and the observations it used."""
+    fixed_points = screen is None or screen.is_ideal
+    P = model_points(S, R, t, screen, None)
+    fit = fit_round(P, sig, R, m, None, centre, threshold)
+    for _ in range(4):
+        if not fixed_points:
+            P = model_points(S, R, t, screen, fit.lines[:, 2:])
+        fit = fit_round(P, sig, R, m, fit.lines[:, 2:], centre, threshold)
+        if not fit.outlier.any():
+            break
+        m = m & ~fit.outlier
+    else:  # still rejecting after the last round: the lines must come from the observations kept
+        fit = fit_round(P, sig, R, m, fit.lines[:, 2:], centre, threshold)
+    return fit, m
+
+
+def _chunk_fit(idx, ok, lines, cov, distance, var_sum, chi2, dof, m) -> _ChunkFit:
+    """The :class:`_ChunkFit` of pixels ``idx`` from their fit, keeping the pixels ``ok``."""
+    m = m & ok[None]
+    d2 = np.where(m, distance, 0.0) ** 2
+    nk = m.sum(axis=0)
+    vsum = np.where(m, var_sum, 0.0).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.sqrt(d2.sum(axis=0)[ok] / nk[ok])
+    totals = _Totals(float(chi2[ok].sum()), float(dof[ok].sum()),
+                     float((vsum[ok] * dof[ok] / np.maximum(2 * nk[ok], 1)).sum()), float(nk[ok].sum()))
+    return _ChunkFit(idx, ok, lines[ok], cov, rms, m, totals, d2.sum(axis=1), m.sum(axis=1))
+
+
+def _fit_chunk(obs: Observations, idx, R, t, scale, outlier_sigma, centre, fixed_lines, masks, screen) -> _ChunkFit:
     """One chunk of :func:`_fit_field`: lines (or residuals of fixed lines) of pixels ``idx``."""
     S, sig, m = obs.flat(idx)
     if masks is not None:
         m &= masks[:, idx]
     S = np.nan_to_num(S)
-    P = model_points(S, R, t, screen, None)
-    cov = None
     if fixed_lines is not None:
         L = fixed_lines[idx]
         P = model_points(S, R, t, screen, L[:, 2:])
-        var = residual_variance(R, sig, L[:, 2:])
+        chi2, n_obs, dist, var_sum = fixed_line_residuals(P, sig, R, m, L)
         m &= np.isfinite(L).all(axis=1)[None]
-        _, dist, chi2 = line_residuals(L, P, var, m)
-        ok = np.isfinite(chi2) & (m.sum(axis=0) >= MIN_POSES)
-        dof = 2 * m.sum(axis=0)
-    else:
-        fit = fit_lines(P, residual_variance(R, sig, None), m, centre)
-        for _ in range(4):  # weights (and refraction) from the current slopes; reject outliers; refit until none
-            var = residual_variance(R, sig, fit.lines[:, 2:])
-            P = model_points(S, R, t, screen, fit.lines[:, 2:])
-            fit = fit_lines(P, var, m, centre)
-            with np.errstate(invalid="ignore"):
-                out_obs = (np.abs(fit.normalized) > outlier_sigma * scale).any(axis=2) & m
-            if not out_obs.any():
-                break
-            m &= ~out_obs
-        else:  # still rejecting after the last round: the lines must come from the observations kept
-            var = residual_variance(R, sig, fit.lines[:, 2:])
-            fit = fit_lines(P, var, m, centre)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ok = (fit.n_obs >= MIN_POSES) & (fit.chi2 <= (3 * scale) ** 2 * np.maximum(fit.dof, 1))
-        L, dist, chi2, dof = fit.lines, fit.distance_mm, fit.chi2, fit.dof
-        cov = fit.covariance[ok][:, _TRIU[0], _TRIU[1]]
-    m &= ok[None]
-    d2 = np.where(m, dist, 0.0) ** 2
-    nk = m.sum(axis=0)
-    vsum = np.where(m, var.sum(axis=2), 0.0).sum(axis=0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rms = np.sqrt(d2.sum(axis=0)[ok] / nk[ok])
-    sums = (float(chi2[ok].sum()), float(dof[ok].sum()), float((vsum[ok] * dof[ok] / np.maximum(2 * nk[ok], 1)).sum()),
-            float(nk[ok].sum()))
-    return idx, ok, L[ok], cov, rms, m, sums, d2.sum(axis=1), m.sum(axis=1)
+        ok = np.isfinite(chi2) & (n_obs >= MIN_POSES)
+        return _chunk_fit(idx, ok, L, None, dist, var_sum, chi2, 2 * n_obs, m)
+    fit, m = _robust_lines(S, sig, m, R, t, screen, outlier_sigma * scale, centre)
+    with np.errstate(invalid="ignore"):
+        ok = (fit.n_obs >= MIN_POSES) & (fit.chi2 <= (3 * scale) ** 2 * np.maximum(fit.dof, 1))
+    cov = fit.cov[ok][:, _TRIU[0], _TRIU[1]]
+    return _chunk_fit(idx, ok, fit.lines, cov, fit.distance_mm, fit.var_sum, fit.chi2, fit.dof, m)
 
 
 def _fit_field(obs: Observations, R, t, *, scale: float, outlier_sigma: float, centre=None, fixed_lines=None,
                masks=None, chunk: int, progress=None, screen: ScreenParams | None = None) -> _Field:
     """Per-pixel lines (or residuals of ``fixed_lines`` (H*W, 4)) over the whole image, in chunks
-    on all cores (numpy releases the GIL in the array work)."""
-    import os
-    from concurrent.futures import ThreadPoolExecutor
-
+    on all cores (the line kernels and numpy release the GIL)."""
     w, h = obs.image_size
-    out = _Field(h, w, obs.n_poses)
+    out = _Field(h, w, obs.n_poses, with_cov=fixed_lines is None)
     work = lambda idx: _fit_chunk(obs, idx, R, t, scale, outlier_sigma, centre, fixed_lines, masks, screen)  # noqa: E731
-    with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:
-        for idx, ok, L, cov, rms, m, sums, pose_sq, pose_n in pool.map(work, _chunks(h * w, chunk)):
-            good = idx[ok]
-            out.lines[good] = L
-            if cov is not None:
-                out.cov[good] = cov
-            out.rms[good] = rms
-            out.used[:, idx] = m
-            out.chi2 += sums[0]
-            out.dof += sums[1]
-            out.pred += sums[2]
-            out.n += sums[3]
-            out.pose_sq += pose_sq
-            out.pose_n += pose_n
+    with ThreadPoolExecutor(max_workers=_workers()) as pool:
+        for c in pool.map(work, _chunks(h * w, chunk)):
+            out.add(c)
             if progress:
-                progress(len(idx))
+                progress(len(c.idx))
     return out
 
 
@@ -518,15 +560,21 @@ def _add_pose_covariance(fld: _Field, obs, R, t, screen, modes: Modes, chunk: in
     fld.cov_pose = np.zeros_like(fld.cov)
     med = []
     step = max(1000, int(chunk * 6 / max(modes.count * obs.n_poses, 1)))  # (m, K, n, 3) stays ~ chunk * 18 floats
-    for idx in _chunks(len(fld.lines), step):
-        idx = idx[np.isfinite(fld.lines[idx]).all(axis=1)]
-        if not len(idx):
-            continue
+
+    def work(idx):  # chunks of one size (the point tangents compile once), invalid pixels dropped after
+        keep = np.isfinite(fld.lines[idx]).all(axis=1)
+        if not keep.any():
+            return idx[keep], None
         dL, dR = _mode_lines(obs, fld, idx, R, t, screen, modes)
         dL = dL - np.einsum("km,kni->mni", xi, dR)
-        C = np.einsum("mni,mnj->nij", dL, dL)
-        fld.cov_pose[idx] = C[:, _TRIU[0], _TRIU[1]]
-        med.append(np.sqrt(np.maximum(C[:, 0, 0] + 2 * 600 * C[:, 0, 2] + 600**2 * C[:, 2, 2], 0)))
+        return idx[keep], np.einsum("mni,mnj->nij", dL[:, keep], dL[:, keep])
+
+    with ThreadPoolExecutor(max_workers=_workers()) as pool:
+        for idx, C in pool.map(work, _chunks(len(fld.lines), step)):
+            if C is None:
+                continue
+            fld.cov_pose[idx] = C[:, _TRIU[0], _TRIU[1]]
+            med.append(np.sqrt(np.maximum(C[:, 0, 0] + 2 * 600 * C[:, 0, 2] + 600**2 * C[:, 2, 2], 0)))
     return {"modes": modes.count, "x_sigma_um_at_600mm_median": float(np.median(np.concatenate(med)) * 1e3)}
 
 
@@ -569,6 +617,83 @@ def _smooth(obs, per_pixel: _Field, R, t, scale, opts, meta, progress, screen):
     return _variant("smooth", fld, obs, dict(meta, knot_spacing_px=knots), False)
 
 
+class _Start(NamedTuple):
+    """Where the pose solve starts: the pinhole seed, the poses R (K, 3, 3), t (K, 3) mm, and the
+    stage offsets (K, 3) mm (None: free poses)."""
+
+    seed: PinholeSeed
+    R: np.ndarray
+    t: np.ndarray
+    stage: np.ndarray | None
+
+
+def _start(obs: Observations, opts: GenericOptions, info: dict) -> _Start:
+    """The pinhole seed and the starting poses: the seed's (free poses, refused when parallel) or
+    the stage's (checked against the seed, the axis given or estimated)."""
+    K = obs.n_poses
+    if opts.stage_positions_mm is None:
+        seed = pinhole_seed(obs, seed=opts.seed)
+        if not np.isfinite(seed.R).all():
+            raise ValueError(f"{obs.source}: the pinhole seed could not place every pose (too few valid pixels in some)")
+        tilt = max_relative_tilt_deg(seed.R)
+        info["max_relative_tilt_deg"] = tilt
+        if tilt < opts.min_tilt_deg:
+            raise ValueError(f"{obs.source}: the screen poses are parallel (largest relative tilt {tilt:.1f} deg < "
+                             f"{opts.min_tilt_deg} deg): their poses cannot be estimated from the rays. Give the stage "
+                             "positions (--stage-positions-mm) or record tilted poses")
+        return _Start(seed, seed.R, seed.t, None)
+    if len(opts.stage_positions_mm) != K:
+        raise ValueError(f"{obs.source}: {len(opts.stage_positions_mm)} stage positions for {K} poses "
+                         f"({', '.join(obs.pose_names)}); give one position per pose, in that order")
+    seed = pinhole_seed(obs, stage_offsets_mm=stage_offsets(opts.stage_positions_mm, (0.0, 0.0, 1.0)), seed=opts.seed)
+    info["stage_misfit"] = _check_stage(obs, opts.stage_positions_mm, seed)
+    stage = stage_offsets(opts.stage_positions_mm, _stage_axis(obs, opts, seed, info))
+    return _Start(seed, np.repeat(np.eye(3)[None], K, axis=0), stage.copy(), stage)
+
+
+def _grid_gauge(obs: Observations, R, t, screen: ScreenParams):
+    """The camera frame from the rays of a coarse grid (about 20 000 pixels): the (4, 4)
+    canonical_from_working and the poses R, t moved into it."""
+    w, h = obs.image_size
+    step = max(1, int(np.sqrt(w * h / 20000)))
+    grid = np.arange(0, h, step)[:, None] * w + np.arange(0, w, step)[None, :]
+    Sg, sg, mg = obs.flat(grid.ravel())
+    Sg = np.nan_to_num(Sg)
+    fg = fit_lines(model_points(Sg, R, t, screen, None), residual_variance(R, sg, None), mg)
+    fg = fit_lines(model_points(Sg, R, t, screen, fg.lines[:, 2:]), residual_variance(R, sg, fg.lines[:, 2:]), mg)
+    G = canonical_from_working(fg.lines.reshape(grid.shape + (4,)))
+    return G, G[:3, :3] @ R, t @ G[:3, :3].T + G[:3, 3]
+
+
+def _progress_bar(progress, stage_name: str, total: int):
+    """A tick(n) callback that reports ``progress(stage_name, done, total)`` (None without progress)."""
+    if progress is None:
+        return None
+    done = [0]
+
+    def tick(n):
+        done[0] += n
+        progress(stage_name, done[0], total)
+    return tick
+
+
+def _metadata(obs: Observations, opts: GenericOptions, stage, info: dict, screen: ScreenParams) -> dict:
+    """The metadata every variant's camera carries."""
+    return {"registration": obs.source, "registration_sha256": obs.digest, "pitch_mm": obs.pitch_mm,
+            "poses": list(obs.pose_names),
+            "stage_positions_mm": None if stage is None else list(map(float, opts.stage_positions_mm)),
+            "stage_axis": info.get("stage_axis", {}).get("axis") if stage is not None else None,
+            "screen": screen.to_summary(obs.pitch_mm),
+            "options": {"outlier_sigma": opts.outlier_sigma, "pose_pixels": opts.pose_pixels},
+            "gauge": "origin at the rays' least-squares centre, z the mean viewing direction, x along image rows"}
+
+
+def _recommend(variants: dict) -> str:
+    """The simplest variant whose normalized RMS is within 10 % of the per-pixel one."""
+    base = variants["per-pixel"].normalized_rms
+    return next(n for n in ("central", "smooth", "per-pixel") if n in variants and variants[n].normalized_rms <= 1.1 * base)
+
+
 def calibrate_generic(obs: Observations, options: GenericOptions = GenericOptions(),
                       progress: Callable[[str, int, int], None] | None = None) -> GenericCalibration:
     """Calibrate the raxel model of one camera from its :class:`Observations`.
@@ -579,92 +704,41 @@ def calibrate_generic(obs: Observations, options: GenericOptions = GenericOption
     opts = options
     rng = np.random.default_rng(opts.seed)
     w, h = obs.image_size
-    K = obs.n_poses
     screen = opts.screen if opts.screen is not None else ScreenParams.from_plane(_flat_plane(obs))
-    mode = "free" if opts.stage_positions_mm is None else "stage"
-    fit_screen = _screen_request(opts.fit_screen, mode, obs.source)
+    fit_screen = _screen_request(opts.fit_screen, "free" if opts.stage_positions_mm is None else "stage", obs.source)
     info: dict = {}
-    stage = None
-    if mode == "stage":
-        if len(opts.stage_positions_mm) != K:
-            raise ValueError(f"{obs.source}: {len(opts.stage_positions_mm)} stage positions for {K} poses "
-                             f"({', '.join(obs.pose_names)}); give one position per pose, in that order")
-        seed = pinhole_seed(obs, stage_offsets_mm=stage_offsets(opts.stage_positions_mm, (0.0, 0.0, 1.0)), seed=opts.seed)
-        info["stage_misfit"] = _check_stage(obs, opts.stage_positions_mm, seed)
-        axis = _stage_axis(obs, opts, seed, info)
-        stage = stage_offsets(opts.stage_positions_mm, axis)
-    else:
-        seed = pinhole_seed(obs, seed=opts.seed)
+    start = _start(obs, opts, info)
+    stage = start.stage
     sub = _subsample(obs, opts.pose_pixels, rng)
     S, sig, m = obs.flat(sub)
-    S = np.nan_to_num(S)
-
-    if stage is None:
-        if not np.isfinite(seed.R).all():
-            raise ValueError(f"{obs.source}: the pinhole seed could not place every pose (too few valid pixels in some)")
-        tilt = max_relative_tilt_deg(seed.R)
-        info["max_relative_tilt_deg"] = tilt
-        if tilt < opts.min_tilt_deg:
-            raise ValueError(f"{obs.source}: the screen poses are parallel (largest relative tilt {tilt:.1f} deg < "
-                             f"{opts.min_tilt_deg} deg): their poses cannot be estimated from the rays. Give the stage "
-                             "positions (--stage-positions-mm) or record tilted poses")
-        R, t = seed.R, seed.t
-    else:
-        R = np.repeat(np.eye(3)[None], K, axis=0)
-        t = stage.copy()
-    R, t, screen, scale, m, pose_sol = _solve_poses(S, sig, m, R, t, screen, fit_screen, stage is not None, opts, info)
+    R, t, screen, scale, m, pose_sol = _solve_poses(np.nan_to_num(S), sig, m, start.R, start.t, screen, fit_screen,
+                                                    stage is not None, opts, info)
     axis_modes = _axis_modes(opts, info)
     info["noise_scale"] = scale
+    G, R, t = _grid_gauge(obs, R, t, screen)
 
-    # the camera frame from the rays of a coarse grid
-    step = max(1, int(np.sqrt(w * h / 20000)))
-    grid = np.arange(0, h, step)[:, None] * w + np.arange(0, w, step)[None, :]
-    Sg, sg, mg = obs.flat(grid.ravel())
-    Sg = np.nan_to_num(Sg)
-    fg = fit_lines(model_points(Sg, R, t, screen, None), residual_variance(R, sg, None), mg)
-    fg = fit_lines(model_points(Sg, R, t, screen, fg.lines[:, 2:]), residual_variance(R, sg, fg.lines[:, 2:]), mg)
-    G = canonical_from_working(fg.lines.reshape(grid.shape + (4,)))
-    R = G[:3, :3] @ R
-    t = t @ G[:3, :3].T + G[:3, 3]
-
-    def bar(stage_name):
-        if progress is None:
-            return None
-        done = [0]
-
-        def tick(n):
-            done[0] += n
-            progress(stage_name, done[0], w * h)
-        return tick
-
-    meta = {"registration": obs.source, "registration_sha256": obs.digest, "pitch_mm": obs.pitch_mm,
-            "poses": list(obs.pose_names), "stage_positions_mm": None if stage is None else list(map(float, opts.stage_positions_mm)),
-            "stage_axis": info.get("stage_axis", {}).get("axis") if stage is not None else None,
-            "screen": screen.to_summary(obs.pitch_mm),
-            "options": {"outlier_sigma": opts.outlier_sigma, "pose_pixels": opts.pose_pixels},
-            "gauge": "origin at the rays' least-squares centre, z the mean viewing direction, x along image rows"}
+    meta = _metadata(obs, opts, stage, info, screen)
     per_pixel = _fit_field(obs, R, t, scale=scale, outlier_sigma=opts.outlier_sigma, chunk=opts.chunk_pixels,
-                           progress=bar("per-pixel rays"), screen=screen)
+                           progress=_progress_bar(progress, "per-pixel rays", w * h), screen=screen)
     R, t, G2 = _regauge(per_pixel, R, t, h, w, opts.chunk_pixels)
     info["pose_uncertainty"] = _add_pose_covariance(per_pixel, obs, R, t, screen,
                                                     Modes(pose_sol, G2[:3, :3] @ G[:3, :3], axis_modes), opts.chunk_pixels, rng)
-    cam_from_screen = np.repeat(np.eye(4)[None], K, axis=0)
+    cam_from_screen = np.repeat(np.eye(4)[None], obs.n_poses, axis=0)
     cam_from_screen[:, :3, :3], cam_from_screen[:, :3, 3] = R, t
     meta["camera_from_screen"] = cam_from_screen.tolist()
     variants = {"per-pixel": _variant("per-pixel", per_pixel, obs, meta, True)}
 
     wanted = set(opts.compare) | {opts.variant}
     if "central" in wanted:
-        variants["central"], info["central_pose_steps"] = _central(obs, per_pixel, sub, R, t, stage is not None,
-                                                                   scale, opts, meta, bar("central rays"), screen)
+        variants["central"], info["central_pose_steps"] = _central(
+            obs, per_pixel, sub, R, t, stage is not None, scale, opts, meta,
+            _progress_bar(progress, "central rays", w * h), screen)
     if "smooth" in wanted:
-        variants["smooth"] = _smooth(obs, per_pixel, R, t, scale, opts, meta, bar("smooth field residuals"), screen)
+        variants["smooth"] = _smooth(obs, per_pixel, R, t, scale, opts, meta,
+                                     _progress_bar(progress, "smooth field residuals", w * h), screen)
         info["knot_spacing_px"] = variants["smooth"].camera.metadata["knot_spacing_px"]
 
-    base = variants["per-pixel"].normalized_rms
-    recommended = next(n for n in ("central", "smooth", "per-pixel")
-                       if n in variants and variants[n].normalized_rms <= 1.1 * base)
     predicted = float(np.sqrt(per_pixel.pred / max(per_pixel.n, 1)) * 1e3)
     info["screen"] = screen.to_summary(obs.pitch_mm)
     return GenericCalibration(variants[opts.variant].camera, variants, cam_from_screen, obs.pose_names, predicted,
-                              seed, recommended, info, screen)
+                              start.seed, _recommend(variants), info, screen)

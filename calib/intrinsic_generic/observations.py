@@ -52,6 +52,9 @@ class Observations:
     def flat(self, index: np.ndarray):
         """Observations of flat pixel indices ``index`` (n,): S (K, n, 2) mm, sigma (K, n, 2) mm, mask (K, n)."""
         k = self.n_poses
+        index = np.asarray(index)
+        if len(index) and index[-1] - index[0] == len(index) - 1 and (np.diff(index) == 1).all():
+            index = slice(int(index[0]), int(index[-1]) + 1)  # a run of pixels: a view, no gather
         S = self.screen_mm.reshape(k, -1, 2)[:, index].astype(np.float64)
         sig = self.sigma_mm.reshape(k, -1, 2)[:, index].astype(np.float64)
         m = self.valid.reshape(k, -1)[:, index].copy()

@@ -42,8 +42,7 @@ class PoseSolution:
         along ``directions`` (n, 3), move for parameter changes along the m columns of ``U``
         (P, m) (the flattened parameters ``covariance`` is of)."""
         _, jnp = _jax()
-        Sj, Dj = jnp.asarray(S), jnp.asarray(np.nan_to_num(directions))
-        return np.stack([np.asarray(self.point_tangent(Sj, Dj, jnp.asarray(U[:, j]))) for j in range(U.shape[1])])
+        return np.asarray(self.point_tangent(jnp.asarray(S), jnp.asarray(np.nan_to_num(directions)), jnp.asarray(U.T)))
 
 
 def _eliminated_residuals(jnp, P, w, centre):
@@ -204,12 +203,14 @@ def _points(y, S, D, args):
 
 
 def _point_tangent(y, args):
-    """A compiled ``(S, D, u) -> dP`` (K, n, 3): the points' change along the flat parameter change u."""
+    """A compiled ``(S, D, U) -> dP`` (m, K, n, 3): the points' changes along the m flat parameter
+    changes U (m, P), in one call."""
     import jax
     from jax.flatten_util import ravel_pytree
 
     flat, unravel = ravel_pytree(y)
-    return jax.jit(lambda S, D, u: jax.jvp(lambda v: _points(unravel(v), S, D, args), (flat,), (u,))[1])
+    tangent = lambda S, D, u: jax.jvp(lambda v: _points(unravel(v), S, D, args), (flat,), (u,))[1]  # noqa: E731
+    return jax.jit(jax.vmap(tangent, in_axes=(None, None, 0)))
 
 
 def _screen_estimate(y, args, cost: float, mask, screen):

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from calib.intrinsic_generic.estimate import GenericOptions, calibrate_generic
 from calib.intrinsic_generic.evaluate import ray_errors
 from calib.intrinsic_generic.gauge import canonical_from_working
+from calib.intrinsic_generic.lines import fit_lines
 from calib.intrinsic_generic.observations import read_observations
 from calib.intrinsic_generic.synthetic import stage_scene_poses, tilted_poses, wavy_pupil_lens, write_registration
 from line_fit_floor import predicted_cameras

@@ -252,7 +252,7 @@ def test_fringes_past_the_first_zero_are_rejected_and_named(defocus_scene):
     assert ok.sum() < 0.2 * _interior(view).sum()
     assert np.all(np.abs(dec.screen_xy[ok] - view.screen_xy[ok]) < 0.5)
     assert dec.modulation_ratio["y"][64] < 0.15 and abs(dec.blur_radius_px - 6.0) < 0.6
-    args = SimpleNamespace(sequence="sequence.json", saturation=None, allow_mirrored=False)
+    args = SimpleNamespace(sequence="sequence.json", saturation=None, allow_mirrored=False, method="probabilistic")
     with pytest.raises(ValueError, match="do not match the sequence") as err:
         _check_pose(dec, "cap/pose_00", seq, args)
     assert "; or the finest fringes lost their contrast (x: 64 periods" in str(err.value)

@@ -18,32 +18,13 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rigs import make_transform, rotvec_to_matrix  # noqa: E402
 from rigs.ray_alignment import perpendicular_basis, point_to_line_icp, ray_offsets  # noqa: E402
+from icp_cell import cell, max_displacement, pose_from_vector  # noqa: E402
 
 DISTANCES_MM = (200, 350, 500, 750, 1000, 1500, 2000)
-
-
-def scene(distance_mm, seed, sigma_px=0.1, f_px=1500.0):
-    rng = np.random.default_rng(seed)
-    g = np.stack(np.meshgrid(np.arange(9) * 30.0 - 120, np.arange(7) * 30.0 - 90), -1).reshape(-1, 2)
-    X = np.column_stack([g, np.zeros(len(g))])
-    p = np.concatenate([X @ rotvec_to_matrix(rv).T + [0, 0, dz] for rv, dz in
-                        [([0.25, 0, 0], 0), ([-0.25, 0.1, 0], 30), ([0, 0.25, 0.1], -30), ([0.1, -0.25, 0], 15)]])
-    R = rotvec_to_matrix([2.5, 0.1, -0.2])
-    truth = make_transform(R, np.array([0, 0, distance_mm]) - R @ p.mean(0))
-    pc = p @ R.T + truth[:3, 3]
-    o = rng.normal(scale=0.5, size=p.shape)
-    d = pc - o
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    d += rng.normal(scale=sigma_px / f_px, size=d.shape)
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    w = 1.0 / (sigma_px / f_px * np.linalg.norm(pc - o, axis=1)) ** 2
-    wr, tr = rng.normal(size=3), rng.normal(size=3)
-    start = make_transform(rotvec_to_matrix(0.01 * wr / np.linalg.norm(wr)), 0.01 * distance_mm * tr / np.linalg.norm(tr))
-    return o, d, p, w, truth, start @ truth
 
 
 def exact(o, d, p, w, T0):
@@ -53,8 +34,7 @@ def exact(o, d, p, w, T0):
     L = np.sqrt(np.mean(np.sum((p - p.mean(0)) ** 2, axis=1)))
 
     def pose(x):
-        dR = rotvec_to_matrix(x[:3] / L)
-        return make_transform(dR, c + x[3:] - dR @ c) @ T0
+        return pose_from_vector(x, T0, p)
 
     def residuals(x):
         T = pose(x)
@@ -72,22 +52,18 @@ def exact(o, d, p, w, T0):
     return T, float(sd.max())
 
 
-def error(A, B, p):
-    return float(np.max(np.linalg.norm(p @ (A[:3, :3] - B[:3, :3]).T + A[:3, 3] - B[:3, 3], axis=1)))
-
-
 def table(label, seeds=5, **options):
     print(f"{label}\n{'D mm':>6} {'steps mean (max)':>17} {'conv':>5} {'err truth mm':>13} {'pred sd mm':>11} "
           f"{'err exact mm':>13}")
     for D in DISTANCES_MM:
         steps, conv, et, sd, ex = [], 0, 0.0, 0.0, 0.0
         for seed in range(seeds):
-            o, d, p, w, truth, start = scene(D, seed)
+            o, d, p, w, truth, start = cell(D, seed)
             ref, s = exact(o, d, p, w, truth)
             r = point_to_line_icp(o, d, p, start, w, **options)
             steps.append(r.iterations)
             conv += r.converged
-            et, sd, ex = max(et, error(r.camera_from_points, truth, p)), max(sd, s), max(ex, error(r.camera_from_points, ref, p))
+            et, sd, ex = max(et, max_displacement(r.camera_from_points, truth, p)), max(sd, s), max(ex, max_displacement(r.camera_from_points, ref, p))
         print(f"{D:6d} {np.mean(steps):10.1f} ({max(steps):4d}) {conv:3d}/{seeds} {et:13.4g} {sd:11.4g} {ex:13.3g}")
 
 

@@ -9,6 +9,7 @@ from scipy.optimize import least_squares
 
 from rigs import make_transform, rotvec_to_matrix
 from rigs.ray_alignment import perpendicular_basis, point_to_line_icp, ray_offsets, rigid_fit
+from icp_cell import cell, max_displacement, pose_from_vector
 
 vec3 = st.tuples(*[st.floats(-1.0, 1.0)] * 3)
 CHI2_6_99_99 = 27.86  # 99.99 % quantile of chi-square with 6 degrees of freedom
@@ -62,30 +63,6 @@ def test_anderson_acceleration_reaches_the_plain_fixed_point_sooner():
 # --- convergence at every working distance -----------------------------------------------------
 
 
-def _cell(distance_mm, seed, sigma_px=0.1, f_px=1500.0):
-    """A robot-held 9 x 7 grid (30 mm pitch) in 4 poses (tilted 14 deg, +-30 mm in depth), its
-    centroid ``distance_mm`` in front of a slightly non-central camera; the rays carry
-    ``sigma_px / f_px`` rad of angular noise. Returns rays, points, weights 1 / sigma_mm^2,
-    the true camera_from_points and a start 0.57 deg and 1 % of the distance off."""
-    rng = np.random.default_rng(seed)
-    g = np.stack(np.meshgrid(np.arange(9) * 30.0 - 120, np.arange(7) * 30.0 - 90), -1).reshape(-1, 2)
-    X = np.column_stack([g, np.zeros(len(g))])
-    p = np.concatenate([X @ rotvec_to_matrix(rv).T + [0, 0, dz] for rv, dz in
-                        [([0.25, 0, 0], 0), ([-0.25, 0.1, 0], 30), ([0, 0.25, 0.1], -30), ([0.1, -0.25, 0], 15)]])
-    R = rotvec_to_matrix([2.5, 0.1, -0.2])
-    truth = make_transform(R, np.array([0, 0, distance_mm]) - R @ p.mean(0))
-    pc = p @ R.T + truth[:3, 3]
-    o = rng.normal(scale=0.5, size=p.shape)
-    d = pc - o
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    d += rng.normal(scale=sigma_px / f_px, size=d.shape)
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    w = 1.0 / (sigma_px / f_px * np.linalg.norm(pc - o, axis=1)) ** 2
-    wr, tr = rng.normal(size=3), rng.normal(size=3)
-    start = make_transform(rotvec_to_matrix(0.01 * wr / np.linalg.norm(wr)), 0.01 * distance_mm * tr / np.linalg.norm(tr))
-    return o, d, p, w, truth, start @ truth
-
-
 def _pose_vector(T, T0, p):
     """(6,) mm: T relative to T0 as (RMS radius x rotation vector about the points' centroid, centroid shift)."""
     from rigs import matrix_to_rotvec
@@ -93,10 +70,6 @@ def _pose_vector(T, T0, p):
     c0 = T0[:3, :3] @ p.mean(0) + T0[:3, 3]
     L = np.sqrt(np.mean(np.sum((p - p.mean(0)) ** 2, axis=1)))
     return np.concatenate([L * matrix_to_rotvec(T[:3, :3] @ T0[:3, :3].T), T[:3, :3] @ p.mean(0) + T[:3, 3] - c0])
-
-
-def _max_displacement(A, B, p):
-    return float(np.max(np.linalg.norm(p @ (A[:3, :3] - B[:3, :3]).T + A[:3, 3] - B[:3, 3], axis=1)))
 
 
 @pytest.mark.parametrize("distance_mm", [200.0, 500.0, 1000.0, 2000.0])
@@ -108,17 +81,14 @@ def test_icp_converges_to_the_truth_at_every_distance(distance_mm, seed):
     the same distances, an independent solver), within 1e-3 of the noise; that pose is within
     the noise-derived tolerance of the truth (its Mahalanobis distance under the Gauss-Newton
     covariance sigma^2 (J^T W J)^-1 below the 99.99 % quantile of chi-square, 6 dof)."""
-    o, d, p, w, truth, start = _cell(distance_mm, seed)
+    o, d, p, w, truth, start = cell(distance_mm, seed)
     res = point_to_line_icp(o, d, p, start, w)
     assert res.converged and res.iterations <= 22, res.iterations
 
     basis = perpendicular_basis(d)
 
     def residuals(x):
-        c = truth[:3, :3] @ p.mean(0) + truth[:3, 3]
-        L = np.sqrt(np.mean(np.sum((p - p.mean(0)) ** 2, axis=1)))
-        dR = rotvec_to_matrix(x[:3] / L)
-        T = make_transform(dR, c + x[3:] - dR @ c) @ truth
+        T = pose_from_vector(x, truth, p)
         return (ray_offsets(p @ T[:3, :3].T + T[:3, 3], o, basis) * np.sqrt(w)[:, None]).ravel()
 
     ref = least_squares(residuals, _pose_vector(start, truth, p), method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
@@ -127,12 +97,12 @@ def test_icp_converges_to_the_truth_at_every_distance(distance_mm, seed):
     sd_mm = np.sqrt(np.max(np.diag(cov)))
     assert np.max(np.abs(x - ref.x)) < 1e-3 * sd_mm, (np.abs(x - ref.x), sd_mm)
     assert x @ np.linalg.solve(cov, x) < CHI2_6_99_99
-    assert _max_displacement(res.camera_from_points, truth, p) < 10 * sd_mm
+    assert max_displacement(res.camera_from_points, truth, p) < 10 * sd_mm
 
 
 def test_icp_is_the_same_in_metres_and_millimetres():
     """The stopping rule is a displacement: the same problem in metres (tolerance 1e-3 x) takes the same steps."""
-    o, d, p, w, truth, start = _cell(1500.0, 0)
+    o, d, p, w, truth, start = cell(1500.0, 0)
     mm = point_to_line_icp(o, d, p, start, w)
     s = np.diag([1e-3, 1e-3, 1e-3, 1.0])
     m = point_to_line_icp(o * 1e-3, d, p * 1e-3, s @ start @ np.linalg.inv(s), w * 1e6, tolerance_mm=1e-12)
@@ -141,7 +111,7 @@ def test_icp_is_the_same_in_metres_and_millimetres():
 
 
 def test_non_finite_and_zero_weight_rows_are_left_out():
-    o, d, p, w, truth, start = _cell(500.0, 3)
+    o, d, p, w, truth, start = cell(500.0, 3)
     o, d, w = o.copy(), d.copy(), w.copy()
     full = point_to_line_icp(o[5:], d[5:], p[5:], start, w[5:])
     o[0], d[1], w[2:5] = np.nan, np.nan, [0.0, np.nan, 0.0]

@@ -37,3 +37,22 @@ def run_cli(argv):
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         code = cli.main(argv)
     return code, out.getvalue(), err.getvalue()
+
+
+def ray_error_over_sigma(camera, true_camera, depth_mm: float):
+    """The estimated ``camera``'s rays against ``true_camera``'s at ``depth_mm``: (RMS distance of
+    the true points from their estimated rays, mm; that over the RMS its reported ray covariance
+    predicts, sqrt(2) sigma for a 2D offset). More than 90 % of the pixels must have both."""
+    from calib.intrinsic_generic import ray_errors
+
+    uv = true_camera.pixel_grid()
+    o, d = true_camera.pixel_to_ray(uv)
+    err = ray_errors(camera, true_camera, uv=uv, depths_mm=(depth_mm,))
+    T = err.truth_from_estimated
+    X = o + d * ((depth_mm - o[:, 2]) / d[:, 2])[:, None]
+    predicted = camera.ray_sigma_at(uv, (X - T[:3, 3]) @ T[:3, :3])
+    dist = err.distance_mm[:, 0]
+    ok = np.isfinite(dist) & np.isfinite(predicted)
+    assert ok.mean() > 0.9
+    rms = np.sqrt(np.mean(dist[ok] ** 2))
+    return rms, rms / np.sqrt(np.mean(2 * predicted[ok] ** 2))   # |2D offset|^2 = 2 sigma^2

@@ -17,10 +17,11 @@ import json
 import numpy as np
 import pytest
 
-from calib.intrinsic_generic import GenericOptions, calibrate_generic, ray_errors, read_observations
+from calib.intrinsic_generic import GenericOptions, calibrate_generic, read_observations
 from calib.intrinsic_generic.observations import PoseModelError, biased_poses
 from patterns import RegistrationWriter, decode_pose_folder, make_sequence, pose_folders, render_frame
 from rigs.chain_scene import ChainScene, render_chain_scene
+from conftest import ray_error_over_sigma
 
 SCENE = ChainScene(image_size=(160, 120), poses=10, shifts=4, periods=(1, 4, 16), frames_bit_depth=16).ideal()
 STEEPNESS = 3.0
@@ -57,20 +58,9 @@ def captures(tmp_path_factory):
 
 
 def _normalised_ray_error(result, truth, depth=450.0):
-    """(RMS distance of the true points at ``depth`` from their estimated rays, um; that over the
-    RMS the reported ray covariance predicts, sqrt(2) sigma for a 2D offset)."""
-    cam, true_cam = result.camera, truth.camera
-    uv = true_cam.pixel_grid()
-    o, d = true_cam.pixel_to_ray(uv)
-    err = ray_errors(cam, true_cam, uv=uv, depths_mm=(depth,))
-    T = err.truth_from_estimated
-    X = o + d * ((depth - o[:, 2]) / d[:, 2])[:, None]
-    predicted = cam.ray_sigma_at(uv, (X - T[:3, 3]) @ T[:3, :3])
-    dist = err.distance_mm[:, 0]
-    ok = np.isfinite(dist) & np.isfinite(predicted)
-    assert ok.mean() > 0.9
-    rms = np.sqrt(np.mean(dist[ok] ** 2))
-    return rms * 1e3, rms / np.sqrt(np.mean(2 * predicted[ok] ** 2))
+    """(RMS ray error at ``depth``, um; that over the RMS the reported covariance predicts)."""
+    rms, ratio = ray_error_over_sigma(result.camera, truth.camera, depth)
+    return rms * 1e3, ratio
 
 
 def test_the_decoder_sizes_the_bias_and_the_noise(captures):

@@ -15,6 +15,7 @@ from rigs.chain_scene import ChainScene, glass_displacement_mm, read_chain_truth
 from rigs.screen_optics import trace_to_emitter
 from rigs.simulate import PlaneView, pixel_rays, texture_luminance, view_plane
 from patterns import make_sequence, render_frame
+from conftest import ray_error_over_sigma
 
 SMALL = dict(image_size=(160, 120), poses=6, shifts=8)
 
@@ -74,17 +75,8 @@ def test_ideal_screen_from_images_to_rays(tmp_path):
 
     # the rays against the truth, at each depth against the covariance the decoder's sigma predicts
     cam, true_cam = result.camera, truth.camera
-    uv = true_cam.pixel_grid()
-    o, d = true_cam.pixel_to_ray(uv)
     for depth in (450.0, 650.0):
-        err = ray_errors(cam, true_cam, uv=uv, depths_mm=(depth,))
-        T = err.truth_from_estimated
-        X = o + d * ((depth - o[:, 2]) / d[:, 2])[:, None]
-        predicted = cam.ray_sigma_at(uv, (X - T[:3, 3]) @ T[:3, :3])
-        dist = err.distance_mm[:, 0]
-        ok = np.isfinite(dist) & np.isfinite(predicted)
-        assert ok.mean() > 0.9
-        ratio = np.sqrt(np.mean(dist[ok] ** 2) / np.mean(2 * predicted[ok] ** 2))   # |2D offset|^2 = 2 sigma^2
+        _, ratio = ray_error_over_sigma(cam, true_cam, depth)
         assert 0.8 < ratio < 1.25, (depth, ratio)
     s = ray_errors(cam, true_cam, step_px=2).summary()
     assert s["median_um"] < 2.0 * result.predicted_rms_um, (s, result.predicted_rms_um)   # measured 1.2x

@@ -95,7 +95,7 @@ def decode(capdir: Path, out: Path, use_api: bool, threads: int) -> tuple[float,
                 writer.add(pose.name, decode_pose_folder(pose, seq, DecodeOptions(threads=threads)), source=str(pose))
         return time.perf_counter() - t0, ""
     cmd = [sys.executable, str(ROOT / "cli.py"), "decode", str(capdir), "--sequence", str(capdir / "sequence.json"),
-           "--threads", str(threads), "-o", str(out)]
+           "--threads", str(threads), "-o", str(out), "--overwrite"]
     run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     if run.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({run.returncode}):\n{run.stdout}\n{run.stderr}")

@@ -79,7 +79,8 @@ def register(cli) -> None:
                    help="do not add a systematic phase error to sigma when the frequencies disagree beyond the noise "
                         "(harmonics aliased by few shifts); such pixels then fail the consistency test")
     s.add_argument("--threads", type=int, default=2)
-    s.add_argument("-o", "--output", required=True, help="registration.h5 to write")
+    s.add_argument("-o", "--output", required=True, help="registration.h5 to write (a new file, unless --overwrite)")
+    s.add_argument("--overwrite", action="store_true", help="replace an existing -o/--output file")
     s.add_argument("--plots", help="folder for one PNG per pose (screen x, y, sigma, modulation per camera pixel)")
     s.add_argument("--allow-mirrored", action="store_true",
                    help="accept decoded coordinates that are mirrored against the image (a camera that sees the "
@@ -177,6 +178,8 @@ def _cmd_decode(args, cli) -> int:
 
     import numpy as np
 
+    from rigs.fileio import check_output_file
+
     from . import DecodeOptions, RegistrationWriter, decode_pose_folder, frame_files, load_sequence, pose_folders
 
     import math
@@ -190,6 +193,7 @@ def _cmd_decode(args, cli) -> int:
     for option, value, ok, expected in checks:
         if value is not None and not ok(value):
             raise ValueError(f"{option}: expected {expected}, got {value}")
+    check_output_file(args.output, args.overwrite)
     seq = load_sequence(args.sequence)
     _check_method(args.method, seq)
     options = DecodeOptions(method=args.method, fuse=args.fuse, min_posterior=args.min_posterior,

@@ -144,6 +144,23 @@ def check_output_dir(path, overwrite: bool = False) -> None:
                          "choose another output or pass --overwrite (only raxel's own files are replaced)")
 
 
+def check_output_file(path, overwrite: bool = False, *, option: str = "-o/--output") -> None:
+    """Raise ``ValueError`` naming ``path`` unless raxel may write the output file ``path``: it does
+    not exist (its folder exists or can be made) - or ``overwrite`` and it is a file. For outputs that
+    gather a whole session (a registration of every pose), which a repeated command must not replace
+    with a part of it by accident."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{option}: {path} is a folder, expected a file name")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"{option}: cannot create {path}, {parent} is a file")
+            break
+    if path.exists() and not overwrite:
+        raise ValueError(f"{option}: {path} exists; pass --overwrite to replace it, or choose another name")
+
+
 def _process_gone(pid: int) -> bool:
     if pid == os.getpid():
         return False

@@ -204,6 +204,24 @@ def test_demo_patterns_stage(tmp_path, capsys):
     assert "coverage" in capsys.readouterr().out
 
 
+def test_cli_decode_refuses_to_replace_a_registration(captures, tmp_path, capsys):
+    """A second decode of one pose into an existing registration would silently replace the
+    session's poses with that one: refused unless --overwrite (then replaced whole)."""
+    root, _ = captures
+    out = tmp_path / "registration.h5"
+    seq = str(root / "frames" / "sequence.json")
+    assert cli.main(["decode", str(root / "cap" / "cam0"), "--sequence", seq, "-o", str(out)]) == 0
+    before = out.read_bytes()
+    capsys.readouterr()
+    one = str(root / "cap" / "cam0" / "pose_00")
+    assert cli.main(["decode", one, "--sequence", seq, "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert str(out) in err and "--overwrite" in err and err.count("\n") == 1
+    assert out.read_bytes() == before
+    assert cli.main(["decode", one, "--sequence", seq, "-o", str(out), "--overwrite"]) == 0
+    assert sorted(read_registration(out)[1]) == ["pose_00"]
+
+
 def _decode_cli(cap, sequence, out, *extra):
     return cli.main(["decode", str(cap), "--sequence", str(sequence), "-o", str(out), *extra])
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
 import threading
@@ -196,6 +197,15 @@ def _raise_if_terminated() -> None:
         raise Terminated()
 
 
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's final flush of a closed pipe is quiet."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout is no file descriptor (captured in tests)
+        pass
+
+
 def main(argv=None) -> int:
     parser, cli = build_parser()
     args = parser.parse_args(argv)
@@ -210,6 +220,9 @@ def main(argv=None) -> int:
     except Terminated:
         print("raxel: terminated", file=sys.stderr)
         return 143
+    except BrokenPipeError:  # `raxel info ... | head`: the reader has what it wanted
+        _silence_stdout()
+        return 0
     except USER_ERRORS as err:
         if args.debug:
             raise

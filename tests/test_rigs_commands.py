@@ -252,3 +252,22 @@ def test_info_on_files_it_cannot_read_names_them(tmp_path, capsys):
     other.write_text("?")
     assert cli.main(["info", str(other)]) == 2
     assert "x.dat: not a file raxel reads" in capsys.readouterr().err
+
+
+def test_info_into_a_closed_pipe_is_quiet():
+    """`raxel info rig.toml | head`: the reader closes the pipe early; raxel stops quietly (exit 0,
+    nothing on stderr) instead of 'raxel: error: [Errno 32] Broken pipe'."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    read_end, write_end = os.pipe()
+    os.close(read_end)   # every write raises EPIPE, whatever the pipe's buffer size
+    try:
+        run = subprocess.run([sys.executable, str(root / "cli.py"), "info", str(root / "rigs" / "rpi_hq_3cam.toml")],
+                             stdout=write_end, stderr=subprocess.PIPE, text=True, cwd=root, timeout=120)
+    finally:
+        os.close(write_end)
+    assert run.returncode == 0 and run.stderr == ""

@@ -138,24 +138,56 @@ def _read_screens(path: Path = SCREENS_FILE) -> dict[str, Plane]:
     return screens
 
 
-_KEYS = {"description", "resolution", "pitch_mm", "gamma", "black", "glass_mm", "glass_index", "bow_mm", "subpixels"}
+_KEYS = {"description", "resolution", "pitch_mm", "size_mm", "gamma", "black", "glass_mm", "glass_index", "bow_mm", "subpixels"}
 
 
 def _plane_from_table(name: str, t: dict) -> Plane:
     unknown = set(t) - _KEYS
     if unknown:
         raise ValueError(f"unknown key(s) {', '.join(sorted(unknown))} (known: {', '.join(sorted(_KEYS))})")
-    pitch = t["pitch_mm"]
+    if "pitch_mm" not in t and "size_mm" not in t:
+        raise ValueError("give pitch_mm (the pixel pitch) or size_mm (the active area [width, height] mm), or both")
+    resolution = tuple(t["resolution"])
+    size = _size_mm(t["size_mm"], resolution) if "size_mm" in t else None
+    pitch = t["pitch_mm"] if "pitch_mm" in t else [w / r for w, r in zip(size, resolution)]
     if isinstance(pitch, (list, tuple)):
         if len(pitch) != 2:
             raise ValueError(f"pitch_mm must be a number or [x, y] mm, got {pitch}")
         px, py = float(pitch[0]), float(pitch[1])
     else:
         px, py = float(pitch), None
+    if size is not None:
+        _check_size(size, resolution, (px, px if py is None else py))
     return Plane(name, tuple(t["resolution"]), px, float(t.get("gamma", 2.2)), float(t.get("black", 0.01)),
                  str(t.get("description", "")), pitch_y_mm=py, glass_mm=float(t.get("glass_mm", 0.0)),
                  glass_index=float(t.get("glass_index", 1.52)), bow_mm=tuple(t.get("bow_mm", (0.0, 0.0))),
                  subpixels=str(t.get("subpixels", "none")))
+
+
+#: relative difference between size_mm and resolution x pitch_mm that a datasheet's rounding allows
+SIZE_TOLERANCE = 0.005
+
+
+def _size_mm(value, resolution) -> tuple[float, float]:
+    if not (isinstance(value, (list, tuple)) and len(value) == 2):
+        raise ValueError(f"size_mm must be the active area [width, height] mm, got {value!r}")
+    size = tuple(float(v) for v in value)
+    if not all(np.isfinite(v) and v > 0 for v in size):
+        raise ValueError(f"size_mm must be two finite lengths > 0 mm, got {value!r}")
+    if len(resolution) != 2:
+        raise ValueError(f"resolution must be (width, height), got {resolution}")
+    return size
+
+
+def _check_size(size, resolution, pitch) -> None:
+    """The declared active area against resolution x pitch: a mismatch means one of the three is
+    wrong (a full-HD resolution for a 4K panel halves every length in the calibration)."""
+    got = [r * p for r, p in zip(resolution, pitch)]
+    if any(abs(g - s) > SIZE_TOLERANCE * s for g, s in zip(got, size)):
+        fit = " x ".join(f"{s / p:.0f}" for s, p in zip(size, pitch))
+        raise ValueError(f"resolution {resolution[0]}x{resolution[1]} x pitch {pitch[0]:g} mm = {got[0]:.1f} x {got[1]:.1f} mm, "
+                         f"but size_mm says {size[0]:g} x {size[1]:g} mm: one of them is wrong (at this pitch the panel "
+                         f"would have {fit} pixels)")
 
 
 def screen_names() -> list[str]:

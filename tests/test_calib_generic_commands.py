@@ -157,6 +157,8 @@ def bad_files(files, tmp_path_factory):
     other = registration_arrays(wavy_pupil_lens((48, 36)), PLANE, poses[3], 0.02, rng)
     _write(folder / "sizes.h5", arrays[:3] + [other])
     write_registration(folder / "parallel.h5", small, PLANE, stage_scene_poses(PLANE, POSITIONS), seed=4)
+    (folder / "fhd.toml").write_text('format = "raxel.screens"\nversion = 1\n[screens.fhd]\n'
+                                     'resolution = [1920, 1080]\npitch_mm = 0.311\n')  # the registration: 4K
     free_model = folder / "model.h5"  # an HDF5 file of another kind: a camera model
     arr = np.zeros((30, 40, 4))
     arr[..., 2:] = 0.01
@@ -182,6 +184,7 @@ BAD = {
     "negative pitch": ("free.h5", ["--pitch-mm", "-0.1"], "positive"),
     "zero bias ratio": ("free.h5", PITCH + ["--max-bias-ratio", "0"], "--max-bias-ratio 0: must be positive"),
     "unknown screen": ("free.h5", ["--screen", "nope"], "unknown screen"),
+    "screen of another resolution": ("free.h5", ["--screen", "@bad/fhd.toml"], "1920x1080 screen, but the registration was decoded from a 3840x2160"),
 }
 
 
@@ -189,6 +192,7 @@ BAD = {
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(case, files, bad_files, tmp_path):
     name, extra, expected = BAD[case]
     source = (files if (files / name).exists() or name == "absent.h5" else bad_files) / name
+    extra = [str(bad_files / e[len("@bad/"):]) if e.startswith("@bad/") else e for e in extra]
     out = tmp_path / "out" / "camera.h5"
     code, text, err = _run(["calib", "generic", str(source), *extra, "-o", str(out)])
     assert code == 2, (case, text, err)

@@ -145,3 +145,25 @@ def test_stereo_rectification_aligns_rows():
     np.testing.assert_allclose([rect.maps1[0][v, u], rect.maps1[1][v, u]], expected[0], atol=1e-3)
     with pytest.raises(ValueError, match="equal image sizes"):
         rectify_stereo(cam1, PinholeCamera((320, 240), K), c2_from_c1)
+
+
+def test_a_fit_that_does_not_cover_the_field_is_failed():
+    """The demo's 12-coefficient fit once reported 'RMS 0.034 px' while projecting 0.7 % of the
+    field (its rational distortion folded over): the coverage decides, not the RMS of what is left."""
+    from calib.pinhole.approximate import MIN_COVERAGE, ApproximationResult
+
+    truth = PinholeCamera((64, 48), np.array([[60.0, 0, 32], [0, 60, 24], [0, 0, 1]]), np.zeros(5))
+    fit = fit_pinhole(truth, ApproximationOptions(model="opencv5", grid=(20, 15)))
+    assert fit.coverage == 1.0 and not fit.failed and fit.summary()["status"] == "ok"
+    error = np.full((15, 20), np.nan)
+    error[7, 9:11] = 0.03                      # 2 of 300 samples project, very well
+    folded = ApproximationResult(fit.camera, fit.uv, error, fit.centre_mm, np.ones((15, 20), bool))
+    assert folded.coverage == pytest.approx(2 / 300) and folded.failed
+    assert folded.summary()["status"] == "failed" and folded.rms_px == pytest.approx(0.03)
+    no_ray = np.ones((15, 20), bool)
+    no_ray[:, :3] = False                      # outside the model's field: not the pinhole's fault
+    edge = np.where(no_ray, 0.05, np.nan)
+    assert ApproximationResult(fit.camera, fit.uv, edge, fit.centre_mm, no_ray).coverage == 1.0
+    one_off = edge.copy()
+    one_off[5, 5] = np.nan
+    assert ApproximationResult(fit.camera, fit.uv, one_off, fit.centre_mm, no_ray).coverage > MIN_COVERAGE - 0.01

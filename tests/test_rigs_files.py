@@ -172,3 +172,25 @@ def test_atomic_dir_replaces_only_its_own_files(tmp_path):
     with atomic_dir(foreign, overwrite=True) as tmp:
         (tmp / "x2.txt").write_text("raxel")
     assert (foreign / "x.txt").read_text() == "user" and (foreign / "x2.txt").read_text() == "raxel"
+
+
+def test_screen_size_mm_checks_resolution_and_pitch(tmp_path):
+    """size_mm is a second source of the scale: a full-HD resolution written for a 4K panel's pitch
+    is refused naming the file, the three numbers and the pixel count that would fit."""
+    from rigs import load_screen
+
+    def screen(body):
+        path = tmp_path / "s.toml"
+        path.write_text('format = "raxel.screens"\nversion = 1\n[screens.s]\n' + body)
+        return path
+
+    ok = load_screen(str(screen("resolution = [3840, 2160]\npitch_mm = 0.1554\nsize_mm = [596.7, 335.7]\n")))
+    assert ok.pitch_xy == (0.1554, 0.1554)
+    derived = load_screen(str(screen("resolution = [3840, 2160]\nsize_mm = [596.7, 335.7]\n")))
+    assert abs(derived.pitch_xy[0] - 596.7 / 3840) < 1e-12 and abs(derived.pitch_xy[1] - 335.7 / 2160) < 1e-12
+    with pytest.raises(ValueError) as err:
+        load_screen(str(screen("resolution = [1920, 1080]\npitch_mm = 0.1554\nsize_mm = [596.7, 335.7]\n")))
+    text = str(err.value)
+    assert "s.toml" in text and "1920x1080" in text and "596.7 x 335.7" in text and "3840 x 2160" in text
+    with pytest.raises(ValueError, match="pitch_mm .* or size_mm"):
+        load_screen(str(screen("resolution = [1920, 1080]\n")))

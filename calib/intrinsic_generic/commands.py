@@ -157,7 +157,7 @@ def _bar(value: float, full: float, width: int = 30) -> str:
     return "#" * max(0, min(width, int(round(width * value / full))))
 
 
-def _print_report(path, obs, result, depths, approx, approx_depths, variant: str) -> None:
+def _print_report(path, obs, result, depths, approx, approx_depths, variant: str, covering=None) -> None:
     import numpy as np
 
     w, h = obs.image_size
@@ -224,8 +224,17 @@ def _print_report(path, obs, result, depths, approx, approx_depths, variant: str
     if len(result.variants) > 1:
         print(f"the data supports: {result.recommended} (the simplest variant within 10 % of the per-pixel normalized RMS)")
     where = ", ".join(f"{d:.0f}" for d in approx_depths)
-    print(f"best OpenCV 12-coefficient pinhole of the {variant} model at {where} mm: "
-          f"RMS {approx.rms_px:.4f} px, max {approx.max_px:.4f} px from the generic field")
+    print(f"best OpenCV 12-coefficient pinhole of the {variant} model at {where} mm: {_pinhole_line(approx)}")
+    if covering is not None:
+        print(f"  the best that covers the field: {covering.camera.distortion_model}, {_pinhole_line(covering)}")
+
+
+def _pinhole_line(fit) -> str:
+    """A pinhole approximation's RMS, or that it failed and how much of the field it covers."""
+    if fit.failed:
+        return (f"FAILED: it projects only {100 * fit.coverage:.1f} % of the valid field (its distortion folds over "
+                f"beyond that; RMS {fit.rms_px:.4f} px on the part it covers)")
+    return f"RMS {fit.rms_px:.4f} px, max {fit.max_px:.4f} px from the generic field"
 
 
 def _print_model_error(report) -> None:
@@ -279,7 +288,7 @@ def _cmd_calib_generic(args, cli) -> int:
     import numpy as np
 
     from calib import check_outputs
-    from calib.pinhole import ApproximationOptions, fit_pinhole
+    from calib.pinhole import ApproximationOptions, best_covering_fit
     from rigs.fileio import write_json
 
     import math
@@ -340,9 +349,9 @@ def _cmd_calib_generic(args, cli) -> int:
     approx_depths = (float(np.median(good)),) if good.size else (500.0,)
     if good.size and np.ptp(good) > 0.05 * np.median(good):
         approx_depths = (float(good.min()), float(np.median(good)), float(good.max()))
-    approx = fit_pinhole(result.camera, ApproximationOptions(model="opencv12", depths_mm=approx_depths,
-                                                             fit_centre=len(approx_depths) > 1))
-    _print_report(source, obs, result, depths, approx, approx_depths, options.variant)
+    approx, covering = best_covering_fit(result.camera, ApproximationOptions(model="opencv12", depths_mm=approx_depths,
+                                                                             fit_centre=len(approx_depths) > 1))
+    _print_report(source, obs, result, depths, approx, approx_depths, options.variant, covering)
     cv = cv_error = None
     if folds:
         geometry = None
@@ -371,7 +380,8 @@ def _cmd_calib_generic(args, cli) -> int:
                    pose_depths_mm=[float(d) for d in depths],
                    pose_valid_pixels=[int(v) for v in obs.valid.reshape(obs.n_poses, -1).sum(axis=1)],
                    camera_from_screen=result.camera_from_screen.tolist(),
-                   best_pinhole=dict(approx.summary(), depths_mm=list(approx_depths)),
+                   best_pinhole=dict(approx.summary(), depths_mm=list(approx_depths),
+                                     covering=None if covering is None else covering.summary()),
                    cross_validation=cv.summary() if cv is not None else
                    None if cv_error is None else {"folds": folds, "error": cv_error})
     del obs
@@ -387,10 +397,12 @@ def _cmd_calib_generic(args, cli) -> int:
         plot_pose_rms(result.pose_names, {n: v.per_pose_rms_um for n, v in result.variants.items()},
                       tmp / "pose_rms.png", result.predicted_rms_um)
         plot_rms_histogram(rms_um, tmp / "rms_histogram.png", result.predicted_rms_um, f"{options.variant} model: per-ray fit RMS")
-        plot_pinhole_difference(approx.uv, approx.error_px, result.camera.image_size, tmp / "pinhole_difference.png",
-                                f"best OpenCV 12-coefficient pinhole vs the {options.variant} field\nat "
-                                + ", ".join(f"{d:.0f}" for d in approx_depths)
-                                + f" mm: RMS {approx.rms_px:.3f} px, max {approx.max_px:.3f} px")
+        shown = covering if covering is not None else approx
+        verdict = (f"FAILED (covers {100 * approx.coverage:.1f} % of the field)" if shown.failed else
+                   f"RMS {shown.rms_px:.3f} px, max {shown.max_px:.3f} px")
+        plot_pinhole_difference(shown.uv, shown.error_px, result.camera.image_size, tmp / "pinhole_difference.png",
+                                f"best OpenCV {shown.camera.distortion_model} pinhole vs the {options.variant} field\nat "
+                                + ", ".join(f"{d:.0f}" for d in approx_depths) + f" mm: {verdict}")
         if cv is not None:
             write_cv_plots(cv, tmp)
         result.camera.save(out)

@@ -5,7 +5,7 @@ approximation of any camera model.
 The model itself is :class:`rigs.PinholeCamera` (OpenCV's 0/4/5/8/12/14-coefficient variants).
 """
 
-from .approximate import ApproximationOptions, ApproximationResult, fit_pinhole, ray_errors_px
+from .approximate import ApproximationOptions, ApproximationResult, best_covering_fit, fit_pinhole, ray_errors_px
 from .boards import BOARD_KINDS, Board, Detection, load_board, parse_board
 from .calibrate import CalibrationOptions, CalibrationResult, ViewResult, calibrate_camera
 from .datasheet import SENSORS, SensorSpec, datasheet_camera, pi_hq_camera
@@ -25,7 +25,7 @@ from .rig_result import RigCalibrationResult, frame_key
 from .undistort import StereoRectification, ideal_camera, rectify_stereo, undistort_maps
 
 __all__ = [
-    "ApproximationOptions", "ApproximationResult", "fit_pinhole", "ray_errors_px",
+    "ApproximationOptions", "ApproximationResult", "best_covering_fit", "fit_pinhole", "ray_errors_px",
     "BOARD_KINDS", "Board", "Detection", "load_board", "parse_board",
     "CalibrationOptions", "CalibrationResult", "ViewResult", "calibrate_camera",
     "SENSORS", "SensorSpec", "datasheet_camera", "pi_hq_camera",

@@ -53,6 +53,11 @@ class ApproximationOptions:
                              "centre's distance trades against the focal length: any centre on the axis fits)")
 
 
+#: the fraction of the valid field a pinhole fit must project to count as a fit (one sample in a
+#: thousand may fall past a fold at the extreme corners of a grid of 96 x 72)
+MIN_COVERAGE = 0.999
+
+
 @dataclass(frozen=True)
 class ApproximationResult:
     """Result of :func:`fit_pinhole`.
@@ -62,12 +67,29 @@ class ApproximationResult:
     error_px : (ny, nx) |pinhole projection - pixel| (worst over the depths), pixels; NaN where
         the model has no ray or the pinhole cannot project it
     centre_mm : (3,) the pinhole's centre in the model's frame (zero unless ``fit_centre``)
+    has_ray : (ny, nx) bool, where the model has a ray at every depth (the valid field the fit
+        must cover; None: everywhere error_px is finite)
     """
 
     camera: PinholeCamera
     uv: np.ndarray
     error_px: np.ndarray
     centre_mm: np.ndarray
+    has_ray: np.ndarray | None = None
+
+    @property
+    def coverage(self) -> float:
+        """Fraction of the model's valid field (sampled pixels with a ray) that the pinhole projects
+        back to: below 1 its distortion folds over somewhere, and there it is no model at all."""
+        field = np.isfinite(self.error_px) if self.has_ray is None else self.has_ray
+        n = int(field.sum())
+        return float((np.isfinite(self.error_px) & field).sum() / n) if n else 0.0
+
+    @property
+    def failed(self) -> bool:
+        """The fit does not cover the valid field (:data:`MIN_COVERAGE`): its RMS over the part it
+        covers says nothing about the rest."""
+        return self.coverage < MIN_COVERAGE
 
     @property
     def model_from_pinhole(self) -> np.ndarray:
@@ -90,7 +112,8 @@ class ApproximationResult:
                 "centre_mm": self.centre_mm.tolist(),
                 "rms_px": self.rms_px, "max_px": self.max_px,
                 "p95_px": float(np.nanpercentile(self.error_px, 95)) if np.isfinite(self.error_px).any() else None,
-                "unfit_fraction": float(np.mean(~np.isfinite(self.error_px)))}
+                "unfit_fraction": float(np.mean(~np.isfinite(self.error_px))),
+                "coverage": self.coverage, "status": "failed" if self.failed else "ok"}
 
 
 def _targets(model: CameraModel, uv: np.ndarray, depths) -> list[np.ndarray]:
@@ -197,7 +220,30 @@ def fit_pinhole(model: CameraModel, options: ApproximationOptions = Approximatio
     # through the model's own projection: NaN where the fitted distortion stops being monotonic
     errors = [np.linalg.norm(camera.project(t if directions else t - centre) - uv, axis=1) for t in targets]
     err = np.max(np.stack(errors), axis=0)
-    return ApproximationResult(camera, uv.reshape(ny, nx, 2), err.reshape(ny, nx), centre)
+    has_ray = ok.reshape(len(targets), -1).all(axis=0)
+    return ApproximationResult(camera, uv.reshape(ny, nx, 2), err.reshape(ny, nx), centre, has_ray.reshape(ny, nx))
+
+
+def best_covering_fit(model: CameraModel, options: ApproximationOptions,
+                      fallbacks: tuple[str, ...] = ("opencv8", "opencv5")) -> tuple[ApproximationResult, ApproximationResult | None]:
+    """``(fit, fallback)``: the fit of ``options.model`` and, when it fails to cover the valid field
+    (:attr:`ApproximationResult.failed`), the fit of the first simpler variant in ``fallbacks`` that
+    covers it (None if it did not fail or none covers)."""
+    from dataclasses import replace
+
+    fit = fit_pinhole(model, options)
+    if not fit.failed:
+        return fit, None
+    for name in fallbacks:
+        if DISTORTION_MODELS[name] >= DISTORTION_MODELS[options.model]:
+            continue
+        try:
+            other = fit_pinhole(model, replace(options, model=name))
+        except ValueError:
+            continue
+        if not other.failed:
+            return fit, other
+    return fit, None
 
 
 def ray_errors_px(model: CameraModel, truth: CameraModel, uv, depth_mm: float) -> np.ndarray:

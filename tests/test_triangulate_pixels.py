@@ -81,6 +81,27 @@ def test_bad_keypoints_raise(rig):
         from_pixels(rig, {"cam0": np.zeros((2, 3))})
     with pytest.raises(ValueError, match="no keypoints"):
         from_pixels(rig, {})
+    w, h = rig["cam0"].model.image_size
+    with pytest.raises(ValueError, match=rf"camera 'cam0': 2 outside its {w}x{h} image: row 0 at \(-3.0, -2.0\), row 2"):
+        from_pixels(rig, {"cam0": np.array([[-3.0, -2.0], [10, 10], [w + 5.0, 3], [np.nan, np.nan]]),
+                          "cam1": np.full((4, 2), 10.0)})
+
+
+def test_cli_refuses_keypoints_outside_the_image(rig, tmp_path, capsys):
+    """Full-resolution keypoints given to a 1/4-scale rig used to give '0/3 triangulated', exit 0."""
+    import json
+
+    import cli
+    from rigs import save_rig
+
+    save_rig(rig, tmp_path / "rig.toml")
+    w, h = rig["cam0"].model.image_size
+    cameras = {"cam0": {"a": [5000.0, 3000.0], "b": [10.0, 10.0]}, "cam1": {"a": [100.0, 100.0], "b": [20.0, 20.0]}}
+    (tmp_path / "kp.json").write_text(json.dumps({"format": "raxel.keypoints", "version": 1, "cameras": cameras}))
+    assert cli.main(["triangulate", "--rig", str(tmp_path / "rig.toml"), str(tmp_path / "kp.json"), "-o", str(tmp_path / "p.json")]) == 2
+    err = capsys.readouterr().err
+    assert f"'a' at (5000.0, 3000.0)" in err and f"{w}x{h}" in err and "cam0" in err and "kp.json" in err
+    assert not (tmp_path / "p.json").exists()
 
 
 def caliscope_rig(folder):

@@ -44,6 +44,7 @@ def _cmd_triangulate(args, cli) -> int:
 
     from . import expected_rmse_mm
     from .keypoint_files import inconsistent, load_keypoints, save_points
+    from .pixels import _checked
 
     if args.pixel_sigma is not None and not args.pixel_sigma > 0:
         raise ValueError(f"--pixel-sigma must be > 0 pixels, got {args.pixel_sigma}")
@@ -53,6 +54,10 @@ def _cmd_triangulate(args, cli) -> int:
         raise ValueError(f"--max-rmse must be > 0 mm, got {args.max_rmse}")
     rig = load_rig(args.rig)
     ids, keypoints = load_keypoints(args.keypoints)
+    try:
+        _checked(rig, keypoints, ids)
+    except ValueError as err:
+        raise ValueError(f"{args.keypoints}: {err} (rig {args.rig})") from None
     points, rmse, info, cov, uncertainty, note = _solve_with_uncertainty(rig, keypoints, args.pixel_sigma, args.max_rmse)
     sigma = args.pixel_sigma or 1.0
     expected = expected_rmse_mm(rig, keypoints, points, sigma, used=info.used)

@@ -11,17 +11,33 @@ from rigs import Rig
 from rigs.camera import as_pixels
 from rigs.rays import closest_point
 
-__all__ = ["rays_from_pixels", "from_pixels", "pixel_ray_sigma", "expected_rmse_mm", "ViewSelection",
+__all__ = ["outside_image", "rays_from_pixels", "from_pixels", "pixel_ray_sigma", "expected_rmse_mm", "ViewSelection",
            "drop_inconsistent_views"]
 
 
-def _checked(rig: Rig, keypoints: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+def outside_image(rig: Rig, name: str, uv: np.ndarray) -> np.ndarray:
+    """(N,) bool: the keypoints ``uv`` (N, 2) pixels that lie outside camera ``name``'s image
+    ([-0.5, w - 0.5] x [-0.5, h - 0.5], docs/CONVENTIONS.md); NaN rows (unseen) are not outside."""
+    w, h = rig[name].model.image_size
+    u, v = uv[:, 0], uv[:, 1]
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(uv).all(axis=1) & ((u < -0.5) | (u > w - 0.5) | (v < -0.5) | (v > h - 0.5))
+
+
+def _checked(rig: Rig, keypoints: Mapping[str, np.ndarray], ids=None) -> dict[str, np.ndarray]:
     if not keypoints:
         raise ValueError("no keypoints given (expected {camera_name: uv (N, 2)})")
     out = {}
     for name, uv in keypoints.items():
         rig[name]  # KeyError naming the rig's cameras
         out[name] = as_pixels(uv, f"keypoints[{name!r}]")
+        if (bad := np.flatnonzero(outside_image(rig, name, out[name]))).size:
+            w, h = rig[name].model.image_size
+            label = [f"{ids[i]!r}" if ids is not None else f"row {i}" for i in bad]
+            first = ", ".join(f"{label[k]} at ({out[name][i, 0]:.1f}, {out[name][i, 1]:.1f})" for k, i in enumerate(bad[:3]))
+            raise ValueError(f"keypoints of camera {name!r}: {len(bad)} outside its {w}x{h} image: {first}"
+                             f"{' ...' if len(bad) > 3 else ''} (keypoints of another image size or camera? "
+                             f"NaN marks a point the camera does not see)")
     sizes = {len(uv) for uv in out.values()}
     if len(sizes) != 1:
         raise ValueError("every camera needs the same number of keypoints (NaN rows where unseen), got "

@@ -219,6 +219,8 @@ def _cmd_decode(args, cli) -> int:
             out.add(name, dec, source=str(pose), reader=provenance)
             if args.plots:
                 plot_pose(dec, Path(args.plots) / f"{name}.png", title=str(pose))
+            if warning := _lossy_warning(pose, seq, args.files):
+                bar.write(f"raxel: warning: {pose}: {warning}", file=sys.stderr)
             if warning := _harmonics_warning(dec, seq):
                 bar.write(f"raxel: warning: {pose}: {warning}", file=sys.stderr)
             if warning := _bias_warning(dec, seq):
@@ -230,6 +232,22 @@ def _cmd_decode(args, cli) -> int:
                       f"{_contrast_summary(dec)}")
     print(f"{len(poses)} poses -> {args.output}")
     return 0
+
+
+def _lossy_warning(pose, seq, files) -> str | None:
+    """A warning when the pose's captures went through lossy compression (one frame checked: the
+    camera's output format is the same for all)."""
+    from rigs.images import lossy_compression
+
+    from . import frame_files
+
+    index, path = frame_files(pose, seq, files)[len(seq.frames) // 2]
+    why = lossy_compression(path)
+    if why is None:
+        return None
+    return (f"{path.name}: {why}: lossy compression adds an error that the decoder's noise model does not see, so "
+            f"sigma is too small (measured: 1.3-1.9x at JPEG quality 85, 1.2-1.4x at 95, the more the cleaner the "
+            f"capture; docs/PATTERNS.md); capture lossless (16-bit PNG or TIFF, DNG)")
 
 
 def _reader_options(args):

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_grey", "to_uint8", "check_image_size"]
+__all__ = ["read_grey", "to_uint8", "check_image_size", "block_artifacts", "lossy_compression"]
 
 
 def read_grey(path) -> np.ndarray:
@@ -55,3 +55,44 @@ def check_image_size(model, image, path, model_name: str | None = None) -> None:
         name = model_name or f"the {type(model).__name__} model"
         raise ValueError(f"{path}: image is {w}x{h} pixels but camera model {name} is {mw}x{mh} "
                          "(images of another camera, or resized / binned?)")
+
+
+#: :func:`block_artifacts` above which an image shows JPEG's 8 x 8 block grid: lossless captures
+#: of fringes measure 1.00, JPEG quality 95 1.24, quality 85 2.0 (tests/test_rigs_files.py)
+BLOCK_ARTIFACT_LIMIT = 1.1
+
+
+def block_artifacts(image: np.ndarray) -> float:
+    """How much stronger the steps between pixels are across JPEG's 8 x 8 block borders than
+    elsewhere: mean |difference| across columns 8k-1 | 8k (and rows) over the mean of the other
+    neighbour differences, averaged over both directions. About 1 for any image that was never
+    block-compressed; above :data:`BLOCK_ARTIFACT_LIMIT` the image went through JPEG (or a codec
+    like it), whatever its file format now is."""
+    g = np.asarray(image, dtype=np.float32)
+    if g.ndim == 3:
+        g = g.mean(axis=2)
+    if min(g.shape) < 32:
+        return 1.0
+    ratios = []
+    for d in (np.abs(np.diff(g, axis=1)), np.abs(np.diff(g, axis=0)).T):
+        border = (np.arange(d.shape[1]) % 8) == 7
+        other = float(d[:, ~border].mean())
+        ratios.append(float(d[:, border].mean()) / other if other > 0 else 1.0)
+    return float(np.mean(ratios))
+
+
+def lossy_compression(path, image: np.ndarray | None = None) -> str | None:
+    """Why the capture ``path`` carries a compression error that a noise model from the image
+    itself does not see ('JPEG file', or the block artifacts a lossless file kept from an earlier
+    JPEG), or None when it looks lossless."""
+    path = Path(path)
+    if path.suffix.lower() in (".jpg", ".jpeg", ".jpe", ".jfif"):
+        return "JPEG file"
+    if image is None:
+        if path.suffix.lower() in (".npy", ".dng"):
+            return None
+        image = read_grey(path)
+    ratio = block_artifacts(image)
+    if ratio > BLOCK_ARTIFACT_LIMIT:
+        return f"8 x 8 block artifacts ({ratio:.2f}x the other pixel steps: it was JPEG-compressed before)"
+    return None

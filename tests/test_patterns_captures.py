@@ -731,3 +731,32 @@ def test_outputs_get_the_umask_permissions(captures, tmp_path, monkeypatch):
         assert path.stat().st_mode & 0o777 == 0o640, (path, oct(path.stat().st_mode))
     for folder in (tmp_path / "frames", tmp_path / "sim"):
         assert folder.stat().st_mode & 0o777 == 0o750, (folder, oct(folder.stat().st_mode))
+
+
+def test_cli_decode_warns_of_lossy_captures(captures, tmp_path, capsys):
+    """JPEG captures (and PNGs that were JPEGs before) decode with a sigma that is too small (the
+    compression error is not in the noise model): the decoder says so; lossless captures are quiet."""
+    import cv2
+
+    from rigs.images import block_artifacts
+
+    root, _ = captures
+    seq = str(root / "frames" / "sequence.json")
+    pose = root / "cap" / "cam0" / "pose_00"
+    assert cli.main(["decode", str(pose), "--sequence", seq, "-o", str(tmp_path / "lossless.h5")]) == 0
+    assert "lossy" not in capsys.readouterr().err
+    for kind in ("jpg", "png"):
+        out = tmp_path / kind / "pose_00"
+        out.mkdir(parents=True)
+        for f in sorted(pose.glob("*.png")):
+            img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+            img8 = np.clip(img / 257.0, 0, 255).astype(np.uint8) if img.dtype == np.uint16 else img
+            jpeg = cv2.imdecode(cv2.imencode(".jpg", img8, [cv2.IMWRITE_JPEG_QUALITY, 85])[1], cv2.IMREAD_UNCHANGED)
+            if kind == "jpg":
+                (out / f"{f.stem}.jpg").write_bytes(cv2.imencode(".jpg", img8, [cv2.IMWRITE_JPEG_QUALITY, 85])[1].tobytes())
+            else:  # a lossless file of a JPEG
+                cv2.imwrite(str(out / f.name), jpeg)
+                assert block_artifacts(jpeg) > 1.1 > block_artifacts(img8)
+        assert cli.main(["decode", str(out), "--sequence", seq, "-o", str(tmp_path / f"{kind}.h5")]) == 0
+        err = capsys.readouterr().err
+        assert "lossy compression" in err and ("JPEG file" if kind == "jpg" else "block artifacts") in err, err

@@ -20,6 +20,7 @@ def register(cli) -> None:
                                 "or other raxel JSON; registration, raxel model or simulator truth (.h5); image "
                                 "(.png, .tif, .npy); robot poses (.csv); OpenCV .yml / mrcal .cameramodel (described "
                                 "by calib.pinhole); or an output folder")
+    s.add_argument("--json", action="store_true", help="camera models: their JSON summary instead of text")
     s.set_defaults(func=_cmd_info)
 
     from .screens import screen_names
@@ -74,9 +75,13 @@ def register(cli) -> None:
 
 
 def _cmd_info(args, cli) -> int:
-    from .info import describe_file
+    from .info import AS_JSON, describe_file
 
-    print(describe_file(args.file))
+    AS_JSON["on"] = bool(args.json)
+    try:
+        print(describe_file(args.file))
+    finally:
+        AS_JSON["on"] = False
     return 0
 
 

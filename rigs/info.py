@@ -23,7 +23,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["describe_file", "register_describer", "describer_suffixes"]
+__all__ = ["describe_file", "describe_model", "register_describer", "describer_suffixes"]
 
 #: suffix (lower case, with the dot) -> describe(path) -> text, filled by other packages' commands
 _DESCRIBERS: dict[str, Callable[[Path], str]] = {}
@@ -64,8 +64,11 @@ def describe_file(path) -> str:
         magic = f.read(8)
     if magic == b"\x89HDF\r\n\x1a\n":
         return _describe_hdf5(path)
-    if magic.startswith(b"\x89PNG") or magic[:4] in (b"II*\x00", b"MM\x00*") or suffix == ".npy":
+    if (magic.startswith((b"\x89PNG", b"\xff\xd8\xff", b"BM")) or magic[:4] in (b"II*\x00", b"MM\x00*")
+            or suffix in (".npy", ".dng")):
         return _describe_image(path)
+    if suffix == ".ply":
+        return _describe_ply(path)
     if suffix == ".toml":
         return _describe_toml(path)
     if suffix == ".json":
@@ -74,7 +77,7 @@ def describe_file(path) -> str:
         from .robot_poses import read_robot_poses
 
         return _describe_robot_poses(path, read_robot_poses(path, np.eye(4)), "CSV (index,x,y,z,qw,qx,qy,qz)")
-    raise ValueError(f"{path}: not a file raxel reads (known: .toml rig/target/screens, .json, .h5, .png/.tif/.npy, "
+    raise ValueError(f"{path}: not a file raxel reads (known: .toml rig/target/screens, .json, .h5, images (.png/.tif/.jpg/.bmp/.npy/.dng), .ply, "
                      f".csv robot poses{''.join(', ' + s for s in describer_suffixes())})")
 
 
@@ -125,7 +128,7 @@ def _describe_json(path: Path) -> str:
     if fmt.startswith("raxel.camera."):
         from .camera import load_camera
 
-        return json.dumps(load_camera(path).to_dict(), indent=1)
+        return describe_model(load_camera(path), path, fmt)
     if fmt == "raxel.robot-poses":
         from .robot_poses import read_robot_poses
 
@@ -142,11 +145,36 @@ def _describe_json(path: Path) -> str:
     if fmt == "raxel.output":
         files = data.get("files", [])
         return f"raxel output manifest {path}: {len(files)} files written by raxel in {path.parent}"
-    keys = ", ".join(f"{k} ({len(v)})" if isinstance(v, (list, dict)) else k for k, v in data.items()
-                     if k not in ("format", "version"))
-    if fmt.startswith("raxel."):
-        return f"{fmt} v{data.get('version')} {path}: {keys}"
-    return f"JSON {path} (a report; no raxel format field): {keys}"
+    head = f"{fmt} v{data.get('version')} {path}:" if fmt.startswith("raxel.") else f"report {path} (JSON):"
+    return "\n".join([head] + _values(data))
+
+
+def _value(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, list):
+        if v and len(v) <= 6 and all(isinstance(x, (int, float, str, bool)) or x is None for x in v):
+            return "[" + ", ".join(_value(x) for x in v) + "]"
+        return f"{len(v)} entries"
+    if isinstance(v, dict):
+        return f"{len(v)} fields ({', '.join(list(v)[:6])}{', ...' if len(v) > 6 else ''})"
+    return str(v)
+
+
+def _values(data: dict, prefix: str = "", limit: int = 60) -> list[str]:
+    """``key: value`` lines of a report: the values a person acts on (``recommended: smooth``), one
+    level of nested fields spelled out as ``key.field``, longer lists as their length."""
+    lines = []
+    for k, v in data.items():
+        if not prefix and k in ("format", "version"):
+            continue
+        if isinstance(v, dict) and not prefix and len(v) <= 12:
+            lines += _values(v, f"{k}.", limit)
+        else:
+            lines.append(f"  {prefix}{k}: {_value(v)}")
+        if len(lines) >= limit:
+            return lines[:limit] + ["  ..."]
+    return lines
 
 
 def _describe_hdf5(path: Path) -> str:
@@ -172,7 +200,22 @@ def _describe_hdf5(path: Path) -> str:
             return "\n".join(lines)
     from .camera import load_camera  # camera models in HDF5 (the raxel model) register their loader
 
-    return json.dumps(load_camera(path).to_dict(), indent=1, default=str)
+    cam = load_camera(path)
+    return describe_model(cam, path, cam.to_dict().get("format", ""))
+
+
+#: ``raxel info --json``: camera models as their JSON summary instead of text (set by the command)
+AS_JSON = {"on": False}
+
+
+def describe_model(cam, path, fmt: str = "") -> str:
+    """A camera model's text summary (:func:`rigs.camera_summary.describe_camera`), or with
+    ``raxel info --json`` its JSON summary."""
+    if AS_JSON["on"]:
+        return json.dumps(cam.to_dict(), indent=1, default=str)
+    from .camera_summary import describe_camera
+
+    return describe_camera(cam, path, fmt)
 
 
 def _describe_registration(path: Path, h5) -> str:
@@ -204,12 +247,25 @@ def _describe_image(path: Path) -> str:
     img = read_grey(path)
     text = f"image {path}: {img.shape[1]}x{img.shape[0]} px, {img.dtype}, values {int(img.min())}..{int(img.max())}"
     data = path.read_bytes()[:4096] if path.suffix.lower() == ".png" else b""
+    if b"tEXtSoftware\x00Matplotlib" in data or b"tEXtSoftware\x00matplotlib" in data:
+        return f"plot {path} (PNG, {img.shape[1]}x{img.shape[0]} px, drawn by matplotlib: a raxel report figure)"
     if (i := data.find(b"pHYs")) >= 0 and len(data) >= i + 13:
         ppm_x, _, unit = struct.unpack(">IIB", data[i + 4:i + 13])
         if unit == 1 and ppm_x > 0:
             text += (f", print resolution {ppm_x * 0.0254:.4f} dpi ({1000 / ppm_x * 1000:.4f} um/px) = "
                      f"{img.shape[1] * 1000 / ppm_x:.3f} x {img.shape[0] * 1000 / ppm_x:.3f} mm")
     return text
+
+
+def _describe_ply(path: Path) -> str:
+    with open(path, "rb") as f:
+        header = f.read(4096).split(b"end_header")[0].decode("ascii", "replace").splitlines()
+    if not header or header[0].strip() != "ply":
+        raise ValueError(f"{path}: not a PLY file (no 'ply' header)")
+    counts = {p[1]: int(p[2]) for p in (line.split() for line in header) if len(p) == 3 and p[0] == "element"}
+    fmt = next((line.split()[1] for line in header if line.startswith("format")), "?")
+    parts = ", ".join(f"{n} {'vertices' if name == 'vertex' else name + 's'}" for name, n in counts.items())
+    return f"point cloud {path} (PLY, {fmt}): {parts or 'no elements'} (raxel writes scene.ply: the rig, targets, points)"
 
 
 def _describe_folder(path: Path) -> str:
@@ -228,6 +284,10 @@ def _describe_folder(path: Path) -> str:
         lines.append(f"  camera {path / 'camera.json'}: {type(cam).__name__} {cam.image_size[0]}x{cam.image_size[1]}")
     subdirs = sorted(p for p in path.iterdir() if p.is_dir() and not p.name.startswith("."))
     if subdirs:
-        lines.append("  folders: " + ", ".join(f"{d.name} ({sum(1 for f in d.iterdir() if f.is_file())} files)"
-                                               for d in subdirs[:20]) + (" ..." if len(subdirs) > 20 else ""))
+        def count(d: Path) -> str:
+            files = sum(1 for f in d.rglob("*") if f.is_file())
+            folders = sum(1 for f in d.iterdir() if f.is_dir())
+            return f"{d.name} ({files} files" + (f" in {folders} folders)" if folders else ")")
+
+        lines.append("  folders: " + ", ".join(count(d) for d in subdirs[:20]) + (" ..." if len(subdirs) > 20 else ""))
     return "\n".join(lines)

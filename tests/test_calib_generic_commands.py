@@ -107,6 +107,10 @@ def test_convert_and_info_on_the_model(free_run, tmp_path):
     assert load_camera(out).image_size == load_camera_yml(yml).image_size
     code, text, err = _run(["info", str(out)])
     assert code == 0, err
+    assert "RaxelCamera 160x120 px" in text and "rays: " in text and "non-central" in text
+    assert "covariance: per-ray" in text and "free.h5" in text and "focal length about" in text
+    code, text, err = _run(["info", "--json", str(out)])
+    assert code == 0, err
     info = json.loads(text)
     assert info["format"] == "raxel.camera.raxel" and info["image_size"] == [160, 120]
     assert info["metadata"]["registration"].endswith("free.h5")

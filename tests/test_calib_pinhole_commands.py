@@ -245,7 +245,7 @@ def test_info_describes_opencv_and_mrcal_models(tmp_path, capsys):
     save_opencv(cam, tmp_path / "cam.yml")
     assert cli.main(["info", str(tmp_path / "cam.yml")]) == 0
     out = capsys.readouterr().out
-    assert '"format": "raxel.camera.pinhole"' in out and "31.5" in out
+    assert "PinholeCamera 64x48 px" in out and "principal point (31.50, 23.50)" in out and "k1 -0.1" in out
 
 
 def test_datasheet_refuses_options_it_would_ignore(tmp_path, capsys):

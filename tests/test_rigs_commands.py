@@ -14,6 +14,11 @@ def test_info_on_rig_and_model(capsys):
     out = capsys.readouterr().out
     assert "3 cameras" in out and "cam0: PupilShiftCamera 4056x3040 (calibrated)" in out
     assert cli.main(["info", "rigs/models/rpi_hq_cam1.json"]) == 0
+    out = capsys.readouterr().out   # a summary a person reads, not 200 lines of JSON
+    assert "PupilShiftCamera 4056x3040 px" in out and "focal length fx 3861.40, fy 3860.10 px" in out
+    assert "principal point (2019.60, 1530.20)" in out and "k1 -0.0389" in out and "covariance: none" in out
+    assert len(out.splitlines()) <= 8
+    assert cli.main(["info", "--json", "rigs/models/rpi_hq_cam1.json"]) == 0
     assert json.loads(capsys.readouterr().out)["format"] == "raxel.camera.pupil-shift"
 
 
@@ -201,6 +206,9 @@ def test_info_describes_every_file_raxel_writes(tmp_path, capsys):
     assert cli.main(["info", str(tmp_path / "cap" / "cam1")]) == 0
     out = capsys.readouterr().out
     assert "(written by raxel)" in out and "camera" in out and "PupilShiftCamera 203x152" in out
+    assert cli.main(["info", str(tmp_path / "cap")]) == 0   # every file below a camera's folder counts
+    n = sum(1 for f in (tmp_path / "cap" / "cam1").rglob("*") if f.is_file())
+    assert f"cam1 ({n} files in 2 folders)" in capsys.readouterr().out and n > 4
     assert cli.main(["info", str(tmp_path / "cap" / "cam1" / "pose_00" / "0000.png")]) == 0
     assert "203x152 px, uint16" in capsys.readouterr().out
     # target, its print (with its resolution), screens, robot poses
@@ -243,8 +251,10 @@ def test_info_on_files_it_cannot_read_names_them(tmp_path, capsys):
     assert "cam.yml" in capsys.readouterr().err
     bad = tmp_path / "x.json"
     bad.write_text('{"a": 1}')
-    assert cli.main(["info", str(bad)]) == 0  # reports (summary.json, report.json) have no format field
-    assert "x.json (a report; no raxel format field): a" in capsys.readouterr().out
+    bad.write_text('{"recommended": "smooth", "rms": {"um": 1.25, "px": 0.01}, "poses": [1, 2, 3, 4, 5, 6, 7]}')
+    assert cli.main(["info", str(bad)]) == 0  # reports (summary.json, report.json) have no format field: values
+    out = capsys.readouterr().out
+    assert "report" in out and "recommended: smooth" in out and "rms.um: 1.25" in out and "poses: 7 entries" in out
     bad.write_text("[1, 2")
     assert cli.main(["info", str(bad)]) == 2
     assert "x.json: not a valid JSON file" in capsys.readouterr().err
@@ -271,3 +281,22 @@ def test_info_into_a_closed_pipe_is_quiet():
     finally:
         os.close(write_end)
     assert run.returncode == 0 and run.stderr == ""
+
+
+def test_info_names_the_plots_and_point_clouds_raxel_writes(tmp_path, capsys):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(2, 1), dpi=50)
+    ax.plot([0, 1])
+    fig.savefig(tmp_path / "rms.png")
+    plt.close(fig)
+    assert cli.main(["info", str(tmp_path / "rms.png")]) == 0
+    assert "plot" in capsys.readouterr().out
+    (tmp_path / "scene.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 12\nproperty float x\n"
+                                         b"element face 3\nend_header\n" + bytes(60))
+    assert cli.main(["info", str(tmp_path / "scene.ply")]) == 0
+    out = capsys.readouterr().out
+    assert "point cloud" in out and "12 vertices, 3 faces" in out

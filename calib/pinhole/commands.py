@@ -26,11 +26,12 @@ def register(cli) -> None:
 
 def _describe_model_file(path) -> str:
     """``raxel info`` text of an OpenCV YAML/XML or mrcal ``.cameramodel`` camera model."""
-    import json
+    from rigs.info import describe_model
 
     from .interchange import load_pinhole
 
-    return json.dumps(load_pinhole(path).to_dict(), indent=1)
+    return describe_model(load_pinhole(path), path, "OpenCV " + path.suffix.lstrip(".").upper()
+                          if path.suffix.lower() != ".cameramodel" else "mrcal .cameramodel")
 
 
 # ----------------------------------------------------------------------------------------------

@@ -7,22 +7,71 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_grey", "to_uint8", "check_image_size", "block_artifacts", "lossy_compression"]
+__all__ = ["read_grey", "is_image_file", "IMAGE_EXTENSIONS", "to_uint8", "check_image_size", "block_artifacts",
+           "lossy_compression"]
+
+
+#: image file extensions every command reads: OpenCV's image readers, DNG (rawpy) and NPY
+OPENCV_EXTENSIONS = ("png", "tif", "tiff", "bmp", "dib", "jpg", "jpeg", "jpe", "jp2", "webp", "pbm", "pgm", "ppm",
+                     "pnm", "pxm", "pfm", "sr", "ras", "exr", "hdr", "pic")
+IMAGE_EXTENSIONS = OPENCV_EXTENSIONS + ("dng", "npy")
+
+
+def is_image_file(path) -> bool:
+    """Whether ``path``'s extension is one :func:`read_grey` reads (:data:`IMAGE_EXTENSIONS`)."""
+    return Path(path).suffix.lower().lstrip(".") in IMAGE_EXTENSIONS
 
 
 def read_grey(path) -> np.ndarray:
-    """An image file as grey (H, W) uint8 or uint16 (colour converted); ``OSError`` naming the file."""
+    """An image file as grey (H, W): 8/16-bit as stored (colour converted to luminance), float32 for
+    float formats and DNG; ``OSError`` naming the file.
+
+    Every format of :data:`IMAGE_EXTENSIONS`: OpenCV's, NPY (a 2-D numeric array), and DNG - the raw
+    mosaic minus its black level, scaled to [0, 1] of the white level, filtered with the 3 x 3
+    kernel [1 2 1]^T [1 2 1] / 16, which weighs R : G : B as 1 : 2 : 1 at every photosite of a
+    2 x 2 colour filter and moves no edge (a symmetric kernel: no half-pixel shift)."""
     import cv2
 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such image file")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    ext = path.suffix.lower().lstrip(".")
+    if ext == "npy":
+        try:
+            img = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as err:
+            raise OSError(f"{path}: cannot read NPY image ({err})") from None
+        if img.ndim != 2 or not (np.issubdtype(img.dtype, np.integer) or np.issubdtype(img.dtype, np.floating)):
+            raise OSError(f"{path}: an NPY image must be a 2-D numeric array, got {img.dtype} {img.shape}")
+        return img
+    if ext == "dng":
+        return _read_dng_grey(path)
+    try:
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    except cv2.error as err:
+        raise OSError(f"{path}: cannot read image ({str(err).strip().splitlines()[-1]})") from None
     if img is None:
         raise OSError(f"{path}: cannot read image (unknown format or corrupt file)")
     if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+        img = img[:, :, 0] if img.shape[2] in (1, 2) else cv2.cvtColor(
+            img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
     return img
+
+
+def _read_dng_grey(path: Path) -> np.ndarray:
+    import cv2
+    import rawpy
+
+    try:
+        with rawpy.imread(str(path)) as raw:
+            mosaic = raw.raw_image_visible.astype(np.float32)
+            black = np.asarray(raw.black_level_per_channel, np.float32)[raw.raw_colors_visible]
+            white = float(raw.white_level)
+    except (rawpy.LibRawError, OSError) as err:
+        raise OSError(f"{path}: cannot read DNG ({err})") from None
+    img = (mosaic - black) / np.float32(max(white - float(black.max()), 1.0))
+    k = np.array([1.0, 2.0, 1.0], np.float32) / 4
+    return cv2.sepFilter2D(img, cv2.CV_32F, k, k, borderType=cv2.BORDER_REFLECT_101)
 
 
 def to_uint8(image: np.ndarray, percentile: float = 99.5) -> np.ndarray:

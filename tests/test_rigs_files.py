@@ -194,3 +194,70 @@ def test_screen_size_mm_checks_resolution_and_pitch(tmp_path):
     assert "s.toml" in text and "1920x1080" in text and "596.7 x 335.7" in text and "3840 x 2160" in text
     with pytest.raises(ValueError, match="pitch_mm .* or size_mm"):
         load_screen(str(screen("resolution = [1920, 1080]\n")))
+
+
+def test_every_command_reads_every_image_format(tmp_path):
+    """One set of image formats: the decoder's frames (patterns, which imports no rigs) and every
+    other command's images (rigs.images.read_grey: boards, robot captures, validation shots)."""
+    import cv2
+
+    from patterns.captures import EXTENSIONS
+    from rigs.images import IMAGE_EXTENSIONS, read_grey
+
+    assert tuple(EXTENSIONS) == tuple(IMAGE_EXTENSIONS)
+    img = (np.arange(48 * 64).reshape(48, 64) % 251).astype(np.uint8)
+    for ext in ("png", "bmp", "tif", "jpg", "pgm", "webp"):
+        cv2.imwrite(str(tmp_path / f"a.{ext}"), cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if ext == "bmp" else img)
+        got = read_grey(tmp_path / f"a.{ext}")
+        assert got.shape == (48, 64), ext
+        assert np.abs(got.astype(int) - img).mean() < (3 if ext in ("jpg", "webp") else 1e-9), ext
+    np.save(tmp_path / "a.npy", img.astype(np.uint16))
+    assert read_grey(tmp_path / "a.npy").dtype == np.uint16
+    np.save(tmp_path / "b.npy", np.zeros((2, 3, 4)))
+    with pytest.raises(OSError, match="b.npy: an NPY image must be a 2-D"):
+        read_grey(tmp_path / "b.npy")
+
+
+def test_dng_grey_is_the_unshifted_bayer_luminance(tmp_path):
+    """A DNG's raw mosaic becomes grey with R : G : B = 1 : 2 : 1 at every photosite and no shift:
+    a vertical edge stays where it is (its 50 % crossing on the same column boundary)."""
+    from dng_writer import write_dng
+
+    from rigs.images import read_grey
+
+    h, w = 32, 40
+    scene = np.where(np.arange(w)[None, :] < 20, 0.2, 0.8) * np.ones((h, 1))
+    gains = {"R": 0.5, "G": 1.0, "B": 0.25}   # a colour filter that sees a grey scene differently per colour
+    cfa = np.array([["R", "G"], ["G", "B"]])
+    colour = cfa[np.arange(h)[:, None] % 2, np.arange(w)[None, :] % 2]
+    mosaic = scene * np.vectorize(gains.get)(colour)
+    raw = np.round(64 + mosaic * (4095 - 64)).astype(np.uint16)
+    write_dng(tmp_path / "a.dng", raw, black=64, white=4095)
+    grey = read_grey(tmp_path / "a.dng")
+    assert grey.dtype == np.float32 and grey.shape == (h, w)
+    level = (gains["R"] + 2 * gains["G"] + gains["B"]) / 4
+    np.testing.assert_allclose(grey[8:24, 2:16], 0.2 * level, rtol=2e-3)
+    np.testing.assert_allclose(grey[8:24, 24:38], 0.8 * level, rtol=2e-3)
+    for r in (15, 16):   # both rows of the 2 x 2 filter: the 50 % crossing between columns 19 and 20
+        row = grey[r].astype(float)
+        mid = 0.5 * level
+        k = int(np.flatnonzero(row >= mid)[0])
+        crossing = k - 1 + (mid - row[k - 1]) / (row[k] - row[k - 1])
+        assert abs(crossing - 19.5) < 0.1, (r, crossing)
+
+
+def test_robot_captures_of_any_image_format_are_found(tmp_path):
+    """calib extrinsic once refused BMP (PNG/TIFF only): its capture listing takes every format."""
+    from calib.extrinsic_icp.detect import capture_paths
+
+    for cam, ext in (("cam0", "bmp"), ("cam1", "jpg"), ("cam2", "dng")):
+        (tmp_path / cam).mkdir()
+        for i in (3, 4):
+            (tmp_path / cam / f"{i:04d}.{ext}").write_bytes(b"")
+    (tmp_path / "cam0" / "notes.txt").write_text("ignored")
+    paths = capture_paths(tmp_path, ["cam0", "cam1", "cam2"], indices=[3, 4])
+    assert {c: sorted(v) for c, v in paths.items()} == {"cam0": [3, 4], "cam1": [3, 4], "cam2": [3, 4]}
+    assert paths["cam0"][3].name == "0003.bmp"
+    (tmp_path / "cam1" / "view.jpg").write_bytes(b"")
+    with pytest.raises(ValueError, match="cam1.*not robot pose indices.*view.jpg"):
+        capture_paths(tmp_path, ["cam1"])

@@ -18,10 +18,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from rigs.images import is_image_file
+
 __all__ = ["capture_paths", "detect_captures", "diagnose_image"]
 
-_IMAGE = re.compile(r"^(\d+)\.(png|tif|tiff)$", re.IGNORECASE)
-_SUFFIXES = (".png", ".tif", ".tiff")
+_IMAGE = re.compile(r"^(\d+)\.[A-Za-z0-9]+$")
 #: dictionaries tried when an image shows no marker of the target's dictionary
 _OTHER_DICTIONARIES = ("DICT_4X4_50", "DICT_5X5_100", "DICT_6X6_250", "DICT_7X7_250", "DICT_ARUCO_ORIGINAL",
                        "DICT_APRILTAG_36h11")
@@ -57,7 +58,7 @@ def capture_paths(capdir, cameras: Sequence[str], indices=None) -> dict[str, dic
         views: dict[int, Path] = {}
         bad_names, dup = [], []
         for p in sorted(folder.iterdir()):
-            if not p.is_file() or p.suffix.lower() not in _SUFFIXES:
+            if not p.is_file() or not is_image_file(p):
                 continue
             m = _IMAGE.match(p.name)
             if not m:
@@ -72,7 +73,7 @@ def capture_paths(capdir, cameras: Sequence[str], indices=None) -> dict[str, dic
         if dup:
             problems.append(f"camera {cam!r}: two images for one pose index: {_names(dup)}")
         if not views and not bad_names:
-            problems.append(f"camera {cam!r}: {folder} holds no .png/.tif images")
+            problems.append(f"camera {cam!r}: {folder} holds no images (NNNN.png, .tif, .jpg, .bmp, .dng, .npy ...)")
         if want is not None and views:
             no_image = sorted(want - set(views))
             no_pose = sorted(set(views) - want)

@@ -79,6 +79,29 @@ def test_free_poses_model_report_and_table(free_run):
     assert all(f"  {v} " in text for v in ("per-pixel", "central", "smooth"))
     assert f"the data supports: {summary['recommended']}" in text
     assert "OpenCV 12-coefficient pinhole, RMS" in text and "variable projection" in text
+    assert best["status"] == "ok" and best["coverage"] == 1.0
+    # the verdict: exact noise, a per-pixel fit - within the noise, but not cross-validated (said so)
+    verdict = summary["verdict"]
+    assert verdict["status"] == "within the noise" and abs(verdict["normalized_rms_fit"] - 1) < 0.05
+    last = text.strip().splitlines()[-1]
+    assert last.startswith("verdict: within the noise") and "not cross-validated" in last
+
+
+def test_verdict_names_the_cause_beyond_the_noise():
+    """A variant that cannot follow the lens (central, on the non-central test lens) is beyond the
+    noise, and the verdict says that the per-pixel variant fits."""
+    from types import SimpleNamespace
+
+    from calib.intrinsic_generic.commands import generic_verdict
+
+    variants = {"per-pixel": SimpleNamespace(normalized_rms=1.01), "central": SimpleNamespace(normalized_rms=3.4)}
+    result = SimpleNamespace(variants=variants, info={"model_error": {"excluded": []}})
+    v = generic_verdict(result, "central", None)
+    assert v["status"] == "beyond the noise" and "3.4x the noise" in v["text"] and "central variant cannot follow" in v["cause"]
+    assert generic_verdict(result, "per-pixel", None)["status"] == "within the noise"
+    cv = SimpleNamespace(normalised_rms=2.5, noise_limited=False, match="bow")
+    v = generic_verdict(result, "per-pixel", cv)
+    assert v["status"] == "beyond the noise" and "bow" in v["cause"] and v["normalized_rms_held_out"] == 2.5
 
 
 def _truth_pinhole_rms(cam, depths_mm) -> float:

@@ -280,6 +280,39 @@ def _print_cross_validation(cv) -> None:
         print(f"  verdict: {cv.verdict} (held-out RMS beyond the noise, at the screens); {best}")
 
 
+def generic_verdict(result, variant: str, cv=None) -> dict:
+    """The one line a person acts on: the written variant's fit and (when cross-validated) the
+    held-out poses against what the decoder's sigma predicts, and the likeliest cause beyond it."""
+    from .crossval import NOISE_RMS
+
+    fit = float(result.variants[variant].normalized_rms)
+    held = None if cv is None else float(cv.normalised_rms)
+    worst = max(fit, held if held is not None else 0.0)
+    within = worst <= NOISE_RMS and (cv is None or cv.noise_limited)
+    excluded = (result.info.get("model_error") or {}).get("excluded") or []
+    if within:
+        cause = None
+    elif cv is not None and cv.match != "none":
+        cause = f"the screen is not as declared: {cv.match} explains the held-out residuals (see cross-validation)"
+    elif held is not None and held > NOISE_RMS >= fit:
+        cause = "the model follows each pose but does not predict held-out ones: too few or too similar poses"
+    elif variant != "per-pixel" and result.variants["per-pixel"].normalized_rms <= NOISE_RMS:
+        cause = f"the {variant} variant cannot follow this lens (the per-pixel variant fits to the noise)"
+    else:
+        cause = ("the decoder's sigma is too small for these captures (lossy files, a changing exposure, a moving "
+                 "screen) or the poses moved during a sequence")
+    ratio = worst / NOISE_RMS
+    parts = [f"fit {fit:.2f}"] + ([f"held-out poses {held:.2f}"] if held is not None else [])
+    text = (f"within the noise ({', '.join(parts)} x what the decoder's sigma predicts)" if within else
+            f"{worst:.1f}x the noise ({', '.join(parts)}; {ratio:.1f}x the {NOISE_RMS:g} allowed); likeliest cause: {cause}")
+    if cv is None:
+        text += "; not cross-validated: a model error that fits every pose alike is not seen (--cross-validate)"
+    if excluded:
+        text += f"; {len(excluded)} biased pose(s) left out"
+    return {"status": "within the noise" if within else "beyond the noise", "normalized_rms_fit": fit,
+            "normalized_rms_held_out": held, "limit": NOISE_RMS, "cause": cause, "text": text}
+
+
 def _cmd_calib_generic(args, cli) -> int:
     import os
     import shutil
@@ -373,6 +406,7 @@ def _cmd_calib_generic(args, cli) -> int:
         if cv is not None:
             _print_cross_validation(cv)
 
+    verdict = generic_verdict(result, options.variant, cv)
     summary = dict(result.summary(), registration=str(source), model=str(out), variant=options.variant,
                    image_size=list(obs.image_size), pitch_mm=obs.pitch_mm,
                    stage_positions_mm=None if options.stage_positions_mm is None else list(options.stage_positions_mm),
@@ -383,7 +417,8 @@ def _cmd_calib_generic(args, cli) -> int:
                    best_pinhole=dict(approx.summary(), depths_mm=list(approx_depths),
                                      covering=None if covering is None else covering.summary()),
                    cross_validation=cv.summary() if cv is not None else
-                   None if cv_error is None else {"folds": folds, "error": cv_error})
+                   None if cv_error is None else {"folds": folds, "error": cv_error},
+                   verdict=verdict)
     del obs
 
     # everything into a temporary folder first: a failure leaves neither the model nor a partial report
@@ -398,11 +433,11 @@ def _cmd_calib_generic(args, cli) -> int:
                       tmp / "pose_rms.png", result.predicted_rms_um)
         plot_rms_histogram(rms_um, tmp / "rms_histogram.png", result.predicted_rms_um, f"{options.variant} model: per-ray fit RMS")
         shown = covering if covering is not None else approx
-        verdict = (f"FAILED (covers {100 * approx.coverage:.1f} % of the field)" if shown.failed else
+        pin_text = (f"FAILED (covers {100 * approx.coverage:.1f} % of the field)" if shown.failed else
                    f"RMS {shown.rms_px:.3f} px, max {shown.max_px:.3f} px")
         plot_pinhole_difference(shown.uv, shown.error_px, result.camera.image_size, tmp / "pinhole_difference.png",
                                 f"best OpenCV {shown.camera.distortion_model} pinhole vs the {options.variant} field\nat "
-                                + ", ".join(f"{d:.0f}" for d in approx_depths) + f" mm: {verdict}")
+                                + ", ".join(f"{d:.0f}" for d in approx_depths) + f" mm: {pin_text}")
         if cv is not None:
             write_cv_plots(cv, tmp)
         result.camera.save(out)
@@ -414,4 +449,5 @@ def _cmd_calib_generic(args, cli) -> int:
     extra = "" if cv is None else ", " + ", ".join(CV_PLOTS)
     print(f"raxel model ({options.variant}) -> {out}; report (summary.json, rms.png, pose_rms.png, "
           f"rms_histogram.png, pinhole_difference.png{extra}) in {report}/")
+    print(f"verdict: {verdict['text']}")
     return 0

@@ -460,7 +460,10 @@ class PhaseDecoder:
         if opts.noise is not None:
             var_i = np.full((h, w), opts.noise**2, np.float32)
         elif ptc is not None:   # one noise model: the curve at each pixel's mean level
-            var_i = ptc.variance(self._level / np.float32(len(self._groups))).astype(np.float32)
+            slope = 1.0 / ptc.gain if ptc.shot else 0.0
+            with _kernel_threads(opts.threads):
+                var_i = _curve_variance(self._level, np.float32(len(self._groups)), np.float32(ptc.read_variance),
+                                        np.float32(slope))
         elif self._dof == 0:
             raise ValueError("the sequence's shifts leave no residual to estimate the noise from "
                              "(e.g. 3-step groups): give DecodeOptions(noise=...)")
@@ -794,11 +797,42 @@ def _agreement(chi2: np.ndarray, n_freq: dict) -> float:
     for a, count in n_freq.items():
         if count < 2:
             continue
-        c = chi2[..., a]
-        measured = np.isfinite(c)
-        if np.count_nonzero(measured) >= MIN_MEASURED:
-            fractions.append(float(np.count_nonzero(c[measured] <= chdtri(count - 1, 0.01)) / np.count_nonzero(measured)))
+        measured, below = _count_below(chi2, a, float(chdtri(count - 1, 0.01)))
+        if measured >= MIN_MEASURED:
+            fractions.append(float(below / measured))
     return min(fractions) if fractions else math.nan
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)
+def _count_below(chi2, a, limit):
+    """(finite entries of chi2[..., a], those <= limit (float64, as numpy compares a float32 array with a
+    numpy float64))."""
+    h, w = chi2.shape[:2]
+    measured, below = 0, 0
+    for r in numba.prange(h):
+        m, b = 0, 0
+        for c in range(w):
+            x = chi2[r, c, a]
+            m += math.isfinite(x)
+            b += x <= limit
+        measured += m
+        below += b
+    return measured, below
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)
+def _curve_variance(level_sum, groups, read_variance, slope):
+    """(H, W) float32 :meth:`patterns.noise.PhotonTransfer.variance` at the mean level
+    ``level_sum / groups``, in float32 as numpy evaluates it for float32 levels (one pass, no
+    temporaries); NaN where the level is not finite."""
+    h, w = level_sum.shape
+    out = np.empty((h, w), np.float32)
+    zero = np.float32(0)
+    for r in numba.prange(h):
+        for c in range(w):
+            level = level_sum[r, c] / groups
+            out[r, c] = read_variance + slope * max(level, zero) if math.isfinite(level) else np.float32(np.nan)
+    return out
 
 
 def _orientation(xy: np.ndarray, valid: np.ndarray) -> float:
@@ -809,13 +843,30 @@ def _orientation(xy: np.ndarray, valid: np.ndarray) -> float:
     k = max(1, round(min(h, w) / 32))
     if not (np.isfinite(xy[..., 0]).any() and np.isfinite(xy[..., 1]).any()) or min(h, w) <= k:
         return math.nan
-    cell = valid[:-k, :-k] & valid[:-k, k:] & valid[k:, :-k]
-    if np.count_nonzero(cell) < MIN_MEASURED:
+    cells, kept = _handedness(xy, valid, k)
+    if cells < MIN_MEASURED:
         return math.nan
-    x, y = xy[..., 0], xy[..., 1]
-    xu, yu = (x[:-k, k:] - x[:-k, :-k])[cell], (y[:-k, k:] - y[:-k, :-k])[cell]
-    xv, yv = (x[k:, :-k] - x[:-k, :-k])[cell], (y[k:, :-k] - y[:-k, :-k])[cell]
-    return float(np.count_nonzero(xu * yv - xv * yu > 0) / np.count_nonzero(cell))
+    return float(kept / cells)
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)
+def _handedness(xy, valid, k):
+    """(valid triples (r, c), (r, c + k), (r + k, c); those with det d(x, y)/d(u, v) > 0), in
+    float32 as the coordinates are."""
+    h, w = valid.shape
+    cells, kept = 0, 0
+    for r in numba.prange(h - k):
+        n, m = 0, 0
+        for c in range(w - k):
+            if valid[r, c] & valid[r, c + k] & valid[r + k, c]:
+                x0, y0 = xy[r, c, 0], xy[r, c, 1]
+                xu, yu = xy[r, c + k, 0] - x0, xy[r, c + k, 1] - y0
+                xv, yv = xy[r + k, c, 0] - x0, xy[r + k, c, 1] - y0
+                n += 1
+                m += (xu * yv - xv * yu) > 0
+        cells += n
+        kept += m
+    return cells, kept
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)

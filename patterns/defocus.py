@@ -105,9 +105,9 @@ def phase_frequency(theta: np.ndarray, rows: np.ndarray, step: int = 2) -> np.nd
     if w <= 2 * step or not inner.any():
         return out
     r = rows[inner]
-    t = theta.astype(np.float64, copy=False)
-    du = np.angle(np.exp(1j * (t[r, 2 * step:] - t[r, :-2 * step])))
-    dv = np.angle(np.exp(1j * (t[r + step, step:-step] - t[r - step, step:-step])))
+    t, above, below = (theta[i].astype(np.float64) for i in (r, r + step, r - step))   # these rows only
+    du = np.angle(np.exp(1j * (t[:, 2 * step:] - t[:, :-2 * step])))
+    dv = np.angle(np.exp(1j * (above[:, step:-step] - below[:, step:-step])))
     out[np.flatnonzero(inner), step:-step] = np.hypot(du, dv) / (2 * step * 2 * np.pi)
     return out
 

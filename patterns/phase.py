@@ -170,8 +170,61 @@ def _lowest(dtype):
 
 
 LANES = 8  # projections accumulated per pass over a row chunk (weights padded with zero rows)
-CHUNK = 1024  # pixels of a row fitted together: their accumulators stay in L1
+CHUNK = 512  # pixels of a row fitted together: their accumulators (8 x 2 kB) stay in L1
 
+
+@numba.njit(cache=True, error_model="numpy", nogil=True, fastmath={"contract"}, inline="always")
+def _project4(r0, r1, r2, r3, wt, size, a0, a1, a2, a3, a4, a5, a6, a7):
+    """a_l[j] += wt[l, 0] r0[j] + ... + wt[l, 3] r3[j] for the 8 projections l, added in frame
+    order (the same fused multiply-adds as one frame at a time, a quarter of the loads and stores)."""
+    w00, w01, w02, w03 = wt[0, 0], wt[0, 1], wt[0, 2], wt[0, 3]
+    w10, w11, w12, w13 = wt[1, 0], wt[1, 1], wt[1, 2], wt[1, 3]
+    w20, w21, w22, w23 = wt[2, 0], wt[2, 1], wt[2, 2], wt[2, 3]
+    w30, w31, w32, w33 = wt[3, 0], wt[3, 1], wt[3, 2], wt[3, 3]
+    w40, w41, w42, w43 = wt[4, 0], wt[4, 1], wt[4, 2], wt[4, 3]
+    w50, w51, w52, w53 = wt[5, 0], wt[5, 1], wt[5, 2], wt[5, 3]
+    w60, w61, w62, w63 = wt[6, 0], wt[6, 1], wt[6, 2], wt[6, 3]
+    w70, w71, w72, w73 = wt[7, 0], wt[7, 1], wt[7, 2], wt[7, 3]
+    for j in range(size):
+        x0, x1, x2, x3 = np.float32(r0[j]), np.float32(r1[j]), np.float32(r2[j]), np.float32(r3[j])
+        a0[j] = (((a0[j] + w00 * x0) + w01 * x1) + w02 * x2) + w03 * x3
+        a1[j] = (((a1[j] + w10 * x0) + w11 * x1) + w12 * x2) + w13 * x3
+        a2[j] = (((a2[j] + w20 * x0) + w21 * x1) + w22 * x2) + w23 * x3
+        a3[j] = (((a3[j] + w30 * x0) + w31 * x1) + w32 * x2) + w33 * x3
+        a4[j] = (((a4[j] + w40 * x0) + w41 * x1) + w42 * x2) + w43 * x3
+        a5[j] = (((a5[j] + w50 * x0) + w51 * x1) + w52 * x2) + w53 * x3
+        a6[j] = (((a6[j] + w60 * x0) + w61 * x1) + w62 * x2) + w63 * x3
+        a7[j] = (((a7[j] + w70 * x0) + w71 * x1) + w72 * x2) + w73 * x3
+
+
+
+# The kernel's per-pixel steps are loops over few arrays each: the compiler vectorises a loop only
+# when its arrays' overlap checks are few (LLVM's limit is 8 pairs).
+@numba.njit(cache=True, error_model="numpy", nogil=True, fastmath={"contract"}, inline="always")
+def _add_energy(e, size, first, a0, a1, a2, a3, a4, a5, a6, a7):
+    """e[j] += the squared projections onto the residual space (a3..a7; a0..a2 too unless ``first``,
+    where they are C, S and A)."""
+    zero = np.float32(0)
+    for j in range(size):
+        q_0 = zero if first else a0[j] * a0[j]
+        q_1 = zero if first else a1[j] * a1[j]
+        q_2 = zero if first else a2[j] * a2[j]
+        e[j] += (q_0 + q_1 + q_2 + a3[j] * a3[j] + a4[j] * a4[j] + a5[j] * a5[j]
+                 + a6[j] * a6[j] + a7[j] * a7[j])
+
+
+@numba.njit(cache=True, error_model="numpy", nogil=True, fastmath={"contract"}, inline="always")
+def _phase_step(c, s, size, isotropic, v00, v01, v11, theta, factor, modulation):
+    """The plain fit's phase, variance factor and modulation (added) from C, S."""
+    for j in range(size):
+        cj, sj = c[j], s[j]
+        b2 = cj * cj + sj * sj
+        theta[j] = atan2_f32(-sj, cj)
+        if isotropic:  # e.g. equally spaced shifts: 2 / (N B^2)
+            factor[j] = v00 / b2
+        else:
+            factor[j] = (sj * sj * v00 - 2 * sj * cj * v01 + cj * cj * v11) / (b2 * b2)
+        modulation[j] += math.sqrt(b2)
 
 @numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True, fastmath={"contract"})
 def _fit_kernel(frames, weights, n_real, cosd, sind, isotropic, v00, v01, v11, weighted, offset, dof, clip_a, clip_b,
@@ -210,44 +263,22 @@ def _fit_kernel(frames, weights, n_real, cosd, sind, isotropic, v00, v01, v11, w
             for p in range(0, weights.shape[0], LANES):
                 first = p == 0   # rows 0, 1, 2 of the first pass are C, S and A; all others span the residual
                 a0[:], a1[:], a2[:], a3[:], a4[:], a5[:], a6[:], a7[:] = zero, zero, zero, zero, zero, zero, zero, zero
-                for k in range(n):
-                    row = frames[k][r, c0:c0 + size]
-                    w0, w1, w2, w3 = weights[p, k], weights[p + 1, k], weights[p + 2, k], weights[p + 3, k]
-                    w4, w5, w6, w7 = weights[p + 4, k], weights[p + 5, k], weights[p + 6, k], weights[p + 7, k]
-                    if first and k < n_real:   # the two highest samples, once
-                        for j in range(size):
-                            value = row[j]
-                            old = top[j]
-                            t2[j] = max(t2[j], min(old, value))
-                            top[j] = max(old, value)
-                            x = np.float32(value)
-                            a0[j] += w0 * x
-                            a1[j] += w1 * x
-                            a2[j] += w2 * x
-                            a3[j] += w3 * x
-                            a4[j] += w4 * x
-                            a5[j] += w5 * x
-                            a6[j] += w6 * x
-                            a7[j] += w7 * x
-                    else:
-                        for j in range(size):
-                            x = np.float32(row[j])
-                            a0[j] += w0 * x
-                            a1[j] += w1 * x
-                            a2[j] += w2 * x
-                            a3[j] += w3 * x
-                            a4[j] += w4 * x
-                            a5[j] += w5 * x
-                            a6[j] += w6 * x
-                            a7[j] += w7 * x
-                for j in range(size):
-                    if first:
+                for k in range(0, n, 4):   # 4 frames per sweep (n is a multiple of 4), each sum in frame order
+                    r0, r1 = frames[k][r, c0:c0 + size], frames[k + 1][r, c0:c0 + size]
+                    r2, r3 = frames[k + 2][r, c0:c0 + size], frames[k + 3][r, c0:c0 + size]
+                    if first:   # the two highest of the real samples, once
+                        for i in range(min(4, n_real - k)):
+                            row = frames[k + i][r, c0:c0 + size]
+                            for j in range(size):
+                                value = row[j]
+                                old = top[j]
+                                t2[j] = max(t2[j], min(old, value))
+                                top[j] = max(old, value)
+                    _project4(r0, r1, r2, r3, weights[p:p + LANES, k:k + 4], size, a0, a1, a2, a3, a4, a5, a6, a7)
+                if first:
+                    for j in range(size):
                         c[j], s[j], am[j] = a0[j], a1[j], a2[j]
-                    q_0 = zero if first else a0[j] * a0[j]
-                    q_1 = zero if first else a1[j] * a1[j]
-                    q_2 = zero if first else a2[j] * a2[j]
-                    e[j] += (q_0 + q_1 + q_2 + a3[j] * a3[j] + a4[j] * a4[j] + a5[j] * a5[j]
-                             + a6[j] * a6[j] + a7[j] * a7[j])
+                _add_energy(e, size, first, a0, a1, a2, a3, a4, a5, a6, a7)
             if track and not equal:   # the fit's highest prediction among the samples
                 best[:size] = -np.inf
                 for k in range(n_real):
@@ -276,10 +307,10 @@ def _fit_kernel(frames, weights, n_real, cosd, sind, isotropic, v00, v01, v11, w
                         q0[j] += wr
                         q1[j] += wr * ck
                         q2[j] += wr * sk
-            for j in range(size):
-                cj, sj = c[j], s[j]
-                b2 = cj * cj + sj * sj
-                if weighted:   # exact 3 x 3 weighted solve, as a correction of the plain fit (float64)
+            th, fa, mo = theta[r, c0:c0 + size], factor[r, c0:c0 + size], modulation[r, c0:c0 + size]
+            if weighted:   # exact 3 x 3 weighted solve, as a correction of the plain fit (float64)
+                for j in range(size):
+                    cj, sj = c[j], s[j]
                     M00, M01, M02 = np.float64(m0[j]), np.float64(m1[j]), np.float64(m2[j])
                     M11, M12, M22 = np.float64(m11[j]), np.float64(m12[j]), np.float64(m22[j])
                     k00, k01, k02 = M11 * M22 - M12 * M12, M02 * M12 - M01 * M22, M01 * M12 - M02 * M11
@@ -289,19 +320,18 @@ def _fit_kernel(frames, weights, n_real, cosd, sind, isotropic, v00, v01, v11, w
                     cw = np.float64(cj) + (k01 * r0 + k11 * r1 + k12 * r2) / det
                     sw = np.float64(sj) + (k02 * r0 + k12 * r1 + k22 * r2) / det
                     bw2 = cw * cw + sw * sw
-                    theta[r, c0 + j] = atan2_f32(np.float32(-sw), np.float32(cw))
+                    th[j] = atan2_f32(np.float32(-sw), np.float32(cw))
                     f = (sw * sw * k11 - 2 * sw * cw * k12 + cw * cw * k22) / (det * bw2 * bw2)
-                    factor[r, c0 + j] = f / (offset + max(am[j], zero))
-                    modulation[r, c0 + j] += np.float32(math.sqrt(bw2))
-                else:
-                    theta[r, c0 + j] = atan2_f32(-sj, cj)
-                    if isotropic:  # e.g. equally spaced shifts: 2 / (N B^2)
-                        factor[r, c0 + j] = v00 / b2
-                    else:
-                        factor[r, c0 + j] = (sj * sj * v00 - 2 * sj * cj * v01 + cj * cj * v11) / (b2 * b2)
-                    modulation[r, c0 + j] += math.sqrt(b2)
-                rss[r, c0 + j] += e[j]
-                peak[r, c0 + j] = max(peak[r, c0 + j], top[j])
+                    fa[j] = f / (offset + max(am[j], zero))
+                    mo[j] += np.float32(math.sqrt(bw2))
+            else:
+                _phase_step(c, s, size, isotropic, v00, v01, v11, th, fa, mo)
+            out = rss[r, c0:c0 + size]
+            for j in range(size):
+                out[j] += e[j]
+            top_out = peak[r, c0:c0 + size]
+            for j in range(size):
+                top_out[j] = max(top_out[j], top[j])
             if has_level:
                 for j in range(size):
                     level[r, c0 + j] += am[j]
@@ -311,7 +341,7 @@ def _fit_kernel(frames, weights, n_real, cosd, sind, isotropic, v00, v01, v11, w
                 # the residual of one sample against A + C cos + S sin has the variance var (1 - 3 / N)
                 if equal:   # B cos of the distance from the fitted peak to the nearest shift
                     for j in range(size):
-                        u = (theta[r, c0 + j] + d0) * per_turn
+                        u = (th[j] + d0) * per_turn
                         x = (u - np.floor(u + np.float32(0.5))) * turn_per
                         x2 = x * x
                         cosx = one - x2 * (np.float32(0.5) - x2 * (np.float32(1 / 24) - x2 * np.float32(1 / 720)))

@@ -166,6 +166,7 @@ def main(argv=None) -> int:
               f"{distance:g} mm ({100 * off:.0f} % of the image off the screen), 12-bit sensor, gamma 2.2")
         frames = render_captures(view, screen, [render_frame(seq, f) for f in seq.frames], sensor, rng)
         rows = []
+        load_start = os.getloadavg()[0]
 
         def floor():
             acc = np.zeros((h, w), np.float32)
@@ -195,7 +196,9 @@ def main(argv=None) -> int:
         if n_scene == 0 and not args.no_peers:
             rows.append(_opencv(view, screen, sensor, rng, truth, fine, args.repeat))
             rows.append(_fringes(args.fringes_python, view, screen, sensor, rng, truth, fine))
-        out["scenes"].append({"distance_mm": distance, "image": [w, h], "off_screen": off,
+        load = [load_start, os.getloadavg()[0]]
+        print(f"load average (1 min) {load[0]:.1f} at the start of the scene, {load[1]:.1f} at its end")
+        out["scenes"].append({"distance_mm": distance, "image": [w, h], "off_screen": off, "load_average": load,
                               "rows": _print_table(rows, t_floor)})
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))

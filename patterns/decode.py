@@ -666,14 +666,19 @@ def _decode_axis(theta, factor, var_i, extra, groups, lam, sign, offset, max_sd,
         phi, sx = np.empty((n_f, w)), np.empty((n_f, w))
         good = np.ones(w, np.bool_)
         u, s, p, c2 = np.empty(w), np.empty(w), np.empty(w), np.empty(w)
-        for f in range(n_f):
-            g = groups[f]
+        v_r = var_i[r]
+        for f in range(n_f):   # loops over few arrays (vectorised); np.floor: no integer conversion
+            th, fa, ph_f, sx_f, scale = theta[groups[f], r], factor[groups[f], r], phi[f], sx[f], lam[f] / TWO_PI
             for c in range(w):
-                ph = sign * (np.float64(theta[g, r, c]) - offset)
-                sd = math.sqrt(np.float64(factor[g, r, c]) * np.float64(var_i[r, c]) + extra)
-                good[c] &= math.isfinite(sd) & (sd <= max_sd) & math.isfinite(ph)
-                phi[f, c] = ph - TWO_PI * math.floor(ph / TWO_PI)
-                sx[f, c] = max(sd, 1e-9) * (lam[f] / TWO_PI)
+                ph = sign * (np.float64(th[c]) - offset)
+                ph_f[c] = ph - TWO_PI * np.floor(ph / TWO_PI)   # non-finite where ph is
+            for c in range(w):
+                sx_f[c] = math.sqrt(np.float64(fa[c]) * np.float64(v_r[c]) + extra)
+            for c in range(w):
+                sd = sx_f[c]
+                good[c] &= math.isfinite(sd) & (sd <= max_sd) & math.isfinite(ph_f[c])
+            for c in range(w):
+                sx_f[c] = max(sx_f[c], 1e-9) * scale
         _unwrap_good(phi, sx, good, lam, lo, hi, length, hierarchical, periodic, fixed, u, s, p, c2)
         for c in range(w):
             ok = good[c] & (p[c] >= min_posterior) & (c2[c] <= chi2_max) & (u[c] >= lo - 3 * s[c]) & (u[c] <= hi + 3 * s[c])

@@ -197,7 +197,6 @@ def _project4(r0, r1, r2, r3, wt, size, a0, a1, a2, a3, a4, a5, a6, a7):
         a7[j] = (((a7[j] + w70 * x0) + w71 * x1) + w72 * x2) + w73 * x3
 
 
-
 # The kernel's per-pixel steps are loops over few arrays each: the compiler vectorises a loop only
 # when its arrays' overlap checks are few (LLVM's limit is 8 pairs).
 @numba.njit(cache=True, error_model="numpy", nogil=True, fastmath={"contract"}, inline="always")
@@ -225,6 +224,7 @@ def _phase_step(c, s, size, isotropic, v00, v01, v11, theta, factor, modulation)
         else:
             factor[j] = (sj * sj * v00 - 2 * sj * cj * v01 + cj * cj * v11) / (b2 * b2)
         modulation[j] += math.sqrt(b2)
+
 
 @numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True, fastmath={"contract"})
 def _fit_kernel(frames, weights, n_real, cosd, sind, isotropic, v00, v01, v11, weighted, offset, dof, clip_a, clip_b,
@@ -264,8 +264,8 @@ def _fit_kernel(frames, weights, n_real, cosd, sind, isotropic, v00, v01, v11, w
                 first = p == 0   # rows 0, 1, 2 of the first pass are C, S and A; all others span the residual
                 a0[:], a1[:], a2[:], a3[:], a4[:], a5[:], a6[:], a7[:] = zero, zero, zero, zero, zero, zero, zero, zero
                 for k in range(0, n, 4):   # 4 frames per sweep (n is a multiple of 4), each sum in frame order
-                    r0, r1 = frames[k][r, c0:c0 + size], frames[k + 1][r, c0:c0 + size]
-                    r2, r3 = frames[k + 2][r, c0:c0 + size], frames[k + 3][r, c0:c0 + size]
+                    f0, f1 = frames[k][r, c0:c0 + size], frames[k + 1][r, c0:c0 + size]
+                    f2, f3 = frames[k + 2][r, c0:c0 + size], frames[k + 3][r, c0:c0 + size]
                     if first:   # the two highest of the real samples, once
                         for i in range(min(4, n_real - k)):
                             row = frames[k + i][r, c0:c0 + size]
@@ -274,7 +274,7 @@ def _fit_kernel(frames, weights, n_real, cosd, sind, isotropic, v00, v01, v11, w
                                 old = top[j]
                                 t2[j] = max(t2[j], min(old, value))
                                 top[j] = max(old, value)
-                    _project4(r0, r1, r2, r3, weights[p:p + LANES, k:k + 4], size, a0, a1, a2, a3, a4, a5, a6, a7)
+                    _project4(f0, f1, f2, f3, weights[p:p + LANES, k:k + 4], size, a0, a1, a2, a3, a4, a5, a6, a7)
                 if first:
                     for j in range(size):
                         c[j], s[j], am[j] = a0[j], a1[j], a2[j]

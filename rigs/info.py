@@ -73,7 +73,9 @@ def describe_file(path) -> str:
     if suffix == ".csv":
         from .robot_poses import read_robot_poses
 
-        return _describe_robot_poses(path, read_robot_poses(path, np.eye(4)), "CSV (index,x,y,z,qw,qx,qy,qz)")
+        poses = read_robot_poses(path, require_mount=False)
+        joints = f", {poses.joints_rad.shape[1]} joint angles" if poses.joints_rad is not None else ""
+        return _describe_robot_poses(path, poses, f"CSV, rotations as {poses.rotation}{joints}")
     raise ValueError(f"{path}: not a file raxel reads (known: .toml rig/target/screens, .json, .h5, .png/.tif/.npy, "
                      f".csv robot poses{''.join(', ' + s for s in describer_suffixes())})")
 

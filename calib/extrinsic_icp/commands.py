@@ -21,15 +21,30 @@ def register(cli) -> None:
     s.add_argument("--rig", required=True, help="rig TOML with every camera's model (poses are not used)")
     s.add_argument("--target", required=True, help="target TOML (raxel.target) of the robot-held board")
     s.add_argument("--robot-poses", required=True, metavar="POSES",
-                   help="robot poses: JSON (raxel.robot-poses v1) or CSV (index,x,y,z,qw,qx,qy,qz; mm)")
+                   help="robot poses: JSON (raxel.robot-poses v1) or CSV with named columns (index,x,y,z,qw,qx,qy,qz in "
+                        "mm; UR x_m,y_m,z_m,rx,ry,rz; ABB q1..q4; KUKA a,b,c: docs/FORMATS.md)")
     s.add_argument("--ee-from-target", metavar="JSON",
                    help="the mount (target in the flange frame): a JSON file with 'ee_from_target' (4x4 mm); "
-                        "required for CSV poses, overrides the poses file's")
+                        "required for CSV poses unless --estimate-mount, overrides the poses file's")
     s.add_argument("--estimate-mount", action="store_true",
-                   help="also estimate ee_from_target (robot-world hand-eye; needs robot poses rotating about 2+ axes)")
+                   help="also estimate ee_from_target (robot-world hand-eye seed when no mount is given; needs robot "
+                        "poses rotating about 2+ axes)")
+    s.add_argument("--robot-sigma-mm", type=float, default=0.5, metavar="MM",
+                   help="the robot's positioning accuracy per axis (default 0.5 mm): in the consistency test and the "
+                        "prior of --correct-robot-poses")
+    s.add_argument("--robot-sigma-deg", type=float, default=0.1, metavar="DEG",
+                   help="the robot's orientation accuracy per axis (default 0.1 deg)")
+    s.add_argument("--correct-robot-poses", action="store_true",
+                   help="estimate a 6-DoF correction of every robot pose jointly, with the prior --robot-sigma-mm/-deg; "
+                        "prints Table 1 before and after and the bad poses (beyond 3 sigma)")
+    s.add_argument("--accept-inconsistent", action="store_true",
+                   help="write the rig even when the residuals are beyond what the corner noise and the robot accuracy "
+                        "predict (they are refused otherwise, with the likely cause)")
     s.add_argument("--loss", choices=("huber", "cauchy", "linear"), default="huber", help="robust loss of the refinement")
     s.add_argument("--icp-only", action="store_true", help="stop after point-to-line ICP (no joint refinement)")
-    s.add_argument("--skip-empty", action="store_true", help="leave out images without target corners instead of failing")
+    s.add_argument("--skip-empty", action="store_true",
+                   help="leave out images without target corners (the default; kept for old scripts): they are listed, "
+                        "and only a camera keeping fewer than 3 views fails")
     s.add_argument("-o", "--output", required=True, help="calibrated rig TOML (rig frame = robot base frame)")
     s.add_argument("--plots", metavar="DIR", help="report folder: summary.json, view_residuals.png "
                                                   "(default OUTPUT_STEM-report beside the rig)")
@@ -56,6 +71,48 @@ def _table(result) -> list[str]:
     return lines
 
 
+def _cv_table(result) -> list[str]:
+    rows = [(n, c.cross_validation) for n, c in result.cameras.items() if c.cross_validation]
+    if not rows:
+        return []
+    lines = [f"leave-one-pose-out ({result.cv_folds} folds): each pose's corners predicted by the calibration without it",
+             f"{'camera':10s} {'in-sample mm':>12s} {'held-out mm':>11s} {'noise mm':>8s} {'expected mm':>11s} "
+             f"{'in-sample px':>12s} {'held-out px':>11s} {'noise px':>8s}  worst pose"]
+    for n, cv in rows:
+        lines.append(f"{n:10s} {cv['in_sample_rmse_mm']:12.4f} {cv['rmse_mm']:11.4f} {cv['noise_rmse_mm']:8.4f} "
+                     f"{cv['expected_rmse_mm']:11.4f} {cv['in_sample_rmse_px']:12.3f} {cv['rmse_px']:11.3f} "
+                     f"{cv['noise_rmse_px']:8.3f}  {cv['worst_fold']} ({cv['worst_fold_rmse_mm']:.4f} mm)")
+    return lines
+
+
+def _kinematic_table(result) -> list[str]:
+    import numpy as np
+
+    k = result.kinematic
+    lines = [f"robot kinematic correction (prior {k.sigma_mm:g} mm, {k.sigma_deg:g} deg per axis): Table 1 before -> after",
+             f"{'camera':10s} {'RMSE mm':>8s} {'max mm':>8s} -> {'RMSE mm':>8s} {'max mm':>8s}  camera moved mm"]
+    for n, c in result.cameras.items():
+        b = k.before[n]
+        moved = float(np.linalg.norm(np.asarray(b["base_from_camera"])[:3, 3] - c.base_from_camera[:3, 3]))
+        lines.append(f"{n:10s} {b['rmse_mm']:8.4f} {b['max_mm']:8.4f} -> {c.rmse_mm:8.4f} {c.max_mm:8.4f}  {moved:.4f}")
+    t = np.linalg.norm(k.translation_mm, axis=1)
+    r = np.linalg.norm(k.rotation_deg, axis=1)
+    lines.append(f"  corrections: RMS {np.sqrt(np.mean(t ** 2)):.4f} mm, {np.sqrt(np.mean(r ** 2)):.5f} deg; "
+                 f"largest pose {int(k.indices[np.argmax(k.sigma_units)])} ({k.sigma_units.max():.2f} sigma units)")
+    for i, why in k.bad_poses.items():
+        lines.append(f"  bad pose {i}: {why}")
+    return lines
+
+
+def _refusal(result, diagnosis, args) -> str:
+    bad = [(n, c.consistency) for n, c in result.cameras.items() if c.consistency and not c.consistency.consistent]
+    cams = "; ".join(f"camera {n!r} RMSE {t.rmse_mm:.3g} mm where {t.expected_rmse_mm:.3g} mm is expected "
+                     f"(chi-square {t.chi2:.4g} > {t.limit:.4g}, {t.dof} dof)" for n, t in bad)
+    return (f"the robot poses do not fit the images: {cams} from the corner noise and the robot accuracy "
+            f"({args.robot_sigma_mm:g} mm, {args.robot_sigma_deg:g} deg); {diagnosis.text()}; no rig written "
+            "(--accept-inconsistent writes it anyway)")
+
+
 def _cmd_calib_extrinsic(args, cli) -> int:
     import os
     import shutil
@@ -67,7 +124,8 @@ def _cmd_calib_extrinsic(args, cli) -> int:
     from rigs import load_rig, load_target, save_rig
     from rigs.fileio import write_json
 
-    from .calibrate import ExtrinsicOptions, calibrate_extrinsics
+    from .calibrate import ExtrinsicOptions, calibrate_extrinsics, icp_fit
+    from .robot_checks import diagnose
     from .detect import detect_captures
     from .plots import plot_view_residuals
     from rigs.robot_poses import read_robot_poses
@@ -79,19 +137,42 @@ def _cmd_calib_extrinsic(args, cli) -> int:
     check_outputs((out, "-o", "file"), (report, "--plots" if args.plots else "-o (its report folder)", "folder"))
     rig = load_rig(args.rig)
     target = load_target(args.target)
-    poses = read_robot_poses(args.robot_poses, _mount(args))
+    if not (args.robot_sigma_mm > 0 and args.robot_sigma_deg > 0):
+        raise ValueError(f"--robot-sigma-mm and --robot-sigma-deg must be > 0, got {args.robot_sigma_mm:g} and "
+                         f"{args.robot_sigma_deg:g}")
+    poses = read_robot_poses(args.robot_poses, _mount(args), require_mount=not args.estimate_mount)
+    options = ExtrinsicOptions(estimate_mount=args.estimate_mount, loss=args.loss, refine=not args.icp_only,
+                               robot_sigma_mm=args.robot_sigma_mm, robot_sigma_deg=args.robot_sigma_deg,
+                               correct_robot_poses=args.correct_robot_poses)
     observations = detect_captures(args.capdir, rig, target, cli.progress, indices=poses.indices,
-                                   skip_empty=args.skip_empty)
-    options = ExtrinsicOptions(estimate_mount=args.estimate_mount, loss=args.loss, refine=not args.icp_only)
+                                   min_views=options.min_views)
     try:
         result = calibrate_extrinsics(rig, target, poses, observations, options)
     except ValueError as err:
         raise ValueError(f"{args.capdir}: {err}") from None
+    if not result.consistent and not args.accept_inconsistent:
+        limits = {n: c.consistency.rmse_limit_mm for n, c in result.cameras.items()}
+        diagnosis = diagnose(icp_fit(rig, target, observations, options), poses, limits,
+                             estimate_mount=options.estimate_mount, marker_side=target.type == "aruco-grid",
+                             target_mm=target.marker_mm if target.type == "aruco-grid" else target.square_mm)
+        raise ValueError(f"{args.robot_poses}: {_refusal(result, diagnosis, args)}")
 
     print(f"{args.capdir}: {len(poses)} robot poses, {len(result.cameras)} cameras, target {target.name!r} "
           f"({target.type}, {target.dictionary})")
+    for cam, paths in observations.skipped.items():
+        print(f"  {cam}: target not seen in {len(paths)} image(s), left out: {', '.join(p.name for p in paths)}")
     for line in _table(result):
         print(line)
+    for line in _cv_table(result):
+        print(line)
+    if result.kinematic is not None:
+        for line in _kinematic_table(result):
+            print(line)
+    if not result.consistent:
+        print("  warning: the residuals are beyond what the corner noise and the robot accuracy predict "
+              "(--accept-inconsistent): " + ", ".join(f"{n} {c.consistency.rmse_mm:.3g} mm > "
+                                                      f"{c.consistency.rmse_limit_mm:.3g} mm"
+                                                      for n, c in result.cameras.items() if not c.consistency.consistent))
     for name, c in result.cameras.items():
         if c.corners_rejected or c.corners_downweighted:
             rej = ", ".join(f"{k} {v}" for k, v in c.corners_rejected.items()) or "none"
@@ -104,8 +185,9 @@ def _cmd_calib_extrinsic(args, cli) -> int:
         d = poses.ee_from_target
         m = result.ee_from_target
         ang = np.degrees(np.arccos(np.clip((np.trace(d[:3, :3].T @ m[:3, :3]) - 1) / 2, -1, 1)))
-        print(f"mount ee_from_target estimated: moved {np.linalg.norm(m[:3, 3] - d[:3, 3]):.3f} mm and {ang:.4f} deg "
-              f"from the given one; t = [{', '.join(f'{v:.3f}' for v in m[:3, 3])}] mm")
+        moved = (f"moved {np.linalg.norm(m[:3, 3] - d[:3, 3]):.3f} mm and {ang:.4f} deg from the given one"
+                 if poses.mount_given else "no mount given: seeded by robot-world hand-eye")
+        print(f"mount ee_from_target estimated: {moved}; t = [{', '.join(f'{v:.3f}' for v in m[:3, 3])}] mm")
 
     calibrated = result.rig(rig)
     cams = {}
@@ -114,12 +196,18 @@ def _cmd_calib_extrinsic(args, cli) -> int:
             c = result.cameras[name]
             cal = {"method": "extrinsic-icp", "robot_poses": str(Path(args.robot_poses).name), "views": c.n_views,
                    "corners": c.n_corners, "icp_iterations": c.icp_iterations, "rmse_mm": c.rmse_mm, "max_mm": c.max_mm,
-                   "outlier_views": len(c.outliers), "mount_estimated": result.mount_estimated}
+                   "outlier_views": len(c.outliers), "mount_estimated": result.mount_estimated,
+                   "robot_poses_corrected": result.kinematic is not None}
+            if c.cross_validation:
+                cal["loo_rmse_mm"] = c.cross_validation["rmse_mm"]
             cam = type(cam)(cam.name, cam.model, cam.rig_from_camera, cam.model_path, cam.description, cal)
         cams[name] = cam
     calibrated = type(calibrated)(cams, calibrated.description, None)
     summary = dict(result.summary(), rig=str(args.rig), target=str(args.target), robot_poses=str(args.robot_poses),
-                   capdir=str(args.capdir), output=str(out), loss=args.loss)
+                   capdir=str(args.capdir), output=str(out), loss=args.loss,
+                   robot_sigma_mm=args.robot_sigma_mm, robot_sigma_deg=args.robot_sigma_deg,
+                   robot_rotation=poses.rotation, consistent=result.consistent,
+                   skipped_images={cam: [p.name for p in paths] for cam, paths in observations.skipped.items()})
 
     report.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{report.name}.", suffix=".part", dir=report.parent))

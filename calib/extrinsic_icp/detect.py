@@ -6,8 +6,10 @@ Every image is read with ``rigs.images.read_grey`` and searched with
 Problems are collected over all cameras and reported in one ``ValueError`` that names every
 camera and image concerned: a missing camera folder, images not named by a pose index, pose
 indices without an image and images without a pose, images in which no target marker is found
-(with a diagnosis: markers of another dictionary, or ids not on the target), and images holding
-one marker id twice.
+(with a diagnosis: markers of another dictionary, or ids not on the target) when a camera keeps
+fewer views than it needs, and images holding one marker id twice. Images without the target are
+otherwise normal in a cell (not every camera sees every pose): they are left out and listed in
+the result's ``skipped``.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["capture_paths", "detect_captures", "diagnose_image"]
+__all__ = ["capture_paths", "detect_captures", "diagnose_image", "Detections"]
 
 _IMAGE = re.compile(r"^(\d+)\.(png|tif|tiff)$", re.IGNORECASE)
 _SUFFIXES = (".png", ".tif", ".tiff")
@@ -112,8 +114,17 @@ def diagnose_image(image, target) -> str:
     return "no markers"
 
 
+class Detections(dict):
+    """``{camera: {pose index: rigs.detection.TargetDetection}}`` (only images with corners), and
+    ``skipped``: ``{camera: [image paths]}`` of the images in which the target was not found."""
+
+    def __init__(self, found=(), skipped=None):
+        super().__init__(found)
+        self.skipped: dict[str, list[Path]] = dict(skipped or {})
+
+
 def detect_captures(capdir, rig, target, progress: Callable | None = None, *, indices=None, options=None,
-                    skip_empty: bool = False) -> dict:
+                    skip_empty: bool = True, min_views: int = 3) -> Detections:
     """Detect the target in every image of ``capdir`` for every camera of ``rig``.
 
     Parameters
@@ -124,11 +135,14 @@ def detect_captures(capdir, rig, target, progress: Callable | None = None, *, in
     progress : optional ``progress(total=..., desc=..., unit=...)`` bar factory (``cli.progress``)
     indices : optional robot pose indices the images must match one to one
     options : ``rigs.detection.DetectionOptions``
-    skip_empty : leave images without any target corner out instead of failing
+    skip_empty : leave images without any target corner out (listed in ``skipped``) and fail only
+        when a camera keeps fewer than ``min_views``; False: fail on any such image
+    min_views : views a camera needs
 
     Returns
     -------
-    ``{camera: {pose index: rigs.detection.TargetDetection}}`` (only images with corners)
+    :class:`Detections`: ``{camera: {pose index: rigs.detection.TargetDetection}}`` (only images
+    with corners), ``.skipped`` the images without the target per camera
 
     Raises
     ------
@@ -140,7 +154,7 @@ def detect_captures(capdir, rig, target, progress: Callable | None = None, *, in
     paths = capture_paths(capdir, rig.names, indices)
     total = sum(len(v) for v in paths.values())
     bar = progress(total=total, desc="detect", unit="image") if progress else None
-    out, problems = {}, []
+    out, problems, skipped = {}, [], {}
     try:
         for cam, views in paths.items():
             model = rig[cam].model
@@ -170,7 +184,9 @@ def detect_captures(capdir, rig, target, progress: Callable | None = None, *, in
                     bar.update(1)
             if dup:
                 problems.append(f"camera {cam!r}: one marker id seen twice in {', '.join(dup[:6])}")
-            if empty and not skip_empty:
+            if empty:
+                skipped[cam] = empty
+            if empty and (not skip_empty or len(found) < min_views):
                 img0, det0 = first_empty
                 if det0.rejected:
                     top = sorted(det0.rejected_counts().items(), key=lambda kv: -kv[1])[:2]
@@ -178,11 +194,13 @@ def detect_captures(capdir, rig, target, progress: Callable | None = None, *, in
                            + "; ".join(f"{n} x {r}" for r, n in top))
                 else:
                     why = diagnose_image(img0, target)
-                problems.append(f"camera {cam!r}: no target corners in {_names(empty)} ({why})")
+                kept = f"; the target is found in {len(found)} of {len(views)} images, the camera needs {min_views}" \
+                    if skip_empty else ""
+                problems.append(f"camera {cam!r}: no target corners in {_names(empty)} ({why}){kept}")
             out[cam] = found
     finally:
         if bar is not None:
             bar.close()
     if problems:
         raise ValueError(f"{capdir}: " + "; ".join(problems))
-    return out
+    return Detections(out, skipped)

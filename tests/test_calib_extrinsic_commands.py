@@ -95,13 +95,20 @@ def test_cli_bad_captures_name_camera_and_images(cell_files, tmp_path, capsys):
            "camera 'cam1': robot pose index 3 without an image", out=out)
     (cap / "cam0" / "0099.png").unlink()
     shutil.copy(cap / "cam0" / "0003.png", cap / "cam1" / "0003.png")
+    # images without the target are normal in a cell: left out by default and listed (--skip-empty is accepted)
     _blank(cap / "cam2" / "0002.png")
     _blank(cap / "cam2" / "0005.png")
-    _fails(capsys, _run(root, cap, out), "camera 'cam2': no target corners in 0002.png, 0005.png (no markers)", out=out)
-    # with --skip-empty the blank views are left out; too few left is an error naming the camera
-    for i in (0, 1, 3, 4, 6, 7):
+    for extra in ((), ("--skip-empty",)):
+        assert _run(root, cap, out, *extra) == 0
+        assert "cam2: target not seen in 2 image(s), left out: 0002.png, 0005.png" in capsys.readouterr().out
+    summary = json.loads((out.with_name("rig-report") / "summary.json").read_text())
+    assert summary["skipped_images"] == {"cam2": ["0002.png", "0005.png"]}
+    shutil.rmtree(out.parent)
+    # a camera keeping fewer views than it needs is an error naming the camera, the images and why
+    for i in (0, 1, 3, 4, 6):
         _blank(cap / "cam2" / f"{i:04d}.png")
-    _fails(capsys, _run(root, cap, out, "--skip-empty"), "camera 'cam2': too few detections", out=out)
+    _fails(capsys, _run(root, cap, out), "camera 'cam2': no target corners in 0000.png, 0001.png", "(no markers); the "
+           "target is found in 1 of 8 images, the camera needs 3", out=out)
 
 
 def test_cli_image_of_another_size_names_image_and_model(cell_files, tmp_path, capsys):
@@ -187,3 +194,94 @@ def test_quarter_scale_images_meet_the_accuracy_goal(tmp_path, capsys):
     for name in cell.rig.names:
         dt, dr = pose_errors(cell.rig.rig_from_camera(name), rig.rig_from_camera(name))
         assert dt < 0.3 and dr < 0.02, (name, dt, dr)
+
+
+def _write_poses(path, cell, mistake=None):
+    """The cell's true poses as a user's file: a named-column CSV or raxel JSON, with ``mistake``."""
+    from rigs import invert, matrix_to_rotvec
+    from rigs.robot_poses import matrix_to_quaternion
+
+    T = cell.poses.base_from_ee
+    if mistake == "metres":    # metres under columns that say mm
+        rows = [f"{i},{','.join(repr(float(v)) for v in (*t[:3, 3] / 1000, *matrix_to_quaternion(t[:3, :3])))}"
+                for i, t in zip(cell.poses.indices, T)]
+        path.write_text("index,x,y,z,qw,qx,qy,qz\n" + "\n".join(rows) + "\n")
+    elif mistake == "xyzw":    # the quaternion written scalar last under a scalar-first header
+        rows = [f"{i},{','.join(repr(float(v)) for v in (*t[:3, 3], *np.roll(matrix_to_quaternion(t[:3, :3]), -1)))}"
+                for i, t in zip(cell.poses.indices, T)]
+        path.write_text("index,x,y,z,qw,qx,qy,qz\n" + "\n".join(rows) + "\n")
+    elif mistake == "ur":      # a UR export: metres and rotation vectors, named so
+        rows = [f"{i},{','.join(repr(float(v)) for v in (*t[:3, 3] / 1000, *matrix_to_rotvec(t[:3, :3])))}"
+                for i, t in zip(cell.poses.indices, T)]
+        path.write_text("index,x_m,y_m,z_m,rx,ry,rz\n" + "\n".join(rows) + "\n")
+    else:
+        from rigs import make_transform, rotvec_to_matrix
+
+        mount = cell.poses.ee_from_target
+        if mistake == "index":
+            T = np.roll(T, -1, axis=0)
+        elif mistake == "inverse":
+            T = np.array([invert(t) for t in T])
+        elif mistake == "mount":
+            mount = mount @ make_transform(rotvec_to_matrix([0.02, -0.03, 0.05]), [4.0, -3.0, 6.0])
+        path.write_text(json.dumps({"format": "raxel.robot-poses", "version": 1, "ee_from_target": mount.tolist(),
+                                    "poses": [{"index": int(i), "base_from_ee": t.tolist()}
+                                              for i, t in zip(cell.poses.indices, T)]}))
+    (path.parent / "mount.json").write_text(json.dumps({"ee_from_target": cell.poses.ee_from_target.tolist()}))
+    return path
+
+
+def _run_poses(root, poses, out, *extra, target=None):
+    return cli.main(["calib", "extrinsic", "--rig", str(root / "rig.toml"), "--target", str(target or root / "target.toml"),
+                     "--robot-poses", str(poses), str(root / "cap"), "-o", str(out), *extra])
+
+
+MISTAKES = {"metres": "the translations are in metres", "index": "the pose indices are off by one: image NNNN matches "
+            "the file's robot pose NNNN-1", "inverse": "the file holds ee_from_base", "xyzw": "the quaternion columns "
+            "hold x,y,z,w", "target45": "the marker side is 0.88", "mount": "the mount ee_from_target is wrong"}
+
+
+@pytest.mark.parametrize("mistake", [pytest.param(m, marks=() if m == "metres" else pytest.mark.slow) for m in MISTAKES])
+def test_cli_refuses_wrong_robot_data_and_names_the_cause(cell_files, tmp_path, capsys, mistake):
+    root, cell = cell_files
+    out = tmp_path / "o" / "rig.toml"
+    suffix = ".csv" if mistake in ("metres", "xyzw") else ".json"
+    poses = _write_poses(tmp_path / f"poses{suffix}", cell, None if mistake == "target45" else mistake)
+    target = None
+    if mistake == "target45":
+        target = tmp_path / "target45.toml"
+        target.write_text((root / "target.toml").read_text().replace("marker_mm = 40.0", "marker_mm = 45.0"))
+    extra = ("--ee-from-target", str(tmp_path / "mount.json")) if suffix == ".csv" else ()
+    _fails(capsys, _run_poses(root, poses, out, *extra, target=target), f"{poses}: the robot poses do not fit the images",
+           "is expected", MISTAKES[mistake], "no rig written", out=out)
+    if mistake == "metres":  # and written anyway when the user says so
+        assert _run_poses(root, poses, out, *extra, "--accept-inconsistent") == 0
+        assert "warning: the residuals are beyond" in capsys.readouterr().out
+        assert json.loads((out.with_name("rig-report") / "summary.json").read_text())["consistent"] is False
+
+
+def test_cli_reads_a_ur_export_estimates_the_mount_and_corrects_the_poses(cell_files, tmp_path, capsys):
+    """A UR export (metres, rotation vectors, named columns), --estimate-mount with no mount file,
+    --correct-robot-poses: Table 1 before and after, the cross-validation in summary.json."""
+    root, cell = cell_files
+    out = tmp_path / "rig.toml"
+    poses = _write_poses(tmp_path / "ur.csv", cell, "ur")
+    assert _run_poses(root, poses, out, "--estimate-mount", "--correct-robot-poses", "--robot-sigma-mm", "0.05",
+                      "--robot-sigma-deg", "0.01") == 0
+    text = capsys.readouterr().out
+    assert "no mount given: seeded by robot-world hand-eye" in text
+    assert "leave-one-pose-out (8 folds)" in text and "Table 1 before -> after" in text
+    rig = load_rig(out)
+    for name in cell.rig.names:
+        dt, dr = pose_errors(cell.rig.rig_from_camera(name), rig.rig_from_camera(name))
+        assert dt < 0.6 and dr < 0.06, (name, dt, dr)
+    summary = json.loads((tmp_path / "rig-report" / "summary.json").read_text())
+    assert summary["robot_rotation"] == "rotation vector" and summary["consistent"] is True
+    cv = summary["cross_validation"]
+    assert cv["method"] == "leave-one-pose-out" and cv["folds"] == 8 and set(cv["cameras"]) == set(cell.rig.names)
+    for c in cv["cameras"].values():
+        # held out: within 1.3x of the in-sample RMSE on a noise-free robot (8 poses, 48 corners each)
+        assert c["in_sample_rmse_mm"] <= c["rmse_mm"] < 1.3 * c["in_sample_rmse_mm"] and c["rmse_px"] > 0
+    k = summary["kinematic_correction"]
+    assert set(k["poses"]) == {str(i) for i in range(8)} and k["bad_poses"] == {}
+    assert pose_errors(cell.poses.ee_from_target, np.array(summary["ee_from_target"]))[0] < 0.5

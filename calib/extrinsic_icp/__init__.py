@@ -23,7 +23,10 @@ _EXPORTS = {
     "rigid_fit": "rigs.ray_alignment", "point_to_line_icp": "rigs.ray_alignment",
     "point_to_ray_distances": "rigs.ray_alignment",
     "detect_captures": "detect", "capture_paths": "detect",
-    "refine_rig_extrinsics": "refine",
+    "refine_rig_extrinsics": "refine", "leave_out_refits": "refine",
+    "KinematicCorrection": "calibrate", "corrected_poses": "calibrate", "icp_fit": "calibrate",
+    "diagnose": "robot_checks", "consistency": "robot_checks", "alternative_readings": "robot_checks",
+    "leave_one_out": "crossval", "mount_seed": "robot_world", "Detections": "detect",
     "ExtrinsicStudy": "study", "extrinsic_study": "study",
 }
 

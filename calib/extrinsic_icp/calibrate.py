@@ -414,15 +414,21 @@ def _spread(cams, poses: RobotPoses, scales, state: _State) -> list[float]:
 
 
 def _correct(cams, poses: RobotPoses, scales, before: _State, options: ExtrinsicOptions) -> _State:
-    """The joint refinement with a correction of every robot pose (prior ``robot_sigma_*``): the
-    corner scales are the pixel ones (the robot error is modelled now), inflated once by the
-    corrected residuals' robust spread when the pixel sigma is too small."""
+    """The joint refinement with a correction of every robot pose (prior ``robot_sigma_*``): every
+    corner back in (a view left out for a bad robot pose is what the correction may explain), the
+    corner scales the pixel ones (the robot error is modelled now), inflated by the corrected
+    residuals' robust spread when the pixel sigma is too small; then the outliers are rejected
+    against the corrected poses and the refinement runs once more."""
     prior = (options.robot_sigma_mm, np.radians(options.robot_sigma_deg))
-    state = _State(before.T, before.mount, before.keep, before.outliers, [1.0] * len(cams))
+    state = _State(before.T, before.mount, [np.ones(len(c.index), bool) for c in cams], [{} for _ in cams],
+                   [1.0] * len(cams))
     state = _refine(cams, poses, scales, state, options, prior)
-    spread = _spread(cams, corrected_poses(poses, state.corrections), scales, state)
-    if max(spread) > 1.05:
+    corrected = corrected_poses(poses, state.corrections)
+    spread = _spread(cams, corrected, scales, state)
+    inflate = max(spread) > 1.05
+    if inflate:
         state.factors = spread
+    if _reject(cams, corrected, scales, state, options) or inflate:
         state = _refine(cams, poses, scales, state, options, prior)
     return state
 

@@ -99,7 +99,7 @@ def consistency(residual_mm, variance_mm2, n_views: int, *, p: float = 1e-6, all
 class Reading:
     """One interpretation of the robot data.
 
-    name : short label ("as given", "metres", "index +1", ...)
+    name : short label ("as given", "metres", "index +1", "inverse", "mount", "target size", ...)
     advice : what to change when this reading explains the data
     poses : the robot poses under this reading (``base_from_ee``, mount)
     target_scale : factor on the target's size; marker_only : the factor applies to the marker side
@@ -135,7 +135,7 @@ def alternative_readings(poses: RobotPoses, *, estimate_mount: bool = False) -> 
     scaled = lambda f: np.array([make_transform(t[:3, :3], t[:3, 3] * f) for t in T])  # noqa: E731
     out = [Reading("metres", "the translations are in metres: name the CSV columns x_m,y_m,z_m (or convert to mm)",
                    _with(poses, idx, scaled(1000.0)), estimate_mount=estimate_mount),
-           Reading("micrometres", "the translations are 1000x too large (mm read as metres? the columns say x_m)",
+           Reading("translations / 1000", "the translations are 1000x too large (mm under columns that say x_m?)",
                    _with(poses, idx, scaled(0.001)), estimate_mount=estimate_mount)]
     pose_of = {int(i): t for i, t in zip(idx, T)}
     for k in (1, -1):
@@ -181,8 +181,8 @@ class Diagnosis:
         tried = ", ".join(f"{rd.name}{_scale_text(rd)} {worst(r):.3g} mm" for rd, r in self.tried)
         if self.explains is not None:
             r = dict(self.tried)[self.explains]
-            return (f"the data fit if {self.explains.name}{_scale_text(self.explains)} (RMSE {worst(r):.3g} mm, "
-                    f"consistent): {self.explains.advice}; tried: {tried}")
+            return (f"the data fit when read as '{self.explains.name}{_scale_text(self.explains)}' (RMSE {worst(r):.3g} "
+                    f"mm, consistent): {self.explains.advice}; tried: {tried}")
         best = min(self.tried, key=lambda t: worst(t[1]), default=None)
         hint = (f"; the closest is {best[0].name}{_scale_text(best[0])} ({worst(best[1]):.3g} mm): {best[0].advice}"
                 if best is not None and worst(best[1]) < 0.2 * worst(self.given) else "")

@@ -117,11 +117,14 @@ def test_cli_image_of_another_size_names_image_and_model(cell_files, tmp_path, c
     root, _ = cell_files
     out = tmp_path / "rig.toml"
     cap = _copy(root, tmp_path)
-    small = cap / "cam1" / "0002.png"
-    cv2.imwrite(str(small), cv2.resize(cv2.imread(str(small), cv2.IMREAD_UNCHANGED), (300, 200)))
+    for small in sorted((cap / "cam1").glob("*.png")):   # every image of the camera: said once, not 8 times
+        cv2.imwrite(str(small), cv2.resize(cv2.imread(str(small), cv2.IMREAD_UNCHANGED), (300, 200)))
     model = load_rig(root / "rig.toml")["cam1"].model_path
-    _fails(capsys, _run(root, cap, out), "camera 'cam1':", "0002.png: image is 300x200 pixels",
-           f"camera model 'cam1' ({model}) is 507x380", out=out)
+    code = _run(root, cap, out)
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("300x200") == 1 and len(err.strip().splitlines()) == 1, err
+    assert "camera 'cam1': 8 of 8 images are 300x200 pixels" in err and f"camera model 'cam1' ({model}) is 507x380" in err
+    assert "0002.png" in err and not out.exists()
 
 
 def test_cli_unwritable_outputs_are_refused_before_the_work(cell_files, tmp_path, capsys):

@@ -150,7 +150,7 @@ def detect_captures(capdir, rig, target, progress: Callable | None = None, *, in
     ValueError naming every camera and image at fault (see the module docstring)
     """
     from rigs.detection import detect_target
-    from rigs.images import check_image_size, read_grey
+    from rigs.images import read_grey
 
     paths = capture_paths(capdir, rig.names, indices)
     total = sum(len(v) for v in paths.values())
@@ -162,12 +162,13 @@ def detect_captures(capdir, rig, target, progress: Callable | None = None, *, in
             model_path = getattr(rig[cam], "model_path", None)
             model_name = f"{cam!r}" + (f" ({model_path})" if model_path else "")
             found, empty, dup, first_empty = {}, [], [], None
+            wrong_size = []
             for i, path in views.items():
                 img = read_grey(path)
-                try:
-                    check_image_size(model, img, path, model_name)
-                except ValueError as err:
-                    problems.append(f"camera {cam!r}: {err}")
+                if tuple(img.shape[1::-1]) != tuple(model.image_size):
+                    wrong_size.append((path, img.shape[1::-1]))
+                    if bar is not None:
+                        bar.update(1)
                     continue
                 det = detect_target(img, target, model)
                 mids = np.asarray(det.marker_ids, dtype=int).ravel()
@@ -183,6 +184,13 @@ def detect_captures(capdir, rig, target, progress: Callable | None = None, *, in
                     found[int(i)] = det
                 if bar is not None:
                     bar.update(1)
+            if wrong_size:   # one sentence per camera, however many images
+                sizes = sorted({f"{w}x{h}" for _, (w, h) in wrong_size})
+                mw, mh = model.image_size
+                problems.append(f"camera {cam!r}: {len(wrong_size)} of {len(views)} images are {' / '.join(sizes)} pixels but "
+                                f"camera model {model_name} is {mw}x{mh} ({_names(p for p, _ in wrong_size)}; images of "
+                                "another camera, or resized / binned?)")
+                continue
             if dup:
                 problems.append(f"camera {cam!r}: one marker id seen twice in {', '.join(dup[:6])}")
             if empty:

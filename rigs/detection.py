@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .images import to_uint8
+from .marker_edges import band_half_width, edge_growth, fit_edge
 from .target import Target
 
 __all__ = ["DetectionOptions", "TargetDetection", "detect_target", "refine_quad_edges", "REFINE_METHODS"]
@@ -50,6 +51,9 @@ class DetectionOptions:
         0.123 px and keeps every corner up to 55 degrees (0.55: 0.107 / 0.178 px; 0.70 loses 20)
     min_border_px : markers whose black border (one cell) is thinner than this across a side, in
         the image, are rejected: the blur mixes the inner bits into the edge (foreshortening)
+    edge_growth_mm : ArUco grids: the growth of the print's black (dot gain) the corners are
+        corrected for, mm; None (default) measures it in every image from the markers' own black
+        and white bit cells (:func:`rigs.marker_edges.edge_growth`), 0 turns the correction off
     """
 
     refine: str = "edges"
@@ -60,6 +64,7 @@ class DetectionOptions:
     max_sigma_ratio: float = 2.5
     min_aspect: float = 0.65
     min_border_px: float = 2.0
+    edge_growth_mm: float | None = None
 
     def parameters(self):
         """``cv2.aruco.DetectorParameters`` for these options."""
@@ -87,6 +92,12 @@ class TargetDetection:
     rejected : {feature_id: reason} corners found but not trusted (not in ``ids``)
     marker_ids, marker_corners : (M,) int and (M, 4, 2) pixels: the target's markers as OpenCV
         found them (before refinement; empty for chessboards)
+    edge_growth_mm, edge_growth_sigma_mm : ArUco grids: how far the black of the markers reaches
+        beyond its nominal outline in this image, mm on the target, and its 1-sigma (printer dot
+        gain, plus what the camera's response does to an edge; measured from the markers' bits,
+        :mod:`rigs.marker_edges`, or as given in ``DetectionOptions.edge_growth_mm``); ``uv`` is
+        corrected for it. NaN for chessboards and ChArUco boards: their saddle corners do not
+        move when the black grows.
 
     It also reads as a mapping ``{feature_id: uv (2,)}`` (``det[i]``, ``i in det``, ``det.items()``).
     """
@@ -97,6 +108,8 @@ class TargetDetection:
     rejected: dict = field(default_factory=dict)
     marker_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     marker_corners: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 2)))
+    edge_growth_mm: float = float("nan")
+    edge_growth_sigma_mm: float = float("nan")
 
     def __post_init__(self):
         ids = np.asarray(self.ids, dtype=int).reshape(-1)
@@ -296,16 +309,24 @@ def _detect_grid(grey: np.ndarray, target: Target, model, options: DetectionOpti
         uv = marker_corners.reshape(-1, 2)
         return TargetDetection(ids, uv, _saddle_sigma(grey, uv, int(options.win_size)), {}, marker_ids, marker_corners)
     img = np.asarray(grey, dtype=np.float32)
-    bits = target.cv_dictionary().markerSize + 2
-    ids, uv, sigma, rejected = [], [], [], {}
+    dictionary = target.cv_dictionary()
+    bits = dictionary.markerSize + 2
+    refined = {}
+    rejected = {}
     for mid, quad in zip(marker_ids, marker_corners):
         fids = 4 * int(mid) + np.arange(4)
         quad, s = _refine_quad(img, quad, model=model, bits=bits, min_border_px=options.min_border_px,
                                min_aspect=options.min_aspect)
         if quad is None:
             rejected.update({int(f): s for f in fids})
-            continue
-        ids.extend(fids)
+        else:
+            refined[int(mid)] = (quad, s)
+    growth = _growth(img, refined, dictionary, bits, target.marker_mm, model, options.edge_growth_mm)
+    ids, uv, sigma = [], [], []
+    for mid, (quad, s) in refined.items():
+        if growth[0] != 0.0:
+            quad = _shrink(quad, model, bits, growth[0] * bits / target.marker_mm)
+        ids.extend(4 * mid + np.arange(4))
         uv.extend(quad)
         sigma.extend(s)
     if not ids:
@@ -318,7 +339,69 @@ def _detect_grid(grey: np.ndarray, target: Target, model, options: DetectionOpti
     for f, sig in zip(ids[bad], sigma[bad]):
         rejected[int(f)] = f"predicted sigma too large: {sig:.3f} px > {limit:.3f} px"
     ids, uv, sigma = ids[~bad], uv[~bad], sigma[~bad]
-    return TargetDetection(ids, uv, sigma, rejected, marker_ids, marker_corners)
+    return TargetDetection(ids, uv, sigma, rejected, marker_ids, marker_corners, *growth)
+
+
+def _marker_map(quad: np.ndarray, model, bits: int):
+    """Marker-grid (u, v) (K, 2) cells -> image pixels (K, 2) through the corners ``quad`` (4, 2)
+    (TL, TR, BR, BL): a homography, in the ideal pinhole image when a camera model is given."""
+    import cv2
+
+    grid = np.array([[0, 0], [bits, 0], [bits, bits], [0, bits]], np.float64)
+    corners = _ideal(model, quad) if model is not None else quad
+    H = cv2.getPerspectiveTransform(grid.astype(np.float32), corners.astype(np.float32))
+    H = cv2.findHomography(grid, corners)[0] if not np.isfinite(H).all() else H
+
+    # the round trip pixel -> ideal -> pixel of a non-central model is off by a smooth few
+    # hundredths of a pixel: its error at the corners, interpolated, is removed
+    slip = np.zeros((4, 2)) if model is None else quad - _from_ideal(model, corners)
+
+    def to_image(uv):
+        uv = np.asarray(uv, float)
+        p = np.column_stack([uv, np.ones(len(uv))]) @ H.T
+        p = p[:, :2] / p[:, 2:3]
+        if model is None:
+            return p
+        a, b = uv[:, 0:1] / bits, uv[:, 1:2] / bits
+        return _from_ideal(model, p) + (1 - a) * (1 - b) * slip[0] + a * (1 - b) * slip[1] + a * b * slip[2] + (1 - a) * b * slip[3]
+
+    return to_image
+
+
+def _growth(img, refined, dictionary, bits: int, marker_mm: float, model, given):
+    """(edge growth mm, its 1-sigma mm) of the target's black in this image: ``given``, or when
+    None the weighted mean of every marker's :func:`rigs.marker_edges.edge_growth`."""
+    import cv2
+
+    if given is not None:
+        return float(given), 0.0
+    module_mm = marker_mm / bits
+    g, w = [], []
+    for mid, (quad, _) in refined.items():
+        cells = cv2.aruco.generateImageMarker(dictionary, int(mid), bits, borderBits=1) == 0
+        module_px = float(np.mean(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1))) / bits
+        est = edge_growth(img, _marker_map(quad, model, bits), cells, module_px)
+        if est is not None:
+            g.append(est[0] / module_px * module_mm)
+            w.append((module_px / module_mm / est[1]) ** 2)
+    if not g:
+        return 0.0, float("nan")
+    g, w = np.array(g), np.array(w)
+    for _ in range(2):  # markers more than 4 sigma off the weighted median are left out
+        mean = float(np.sum(w * g) / np.sum(w))
+        keep = np.abs(g - mean) * np.sqrt(w) < 4 * max(1.0, float(np.sqrt(np.sum(w * (g - mean) ** 2) / max(len(g) - 1, 1))))
+        if keep.sum() < 1:
+            break
+        g, w = g[keep], w[keep]
+    mean = float(np.sum(w * g) / np.sum(w))
+    chi2 = float(np.sum(w * (g - mean) ** 2)) / max(len(g) - 1, 1)
+    return mean, float(np.sqrt(max(chi2, 1.0) / np.sum(w)))
+
+
+def _shrink(quad: np.ndarray, model, bits: int, cells: float) -> np.ndarray:
+    """The corners (4, 2) of the marker whose black grew by ``cells`` (marker cells) on every side."""
+    g = cells
+    return _marker_map(quad, model, bits)(np.array([[g, g], [bits - g, g], [bits - g, bits - g], [g, bits - g]], float))
 
 
 def refine_quad_edges(image: np.ndarray, quad: np.ndarray, iterations: int = 3) -> np.ndarray | None:
@@ -372,36 +455,12 @@ def _refine_quad(image: np.ndarray, quad: np.ndarray, iterations: int = 3, model
                 return None, f"foreshortened: marker aspect {depth / mean_side:.2f} (< {min_aspect:g}, seen beyond ~{np.degrees(np.arccos(min_aspect / (2 - min_aspect))):.0f} deg)"
             if border < min_border_px:
                 return None, f"foreshortened: black border {border:.1f} px (< {min_border_px:g} px)"
-            reach_in = min(0.7 * border, 4.0)
-            reach_out = float(np.clip(0.08 * length, max(reach_in, 1.5), 4.0))
-            offsets = np.linspace(-reach_in, reach_out, int(np.ceil((reach_in + reach_out) * 8)) + 1)
-            fractions = np.linspace(0.15, 0.85, int(np.clip(length / 1.5, 6, 40)))
-            base = a + fractions[:, None] * (b - a)
-            pts = base[:, None, :] + offsets[None, :, None] * n
-            prof = map_coordinates(image, [pts[..., 1].ravel(), pts[..., 0].ravel()], order=1, mode="nearest")
-            prof = prof.reshape(pts.shape[:2])
-            q_in = max(2, int(np.sum(offsets < -0.6 * reach_in)))
-            q_out = max(2, int(np.sum(offsets > 0.6 * reach_out)))
-            dark = prof[:, :q_in].mean(axis=1)
-            bright = prof[:, -q_out:].mean(axis=1)
-            contrast = bright - dark
-            ok = contrast > 0.1 * max(float(np.max(bright)), 1e-6)
-            level = (dark + bright) / 2
-            above = prof >= level[:, None]
-            first = np.argmax(above, axis=1)  # first sample at or above half level
-            ok &= above.any(axis=1) & (first > 0)
-            i = np.clip(first, 1, len(offsets) - 1)
-            rows = np.arange(len(prof))
-            p0, p1 = prof[rows, i - 1], prof[rows, i]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                frac = np.clip((level - p0) / (p1 - p0), 0, 1)
-            s = offsets[i - 1] + frac * (offsets[i] - offsets[i - 1])
-            if ok.sum() < 3:
+            fit = fit_edge(image, a, b, n, band_half_width(border), tau_range=(0.15, 0.85), curvature=True)
+            if fit is None:
                 return None, "low contrast"
-            edge = base[ok] + s[ok, None] * n
+            edge = fit.points(np.linspace(0.15, 0.85, int(np.clip(length / 1.5, 6, 40))))
             mean, u = _fit_line(edge)
-            resid = (edge - mean) @ np.array([u[1], -u[0]])
-            lines.append((mean, u, edge, resid, float(np.median(contrast[ok]))))
+            lines.append((mean, u, fit))
             if model is not None:
                 straight.append(_ideal(model, edge))
         new = _intersect(lines)
@@ -409,7 +468,8 @@ def _refine_quad(image: np.ndarray, quad: np.ndarray, iterations: int = 3, model
             return None, "parallel sides"
         if model is not None:  # sides straight in space: intersect them in the ideal pinhole image
             ideal = _intersect([_fit_line(e) for e in straight])
-            back = None if ideal is None else np.asarray(model.project(np.column_stack([ideal, np.ones(4)])), dtype=float)
+            # mapped back, with the round trip's own error at these corners (a non-central model) removed
+            back = None if ideal is None else _from_ideal(model, ideal) + new - _from_ideal(model, _ideal(model, new))
             # the model is only used where it is consistent with the image fit (central models)
             if back is not None and np.isfinite(back).all() and np.max(np.linalg.norm(back - new, axis=1)) < 0.5:
                 new = back
@@ -438,26 +498,25 @@ def _ideal(model, uv: np.ndarray) -> np.ndarray:
     return d[:, :2] / d[:, 2:3]
 
 
+def _from_ideal(model, xy: np.ndarray, depth_mm: float = 1000.0) -> np.ndarray:
+    """(N, 2) pixels of ideal pinhole coordinates ``xy`` (N, 2): the model's projection of the
+    points at ``depth_mm`` on those rays (the inverse of :func:`_ideal` up to a non-central
+    model's pupil shift, negligible at that depth)."""
+    return np.asarray(model.project(depth_mm * np.column_stack([xy, np.ones(len(xy))])), dtype=float)
+
+
 def _fit_line(points: np.ndarray):
     mean = points.mean(axis=0)
     _, _, vt = np.linalg.svd(points - mean)
     return mean, vt[0]
 
 
-def _line_sigma_at(line, point) -> float:
-    """1-sigma lateral uncertainty (pixels) of a fitted line at ``point``."""
-    mean, u, edge, resid, _ = line
-    n = len(resid)
-    r2 = max(float(np.sum(resid**2)) / max(n - 2, 1), 0.01**2)
-    t = (edge - mean) @ u
-    d = float((np.asarray(point) - mean) @ u)
-    return float(np.sqrt(r2 / n + r2 * d * d / max(float(np.sum(t * t)), 1e-9)))
-
-
 def _corner_sigma(quad: np.ndarray, lines) -> np.ndarray:
+    """(4,) 1-sigma (px) of each corner: the lateral sigmas of its two sides' fits at the corner
+    (side k runs from corner k, tau 0, to corner k + 1, tau 1) over the sine of their angle."""
     out = np.empty(4)
     for k in range(4):
         la, lb = lines[k - 1], lines[k]
         sin = abs(float(la[1][0] * lb[1][1] - la[1][1] * lb[1][0]))
-        out[k] = np.hypot(_line_sigma_at(la, quad[k]), _line_sigma_at(lb, quad[k])) / max(sin, 1e-3)
+        out[k] = np.hypot(la[2].offset_sigma(1.0), lb[2].offset_sigma(0.0)) / max(sin, 1e-3)
     return out

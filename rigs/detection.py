@@ -21,6 +21,7 @@ import numpy as np
 
 from .images import to_uint8
 from .marker_edges import band_half_width, edge_growth, fit_edge
+from .saddle import refine_saddles, saddle_window
 from .target import Target
 
 __all__ = ["DetectionOptions", "TargetDetection", "detect_target", "refine_quad_edges", "REFINE_METHODS"]
@@ -239,11 +240,15 @@ def _detect_chessboard(grey: np.ndarray, target: Target, options: DetectionOptio
             break
     else:
         return _empty()
-    w = int(options.chessboard_window)
-    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.1)
-    uv = cv2.cornerSubPix(grey, corners.astype(np.float32).reshape(-1, 1, 2), (w, w), (-1, -1), crit)
-    uv = _orient_chessboard(grey, uv.reshape(-1, 2).astype(float), size)
-    return TargetDetection(np.arange(len(uv)), uv, _saddle_sigma(grey, uv, w))
+    uv = corners.reshape(-1, 2).astype(float)
+    cols, rows = size
+    grid = uv.reshape(rows, cols, 2)
+    square_px = float(np.median(np.concatenate([np.linalg.norm(np.diff(grid, axis=0), axis=2).ravel(),
+                                                np.linalg.norm(np.diff(grid, axis=1), axis=2).ravel()])))
+    half, smooth = saddle_window(square_px)
+    uv, _ = refine_saddles(grey, uv, half, smooth)
+    uv = _orient_chessboard(grey, uv, size)
+    return TargetDetection(np.arange(len(uv)), uv, _saddle_sigma(grey, uv, half))
 
 
 def _orient_chessboard(grey: np.ndarray, uv: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -276,6 +281,14 @@ def _markers(mc, mi):
     return np.asarray(mi, int).ravel(), np.asarray(mc, float).reshape(-1, 4, 2)
 
 
+def _charuco_square_px(marker_corners: np.ndarray, target: Target) -> float | None:
+    """Median square side in the image (pixels), from the markers' sides (None without markers)."""
+    if not len(marker_corners):
+        return None
+    sides = np.linalg.norm(marker_corners - np.roll(marker_corners, -1, axis=1), axis=2)
+    return float(np.median(sides)) * target.square_mm / target.marker_mm
+
+
 def _detect_charuco(grey: np.ndarray, target: Target, options: DetectionOptions) -> TargetDetection:
     import cv2
 
@@ -286,7 +299,12 @@ def _detect_charuco(grey: np.ndarray, target: Target, options: DetectionOptions)
     if ids is None or len(ids) == 0:
         return _empty(marker_ids=marker_ids, marker_corners=marker_corners)
     uv = np.asarray(corners, dtype=float).reshape(-1, 2)
-    sigma = _saddle_sigma(grey, uv, int(options.chessboard_window))
+    half = int(options.chessboard_window)
+    square_px = _charuco_square_px(marker_corners, target)
+    if square_px is not None:  # the saddle fit, its window clear of the markers
+        half, smooth = saddle_window(square_px, clear_fraction=1.0 - target.marker_mm / target.square_mm)
+        uv, _ = refine_saddles(grey, uv, half, smooth)
+    sigma = _saddle_sigma(grey, uv, half)
     return TargetDetection(np.ravel(ids), uv, sigma, {}, marker_ids, marker_corners)
 
 

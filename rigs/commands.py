@@ -53,6 +53,8 @@ def register(cli) -> None:
     t.add_argument("--dpi", type=float, default=600.0,
                    help="print resolution (the PNG stores whole pixels per metre; edges are anti-aliased, sizes exact)")
     t.add_argument("--margin", type=float, default=10.0, help="white margin, mm")
+    t.add_argument("--no-strip", action="store_true",
+                   help="leave out the verification strip under the sheet (a scale bar in mm, the dictionary, sizes and ids to check the print with a ruler)")
     t.set_defaults(func=_cmd_target_render)
 
     s = cli.commands.add_parser(
@@ -143,6 +145,10 @@ def _cmd_target_render(args, cli) -> int:
 
     target = load_target(args.target)
     rendered = render_target(target, args.dpi, args.margin)
+    if not args.no_strip:
+        from .print_strip import with_verification_strip
+
+        rendered = with_verification_strip(rendered, target)
     write_print_png(args.output, rendered)
     w, h = rendered.plane.size_mm
     pitch = rendered.plane.pitch_mm

@@ -27,6 +27,7 @@ from .target import Target
 __all__ = ["DetectionOptions", "TargetDetection", "detect_target", "refine_quad_edges", "REFINE_METHODS"]
 
 REFINE_METHODS = ("edges", "subpix", "contour", "none")
+SIGMA_FLOOR_PX = 0.01  # smallest predicted sigma of a marker corner, pixels
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -537,4 +538,6 @@ def _corner_sigma(quad: np.ndarray, lines) -> np.ndarray:
         la, lb = lines[k - 1], lines[k]
         sin = abs(float(la[1][0] * lb[1][1] - la[1][1] * lb[1][0]))
         out[k] = np.hypot(la[2].offset_sigma(1.0), lb[2].offset_sigma(0.0)) / max(sin, 1e-3)
-    return out
+    # the edge model's own floor (a print's edge is not a perfect step): a noise-free image does
+    # not make a corner infinitely certain
+    return np.maximum(out, SIGMA_FLOOR_PX)

@@ -139,3 +139,36 @@ def test_real_set_corners_at_least_as_good_as_opencv(name):
         if theirs is not None and theirs[1] >= 0.8 * views:
             assert ours <= 1.02 * theirs[0], (other, ours, theirs)
     assert ours <= 1.1 * MEASURED[name], ours
+
+
+# -- the print's verification strip -----------------------------------------------------------------
+
+
+def test_rendered_target_carries_a_true_scale_bar_and_still_detects(tmp_path):
+    """``raxel target render`` adds a strip under the sheet: the scale bar is its stated length in
+    pixels at the render dpi (within one pixel), the text names the dictionary, sizes and ids,
+    and the target is still found in the printed image (all 48 corners)."""
+    import cv2
+
+    import cli
+    from rigs.detection import detect_target
+    from rigs.print_strip import STRIP_MM, scale_bar_mm, strip_text
+    from rigs.target import parse_target, save_target
+
+    target = parse_target("aruco:4x3:40mm:10mm:DICT_4X4_50")
+    save_target(target, tmp_path / "t.toml")
+    assert cli.main(["target", "render", str(tmp_path / "t.toml"), "-o", str(tmp_path / "t.png"), "--dpi", "200"]) == 0
+    assert cli.main(["target", "render", str(tmp_path / "t.toml"), "-o", str(tmp_path / "n.png"), "--dpi", "200", "--no-strip"]) == 0
+    img = cv2.imread(str(tmp_path / "t.png"), cv2.IMREAD_GRAYSCALE)
+    sheet_h = cv2.imread(str(tmp_path / "n.png"), cv2.IMREAD_GRAYSCALE).shape[0]
+    pitch = 1000.0 / round(200 / 0.0254)  # mm per pixel of the PNG (whole pixels per metre)
+    assert img.shape[0] == sheet_h + round(STRIP_MM / pitch)
+    bar = scale_bar_mm(img.shape[1] * pitch)
+    row = img[sheet_h + round(1.0 / pitch) + 3].astype(float)
+    ink = (255 - row) / 255  # the bar's ends are anti-aliased: its ink sums to its length
+    first = int(np.argmax(ink > 0.5))
+    length_px = float(ink[max(first - 2, 0): first + int(bar / pitch) + 3].sum())
+    assert abs(length_px - bar / pitch) < 1.0, (length_px, bar / pitch)
+    text = strip_text(target, bar, 200)
+    assert img[sheet_h:].min() < 50 and "DICT_4X4_50" in text and "ids 0-11" in text and "marker 40 mm" in text
+    assert len(detect_target(img, target)) == 48

@@ -202,7 +202,8 @@ def test_cli_target_render(tmp_path, capsys):
     assert cli.main(["target", "render", str(tmp_path / "t.toml"), "-o", str(tmp_path / "t.png"), "--dpi", "100"]) == 0
     import cv2
     img = cv2.imread(str(tmp_path / "t.png"), cv2.IMREAD_UNCHANGED)
-    assert img.shape == (round((140 + 20) / 0.254), round((190 + 20) / 0.254))
+    from rigs.print_strip import STRIP_MM
+    assert img.shape == (round((140 + 20) / 0.254) + round(STRIP_MM / 0.254), round((190 + 20) / 0.254))
     out = capsys.readouterr().out
     assert "aruco-grid 4x3" in out and "at 100 dpi" in out
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import erf
 
-__all__ = ["EdgeFit", "fit_edge", "band_half_width", "edge_growth"]
+__all__ = ["EdgeFit", "fit_edge", "band_half_width", "edge_growth", "growth_summary", "growth_line"]
 
 _SQRT2 = np.sqrt(2.0)
 
@@ -249,3 +249,23 @@ def edge_growth(image: np.ndarray, to_image, bits: np.ndarray, module_px: float)
     chi2 = float(np.sum(wt * (o - g * a) ** 2)) / max(len(a) - 1, 1)
     sigma = float(np.sqrt(max(chi2, 1.0) / np.sum(wt * a * a)))
     return g, sigma
+
+
+def growth_summary(detections) -> dict | None:
+    """``{"median_mm", "min_mm", "max_mm", "images"}`` of the edge growth measured in the given
+    detections (``TargetDetection.edge_growth_mm``; ArUco grids), None when none measured it:
+    the print's dot gain plus the camera response's pull on an edge, already corrected in the
+    corners; a growth far from 0 says the print (or the camera's gamma) needs it."""
+    g = np.array([d.edge_growth_mm for d in detections if np.isfinite(getattr(d, "edge_growth_mm", np.nan))])
+    if not len(g):
+        return None
+    return {"median_mm": float(np.median(g)), "min_mm": float(g.min()), "max_mm": float(g.max()), "images": int(len(g))}
+
+
+def growth_line(summary: dict | None) -> str | None:
+    """One line for a command's output about :func:`growth_summary`."""
+    if summary is None:
+        return None
+    return (f"  marker edge growth (dot gain + camera response), corrected in the corners: median "
+            f"{1000 * summary['median_mm']:+.1f} um ({1000 * summary['min_mm']:+.1f} to {1000 * summary['max_mm']:+.1f}) "
+            f"over {summary['images']} images")

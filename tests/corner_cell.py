@@ -99,7 +99,7 @@ class CellRun:
             for i, det in views.items():
                 shots.setdefault(f"{i:04d}", {})[cam] = det
         r = validate_target(self.cell.rig, self.cell.target, shots)
-        return np.asarray(r.length_error_mm(), float)
+        return np.asarray(r.length_error_mm, float)
 
 
 def run_cell(renderer: str, look: Look | None = None, options: DetectionOptions | None = None, *,

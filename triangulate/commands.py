@@ -122,7 +122,13 @@ def _cmd_validate_aruco(args, cli) -> int:
     with cli.progress(total=n_images, desc="detect", unit="image") as bar:
         detections = detect_shots(args.capdir, rig.names, target, DetectionOptions(refine=args.refine), bar.update, rig=rig)
     result = validate_target(rig, target, detections, truth=read_truth_poses(args.capdir), max_rmse_mm=args.max_rmse)
-    summary = write_validation_report(result, args.output, extra={"rig": str(args.rig), "capdir": str(args.capdir)})
+    from rigs.marker_edges import growth_line, growth_summary
+
+    growth = growth_summary(d for per_cam in detections.values() for d in per_cam.values())
+    extra = {"rig": str(args.rig), "capdir": str(args.capdir)} | ({"edge_growth": growth} if growth else {})
+    summary = write_validation_report(result, args.output, extra=extra)
+    if growth:
+        print(growth_line(growth))
     print(f"  {'rig':18s} {'points':>6s} {'RMSE med':>8s} {'RMSE p95':>8s} {'len-nom':>8s} {'std':>7s} {'max|e|':>7s}"
           + (f" {'err rms':>8s}" if "point_error_mm" in summary else "") + "   (mm)")
     _print_validation(Path(args.rig).stem, summary)

@@ -120,6 +120,12 @@ def _cmd_calib_extrinsic(args, cli) -> int:
     calibrated = type(calibrated)(cams, calibrated.description, None)
     summary = dict(result.summary(), rig=str(args.rig), target=str(args.target), robot_poses=str(args.robot_poses),
                    capdir=str(args.capdir), output=str(out), loss=args.loss)
+    from rigs.marker_edges import growth_line, growth_summary
+
+    growth = growth_summary(d for views in observations.values() for d in views.values())
+    if growth is not None:
+        summary["edge_growth"] = growth
+        print(growth_line(growth))
 
     report.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{report.name}.", suffix=".part", dir=report.parent))

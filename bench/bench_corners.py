@@ -15,6 +15,13 @@ tuned on:
   if it differs).
 
     .venv/bin/python bench/bench_corners.py [--views 16] [--tuning-seed 0] [--heldout-seed 1]
+
+``--real``: the calibration RMS (``cv2.calibrateCamera``) through raxel's chessboard / ChArUco
+corners against ``findChessboardCornersSB`` and OpenCV's ``CharucoDetector`` on every real set of
+``../shared/data`` (tests/real_corner_sets.py). ``--cell [POSES]``: the robot cell rendered by the
+two independent renderers of tests/render_targets.py (tests/corner_cell.py): marker corners'
+outward bias, extrinsics against the oracle and validation side errors, with the edge-growth
+correction and without it (``edge_growth_mm=0``).
 """
 
 from __future__ import annotations
@@ -82,6 +89,37 @@ def tune_min_aspect(shots, target, model, options):
     return chosen, rows
 
 
+def real_table() -> None:
+    from real_corner_sets import METHODS, calibration_rms, real_sets
+
+    print("| real set | images | raxel RMS (views) | findChessboardCornersSB | CharucoDetector |")
+    print("|---|---|---|---|---|")
+    for name, (files, target) in real_sets().items():
+        cells = []
+        for m in ("raxel", "findChessboardCornersSB", "CharucoDetector"):
+            r = None if (m == "CharucoDetector" and target.type != "charuco") else calibration_rms(files, target, METHODS[m])
+            cells.append("-" if r is None else f"{r[0]:.4f} px ({r[1]})")
+        print(f"| {name} | {len(files)} | " + " | ".join(cells) + " |")
+
+
+def cell_table(poses: int) -> None:
+    from corner_cell import LOOKS, run_cell
+
+    from rigs.detection import DetectionOptions
+
+    print("| renderer | corners | outward bias px | growth um | camera error mm (oracle) | side error mean / std mm |")
+    print("|---|---|---|---|---|---|")
+    for renderer in LOOKS:
+        for label, opt in (("corrected", None), ("edge_growth_mm=0", DetectionOptions(edge_growth_mm=0.0))):
+            run = run_cell(renderer, options=opt, poses=poses)
+            b, se, n = run.outward_bias()
+            ext, orc = run.extrinsics(), run.oracle()
+            side = run.side_errors_mm()
+            cams = ", ".join(f"{ext[c]:.4f} ({orc[c]:.4f})" for c in ext)
+            print(f"| {renderer} {label} | {n} | {b:+.4f} +- {se:.4f} | {1000 * np.nanmean(run.growth_mm()):+.1f} | {cams} | "
+                  f"{side.mean():+.4f} / {side.std():.4f} |")
+
+
 def main(argv=None) -> int:
     import cv2
 
@@ -93,7 +131,16 @@ def main(argv=None) -> int:
     ap.add_argument("--views", type=int, default=16, help="regular views (0-55 deg) per set, plus the 3 grazing ones")
     ap.add_argument("--tuning-seed", type=int, default=TUNING_SET.seed)
     ap.add_argument("--heldout-seed", type=int, default=HELDOUT_SET.seed)
+    ap.add_argument("--real", action="store_true", help="only the real chessboard / ChArUco sets")
+    ap.add_argument("--cell", type=int, nargs="?", const=14, default=None, metavar="POSES",
+                    help="only the robot cell on the independent renderers (POSES robot poses, default 14)")
     args = ap.parse_args(argv)
+    if args.real or args.cell:
+        if args.real:
+            real_table()
+        if args.cell:
+            cell_table(args.cell)
+        return 0
     if args.tuning_seed == args.heldout_seed:
         ap.error("the tuning and held-out seeds must differ")
     tuning, heldout = replace(TUNING_SET, seed=args.tuning_seed), replace(HELDOUT_SET, seed=args.heldout_seed)

@@ -7,10 +7,13 @@ extrinsics (``calib.extrinsic_icp``)::
     det = detect_target(image, target)               # TargetDetection
     det.ids, det.uv, det.sigma_px, det.rejected      # (N,), (N, 2), (N,), {feature_id: reason}
 
-Feature ids are those of :meth:`Target.features`. ArUco grid corners are refined by fitting a
-straight line to the sub-pixel edge points of each marker side and intersecting adjacent sides
-(:func:`refine_quad_edges`); with a camera model the sides are straightened through the model
-first (marker sides are straight in space, not in a distorted image).
+Feature ids are those of :meth:`Target.features`. ArUco grid corners are refined by fitting each
+marker side as a blurred step on its pixels (:func:`rigs.marker_edges.fit_edge`) and intersecting
+adjacent sides (:func:`refine_quad_edges`); with a camera model the sides are straightened through
+the model first (marker sides are straight in space, not in a distorted image). The growth of the
+black (printer dot gain, the camera's response) is measured from the markers' bits and corrected
+(:func:`rigs.marker_edges.edge_growth`, ``TargetDetection.edge_growth_mm``). Chessboard and
+ChArUco corners are saddle points (:func:`rigs.saddle.refine_saddles`), which that growth cannot move.
 """
 
 from __future__ import annotations
@@ -39,7 +42,9 @@ class DetectionOptions:
         corners of a marker, where corner detectors are pulled inwards), or OpenCV's "subpix",
         "contour", "none" ("apriltag" is not offered: it uses a pixel-corner origin)
     win_size : half window of OpenCV's sub-pixel refinement of markers, pixels
-    chessboard_window : half window of ``cornerSubPix`` for chessboard and ChArUco corners, pixels
+    chessboard_window : half window (pixels) of the ChArUco corners when no marker was seen to scale
+        the saddle fit (chessboard and ChArUco corners are refined by :func:`rigs.saddle.refine_saddles`
+        over a window scaled to the squares in the image)
     min_perimeter_rate : smallest marker perimeter as a fraction of the image's larger side
     max_sigma_px : corners whose predicted 1-sigma uncertainty exceeds this are rejected
     max_sigma_ratio : ... or exceeds this many times the 10th percentile of the image's corners
@@ -426,10 +431,11 @@ def _shrink(quad: np.ndarray, model, bits: int, cells: float) -> np.ndarray:
 def refine_quad_edges(image: np.ndarray, quad: np.ndarray, iterations: int = 3) -> np.ndarray | None:
     """Sub-pixel corners of a dark quadrilateral on a bright surround, from its four straight sides.
 
-    Along each side, intensity profiles across the edge (bilinear samples, pixel centres at
-    integers) give the positions where the intensity crosses half way between the dark inside and
-    the bright outside; a line is fitted to them and the corners are the intersections of adjacent
-    lines. Returns (4, 2) pixels, or None when a side has too little contrast.
+    Each side is fitted as a blurred step on the pixels of a band across it
+    (:func:`rigs.marker_edges.fit_edge`, pixel centres at integers); a line is fitted to points of
+    the fitted edge and the corners are the intersections of adjacent lines. Returns (4, 2)
+    pixels, or None when a side has too little contrast. (No growth correction here: that needs
+    the marker's bits, :func:`detect_target`.)
 
     Parameters
     ----------
@@ -444,9 +450,9 @@ def _refine_quad(image: np.ndarray, quad: np.ndarray, iterations: int = 3, model
                  min_border_px: float = 1.6, min_aspect: float = 0.0):
     """(quad (4, 2), sigma_px (4,)) or ``(None, reason)``; see :func:`refine_quad_edges`.
 
-    Each side's profiles reach into the marker no further than 70 % of its black border (the
-    border's width in the image is the distance to the opposite side over ``bits`` cells), so
-    the inner bits never enter the dark level; a side whose border is thinner than
+    Each side's band reaches into the marker no further than 42 % of its black border
+    (:func:`rigs.marker_edges.band_half_width`; the border's width in the image is the distance to
+    the opposite side over ``bits`` cells), so the inner bits never enter the dark level; a side whose border is thinner than
     ``min_border_px`` (a marker seen near grazing) cannot be measured and the marker is refused.
     With ``model``, the edge points are straightened through it (the sides are fitted as lines
     in the ideal pinhole image) and the corners mapped back.

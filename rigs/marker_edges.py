@@ -24,7 +24,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import erf
 
 __all__ = ["EdgeFit", "fit_edge", "band_half_width", "edge_growth", "growth_summary", "growth_line"]
 
@@ -84,6 +83,8 @@ def fit_edge(image: np.ndarray, a: np.ndarray, b: np.ndarray, bright_side: np.nd
     ``end_margin_px`` from the segment's ends. Returns None when the band has too few pixels, too
     little contrast, or the fit does not converge within the band.
     """
+    from scipy.special import erf
+
     a, b = np.asarray(a, float), np.asarray(b, float)
     along = b - a
     length = float(np.hypot(*along))

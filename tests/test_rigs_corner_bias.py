@@ -119,7 +119,7 @@ from real_corner_sets import METHODS, calibration_rms, real_sets  # noqa: E402
 SETS = real_sets()
 #: calibration RMS (px) measured through raxel's corners on each set (bench/bench_corners.py --real)
 MEASURED = {"opencv-stereo-left": 0.165, "opencv-stereo-right": 0.163, "opencv-aruco-tutorial": 0.158,
-            "ur5e-eye-in-hand": 0.26}
+            "ur5e-eye-in-hand": 0.244}
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "ur5e-eye-in-hand" else n

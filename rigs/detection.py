@@ -7,10 +7,13 @@ extrinsics (``calib.extrinsic_icp``)::
     det = detect_target(image, target)               # TargetDetection
     det.ids, det.uv, det.sigma_px, det.rejected      # (N,), (N, 2), (N,), {feature_id: reason}
 
-Feature ids are those of :meth:`Target.features`. ArUco grid corners are refined by fitting a
-straight line to the sub-pixel edge points of each marker side and intersecting adjacent sides
-(:func:`refine_quad_edges`); with a camera model the sides are straightened through the model
-first (marker sides are straight in space, not in a distorted image).
+Feature ids are those of :meth:`Target.features`. ArUco grid corners are refined by fitting each
+marker side as a blurred step on its pixels (:func:`rigs.marker_edges.fit_edge`) and intersecting
+adjacent sides (:func:`refine_quad_edges`); with a camera model the sides are straightened through
+the model first (marker sides are straight in space, not in a distorted image). The growth of the
+black (printer dot gain, the camera's response) is measured from the markers' bits and corrected
+(:func:`rigs.marker_edges.edge_growth`, ``TargetDetection.edge_growth_mm``). Chessboard and
+ChArUco corners are saddle points (:func:`rigs.saddle.refine_saddles`), which that growth cannot move.
 """
 
 from __future__ import annotations
@@ -20,11 +23,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .images import to_uint8
+from .marker_edges import band_half_width, edge_growth, fit_edge
+from .saddle import refine_saddles, saddle_window
 from .target import Target
 
 __all__ = ["DetectionOptions", "TargetDetection", "detect_target", "refine_quad_edges", "REFINE_METHODS"]
 
 REFINE_METHODS = ("edges", "subpix", "contour", "none")
+SIGMA_FLOOR_PX = 0.01  # smallest predicted sigma of a marker corner, pixels
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -36,7 +42,9 @@ class DetectionOptions:
         corners of a marker, where corner detectors are pulled inwards), or OpenCV's "subpix",
         "contour", "none" ("apriltag" is not offered: it uses a pixel-corner origin)
     win_size : half window of OpenCV's sub-pixel refinement of markers, pixels
-    chessboard_window : half window of ``cornerSubPix`` for chessboard and ChArUco corners, pixels
+    chessboard_window : half window (pixels) of the ChArUco corners when no marker was seen to scale
+        the saddle fit (chessboard and ChArUco corners are refined by :func:`rigs.saddle.refine_saddles`
+        over a window scaled to the squares in the image)
     min_perimeter_rate : smallest marker perimeter as a fraction of the image's larger side
     max_sigma_px : corners whose predicted 1-sigma uncertainty exceeds this are rejected
     max_sigma_ratio : ... or exceeds this many times the 10th percentile of the image's corners
@@ -50,6 +58,9 @@ class DetectionOptions:
         0.123 px and keeps every corner up to 55 degrees (0.55: 0.107 / 0.178 px; 0.70 loses 20)
     min_border_px : markers whose black border (one cell) is thinner than this across a side, in
         the image, are rejected: the blur mixes the inner bits into the edge (foreshortening)
+    edge_growth_mm : ArUco grids: the growth of the print's black (dot gain) the corners are
+        corrected for, mm; None (default) measures it in every image from the markers' own black
+        and white bit cells (:func:`rigs.marker_edges.edge_growth`), 0 turns the correction off
     """
 
     refine: str = "edges"
@@ -60,6 +71,7 @@ class DetectionOptions:
     max_sigma_ratio: float = 2.5
     min_aspect: float = 0.65
     min_border_px: float = 2.0
+    edge_growth_mm: float | None = None
 
     def parameters(self):
         """``cv2.aruco.DetectorParameters`` for these options."""
@@ -87,6 +99,12 @@ class TargetDetection:
     rejected : {feature_id: reason} corners found but not trusted (not in ``ids``)
     marker_ids, marker_corners : (M,) int and (M, 4, 2) pixels: the target's markers as OpenCV
         found them (before refinement; empty for chessboards)
+    edge_growth_mm, edge_growth_sigma_mm : ArUco grids: how far the black of the markers reaches
+        beyond its nominal outline in this image, mm on the target, and its 1-sigma (printer dot
+        gain, plus what the camera's response does to an edge; measured from the markers' bits,
+        :mod:`rigs.marker_edges`, or as given in ``DetectionOptions.edge_growth_mm``); ``uv`` is
+        corrected for it. NaN for chessboards and ChArUco boards: their saddle corners do not
+        move when the black grows.
 
     It also reads as a mapping ``{feature_id: uv (2,)}`` (``det[i]``, ``i in det``, ``det.items()``).
     """
@@ -97,6 +115,8 @@ class TargetDetection:
     rejected: dict = field(default_factory=dict)
     marker_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     marker_corners: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 2)))
+    edge_growth_mm: float = float("nan")
+    edge_growth_sigma_mm: float = float("nan")
 
     def __post_init__(self):
         ids = np.asarray(self.ids, dtype=int).reshape(-1)
@@ -226,11 +246,15 @@ def _detect_chessboard(grey: np.ndarray, target: Target, options: DetectionOptio
             break
     else:
         return _empty()
-    w = int(options.chessboard_window)
-    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.1)
-    uv = cv2.cornerSubPix(grey, corners.astype(np.float32).reshape(-1, 1, 2), (w, w), (-1, -1), crit)
-    uv = _orient_chessboard(grey, uv.reshape(-1, 2).astype(float), size)
-    return TargetDetection(np.arange(len(uv)), uv, _saddle_sigma(grey, uv, w))
+    uv = corners.reshape(-1, 2).astype(float)
+    cols, rows = size
+    grid = uv.reshape(rows, cols, 2)
+    square_px = float(np.median(np.concatenate([np.linalg.norm(np.diff(grid, axis=0), axis=2).ravel(),
+                                                np.linalg.norm(np.diff(grid, axis=1), axis=2).ravel()])))
+    half, smooth = saddle_window(square_px)
+    uv, _ = refine_saddles(grey, uv, half, smooth)
+    uv = _orient_chessboard(grey, uv, size)
+    return TargetDetection(np.arange(len(uv)), uv, _saddle_sigma(grey, uv, half))
 
 
 def _orient_chessboard(grey: np.ndarray, uv: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -263,6 +287,14 @@ def _markers(mc, mi):
     return np.asarray(mi, int).ravel(), np.asarray(mc, float).reshape(-1, 4, 2)
 
 
+def _charuco_square_px(marker_corners: np.ndarray, target: Target) -> float | None:
+    """Median square side in the image (pixels), from the markers' sides (None without markers)."""
+    if not len(marker_corners):
+        return None
+    sides = np.linalg.norm(marker_corners - np.roll(marker_corners, -1, axis=1), axis=2)
+    return float(np.median(sides)) * target.square_mm / target.marker_mm
+
+
 def _detect_charuco(grey: np.ndarray, target: Target, options: DetectionOptions) -> TargetDetection:
     import cv2
 
@@ -273,7 +305,12 @@ def _detect_charuco(grey: np.ndarray, target: Target, options: DetectionOptions)
     if ids is None or len(ids) == 0:
         return _empty(marker_ids=marker_ids, marker_corners=marker_corners)
     uv = np.asarray(corners, dtype=float).reshape(-1, 2)
-    sigma = _saddle_sigma(grey, uv, int(options.chessboard_window))
+    half = int(options.chessboard_window)
+    square_px = _charuco_square_px(marker_corners, target)
+    if square_px is not None:  # the saddle fit, its window clear of the markers
+        half, smooth = saddle_window(square_px, clear_fraction=1.0 - target.marker_mm / target.square_mm)
+        uv, _ = refine_saddles(grey, uv, half, smooth)
+    sigma = _saddle_sigma(grey, uv, half)
     return TargetDetection(np.ravel(ids), uv, sigma, {}, marker_ids, marker_corners)
 
 
@@ -296,16 +333,24 @@ def _detect_grid(grey: np.ndarray, target: Target, model, options: DetectionOpti
         uv = marker_corners.reshape(-1, 2)
         return TargetDetection(ids, uv, _saddle_sigma(grey, uv, int(options.win_size)), {}, marker_ids, marker_corners)
     img = np.asarray(grey, dtype=np.float32)
-    bits = target.cv_dictionary().markerSize + 2
-    ids, uv, sigma, rejected = [], [], [], {}
+    dictionary = target.cv_dictionary()
+    bits = dictionary.markerSize + 2
+    refined = {}
+    rejected = {}
     for mid, quad in zip(marker_ids, marker_corners):
         fids = 4 * int(mid) + np.arange(4)
         quad, s = _refine_quad(img, quad, model=model, bits=bits, min_border_px=options.min_border_px,
                                min_aspect=options.min_aspect)
         if quad is None:
             rejected.update({int(f): s for f in fids})
-            continue
-        ids.extend(fids)
+        else:
+            refined[int(mid)] = (quad, s)
+    growth = _growth(img, refined, dictionary, bits, target.marker_mm, model, options.edge_growth_mm)
+    ids, uv, sigma = [], [], []
+    for mid, (quad, s) in refined.items():
+        if growth[0] != 0.0:
+            quad = _shrink(quad, model, bits, growth[0] * bits / target.marker_mm)
+        ids.extend(4 * mid + np.arange(4))
         uv.extend(quad)
         sigma.extend(s)
     if not ids:
@@ -318,16 +363,79 @@ def _detect_grid(grey: np.ndarray, target: Target, model, options: DetectionOpti
     for f, sig in zip(ids[bad], sigma[bad]):
         rejected[int(f)] = f"predicted sigma too large: {sig:.3f} px > {limit:.3f} px"
     ids, uv, sigma = ids[~bad], uv[~bad], sigma[~bad]
-    return TargetDetection(ids, uv, sigma, rejected, marker_ids, marker_corners)
+    return TargetDetection(ids, uv, sigma, rejected, marker_ids, marker_corners, *growth)
+
+
+def _marker_map(quad: np.ndarray, model, bits: int):
+    """Marker-grid (u, v) (K, 2) cells -> image pixels (K, 2) through the corners ``quad`` (4, 2)
+    (TL, TR, BR, BL): a homography, in the ideal pinhole image when a camera model is given."""
+    import cv2
+
+    grid = np.array([[0, 0], [bits, 0], [bits, bits], [0, bits]], np.float64)
+    corners = _ideal(model, quad) if model is not None else quad
+    H = cv2.getPerspectiveTransform(grid.astype(np.float32), corners.astype(np.float32))
+    H = cv2.findHomography(grid, corners)[0] if not np.isfinite(H).all() else H
+
+    # the round trip pixel -> ideal -> pixel of a non-central model is off by a smooth few
+    # hundredths of a pixel: its error at the corners, interpolated, is removed
+    slip = np.zeros((4, 2)) if model is None else quad - _from_ideal(model, corners)
+
+    def to_image(uv):
+        uv = np.asarray(uv, float)
+        p = np.column_stack([uv, np.ones(len(uv))]) @ H.T
+        p = p[:, :2] / p[:, 2:3]
+        if model is None:
+            return p
+        a, b = uv[:, 0:1] / bits, uv[:, 1:2] / bits
+        return _from_ideal(model, p) + (1 - a) * (1 - b) * slip[0] + a * (1 - b) * slip[1] + a * b * slip[2] + (1 - a) * b * slip[3]
+
+    return to_image
+
+
+def _growth(img, refined, dictionary, bits: int, marker_mm: float, model, given):
+    """(edge growth mm, its 1-sigma mm) of the target's black in this image: ``given``, or when
+    None the weighted mean of every marker's :func:`rigs.marker_edges.edge_growth`."""
+    import cv2
+
+    if given is not None:
+        return float(given), 0.0
+    module_mm = marker_mm / bits
+    g, w = [], []
+    for mid, (quad, _) in refined.items():
+        cells = cv2.aruco.generateImageMarker(dictionary, int(mid), bits, borderBits=1) == 0
+        module_px = float(np.mean(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1))) / bits
+        est = edge_growth(img, _marker_map(quad, model, bits), cells, module_px)
+        if est is not None:
+            g.append(est[0] / module_px * module_mm)
+            w.append((module_px / module_mm / est[1]) ** 2)
+    if not g:
+        return 0.0, float("nan")
+    g, w = np.array(g), np.array(w)
+    for _ in range(2):  # markers more than 4 sigma off the weighted median are left out
+        mean = float(np.sum(w * g) / np.sum(w))
+        keep = np.abs(g - mean) * np.sqrt(w) < 4 * max(1.0, float(np.sqrt(np.sum(w * (g - mean) ** 2) / max(len(g) - 1, 1))))
+        if keep.sum() < 1:
+            break
+        g, w = g[keep], w[keep]
+    mean = float(np.sum(w * g) / np.sum(w))
+    chi2 = float(np.sum(w * (g - mean) ** 2)) / max(len(g) - 1, 1)
+    return mean, float(np.sqrt(max(chi2, 1.0) / np.sum(w)))
+
+
+def _shrink(quad: np.ndarray, model, bits: int, cells: float) -> np.ndarray:
+    """The corners (4, 2) of the marker whose black grew by ``cells`` (marker cells) on every side."""
+    g = cells
+    return _marker_map(quad, model, bits)(np.array([[g, g], [bits - g, g], [bits - g, bits - g], [g, bits - g]], float))
 
 
 def refine_quad_edges(image: np.ndarray, quad: np.ndarray, iterations: int = 3) -> np.ndarray | None:
     """Sub-pixel corners of a dark quadrilateral on a bright surround, from its four straight sides.
 
-    Along each side, intensity profiles across the edge (bilinear samples, pixel centres at
-    integers) give the positions where the intensity crosses half way between the dark inside and
-    the bright outside; a line is fitted to them and the corners are the intersections of adjacent
-    lines. Returns (4, 2) pixels, or None when a side has too little contrast.
+    Each side is fitted as a blurred step on the pixels of a band across it
+    (:func:`rigs.marker_edges.fit_edge`, pixel centres at integers); a line is fitted to points of
+    the fitted edge and the corners are the intersections of adjacent lines. Returns (4, 2)
+    pixels, or None when a side has too little contrast. (No growth correction here: that needs
+    the marker's bits, :func:`detect_target`.)
 
     Parameters
     ----------
@@ -342,9 +450,9 @@ def _refine_quad(image: np.ndarray, quad: np.ndarray, iterations: int = 3, model
                  min_border_px: float = 1.6, min_aspect: float = 0.0):
     """(quad (4, 2), sigma_px (4,)) or ``(None, reason)``; see :func:`refine_quad_edges`.
 
-    Each side's profiles reach into the marker no further than 70 % of its black border (the
-    border's width in the image is the distance to the opposite side over ``bits`` cells), so
-    the inner bits never enter the dark level; a side whose border is thinner than
+    Each side's band reaches into the marker no further than 42 % of its black border
+    (:func:`rigs.marker_edges.band_half_width`; the border's width in the image is the distance to
+    the opposite side over ``bits`` cells), so the inner bits never enter the dark level; a side whose border is thinner than
     ``min_border_px`` (a marker seen near grazing) cannot be measured and the marker is refused.
     With ``model``, the edge points are straightened through it (the sides are fitted as lines
     in the ideal pinhole image) and the corners mapped back.
@@ -372,36 +480,12 @@ def _refine_quad(image: np.ndarray, quad: np.ndarray, iterations: int = 3, model
                 return None, f"foreshortened: marker aspect {depth / mean_side:.2f} (< {min_aspect:g}, seen beyond ~{np.degrees(np.arccos(min_aspect / (2 - min_aspect))):.0f} deg)"
             if border < min_border_px:
                 return None, f"foreshortened: black border {border:.1f} px (< {min_border_px:g} px)"
-            reach_in = min(0.7 * border, 4.0)
-            reach_out = float(np.clip(0.08 * length, max(reach_in, 1.5), 4.0))
-            offsets = np.linspace(-reach_in, reach_out, int(np.ceil((reach_in + reach_out) * 8)) + 1)
-            fractions = np.linspace(0.15, 0.85, int(np.clip(length / 1.5, 6, 40)))
-            base = a + fractions[:, None] * (b - a)
-            pts = base[:, None, :] + offsets[None, :, None] * n
-            prof = map_coordinates(image, [pts[..., 1].ravel(), pts[..., 0].ravel()], order=1, mode="nearest")
-            prof = prof.reshape(pts.shape[:2])
-            q_in = max(2, int(np.sum(offsets < -0.6 * reach_in)))
-            q_out = max(2, int(np.sum(offsets > 0.6 * reach_out)))
-            dark = prof[:, :q_in].mean(axis=1)
-            bright = prof[:, -q_out:].mean(axis=1)
-            contrast = bright - dark
-            ok = contrast > 0.1 * max(float(np.max(bright)), 1e-6)
-            level = (dark + bright) / 2
-            above = prof >= level[:, None]
-            first = np.argmax(above, axis=1)  # first sample at or above half level
-            ok &= above.any(axis=1) & (first > 0)
-            i = np.clip(first, 1, len(offsets) - 1)
-            rows = np.arange(len(prof))
-            p0, p1 = prof[rows, i - 1], prof[rows, i]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                frac = np.clip((level - p0) / (p1 - p0), 0, 1)
-            s = offsets[i - 1] + frac * (offsets[i] - offsets[i - 1])
-            if ok.sum() < 3:
+            fit = fit_edge(image, a, b, n, band_half_width(border), tau_range=(0.15, 0.85), curvature=True)
+            if fit is None:
                 return None, "low contrast"
-            edge = base[ok] + s[ok, None] * n
+            edge = fit.points(np.linspace(0.15, 0.85, int(np.clip(length / 1.5, 6, 40))))
             mean, u = _fit_line(edge)
-            resid = (edge - mean) @ np.array([u[1], -u[0]])
-            lines.append((mean, u, edge, resid, float(np.median(contrast[ok]))))
+            lines.append((mean, u, fit))
             if model is not None:
                 straight.append(_ideal(model, edge))
         new = _intersect(lines)
@@ -409,7 +493,8 @@ def _refine_quad(image: np.ndarray, quad: np.ndarray, iterations: int = 3, model
             return None, "parallel sides"
         if model is not None:  # sides straight in space: intersect them in the ideal pinhole image
             ideal = _intersect([_fit_line(e) for e in straight])
-            back = None if ideal is None else np.asarray(model.project(np.column_stack([ideal, np.ones(4)])), dtype=float)
+            # mapped back, with the round trip's own error at these corners (a non-central model) removed
+            back = None if ideal is None else _from_ideal(model, ideal) + new - _from_ideal(model, _ideal(model, new))
             # the model is only used where it is consistent with the image fit (central models)
             if back is not None and np.isfinite(back).all() and np.max(np.linalg.norm(back - new, axis=1)) < 0.5:
                 new = back
@@ -438,26 +523,27 @@ def _ideal(model, uv: np.ndarray) -> np.ndarray:
     return d[:, :2] / d[:, 2:3]
 
 
+def _from_ideal(model, xy: np.ndarray, depth_mm: float = 1000.0) -> np.ndarray:
+    """(N, 2) pixels of ideal pinhole coordinates ``xy`` (N, 2): the model's projection of the
+    points at ``depth_mm`` on those rays (the inverse of :func:`_ideal` up to a non-central
+    model's pupil shift, negligible at that depth)."""
+    return np.asarray(model.project(depth_mm * np.column_stack([xy, np.ones(len(xy))])), dtype=float)
+
+
 def _fit_line(points: np.ndarray):
     mean = points.mean(axis=0)
     _, _, vt = np.linalg.svd(points - mean)
     return mean, vt[0]
 
 
-def _line_sigma_at(line, point) -> float:
-    """1-sigma lateral uncertainty (pixels) of a fitted line at ``point``."""
-    mean, u, edge, resid, _ = line
-    n = len(resid)
-    r2 = max(float(np.sum(resid**2)) / max(n - 2, 1), 0.01**2)
-    t = (edge - mean) @ u
-    d = float((np.asarray(point) - mean) @ u)
-    return float(np.sqrt(r2 / n + r2 * d * d / max(float(np.sum(t * t)), 1e-9)))
-
-
 def _corner_sigma(quad: np.ndarray, lines) -> np.ndarray:
+    """(4,) 1-sigma (px) of each corner: the lateral sigmas of its two sides' fits at the corner
+    (side k runs from corner k, tau 0, to corner k + 1, tau 1) over the sine of their angle."""
     out = np.empty(4)
     for k in range(4):
         la, lb = lines[k - 1], lines[k]
         sin = abs(float(la[1][0] * lb[1][1] - la[1][1] * lb[1][0]))
-        out[k] = np.hypot(_line_sigma_at(la, quad[k]), _line_sigma_at(lb, quad[k])) / max(sin, 1e-3)
-    return out
+        out[k] = np.hypot(la[2].offset_sigma(1.0), lb[2].offset_sigma(0.0)) / max(sin, 1e-3)
+    # the edge model's own floor (a print's edge is not a perfect step): a noise-free image does
+    # not make a corner infinitely certain
+    return np.maximum(out, SIGMA_FLOOR_PX)

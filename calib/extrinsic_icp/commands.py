@@ -208,6 +208,12 @@ def _cmd_calib_extrinsic(args, cli) -> int:
                    robot_sigma_mm=args.robot_sigma_mm, robot_sigma_deg=args.robot_sigma_deg,
                    robot_rotation=poses.rotation, consistent=result.consistent,
                    skipped_images={cam: [p.name for p in paths] for cam, paths in observations.skipped.items()})
+    from rigs.marker_edges import growth_line, growth_summary
+
+    growth = growth_summary(d for views in observations.values() for d in views.values())
+    if growth is not None:
+        summary["edge_growth"] = growth
+        print(growth_line(growth))
 
     report.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{report.name}.", suffix=".part", dir=report.parent))

@@ -137,7 +137,9 @@ def _read_csv(path: Path, ee_from_target) -> RobotPoses:
 
 
 def read_robot_poses(path, ee_from_target=None) -> RobotPoses:
-    """Read robot poses from JSON (``raxel.robot-poses`` v1) or CSV (by the ``.csv`` suffix).
+    """Read robot poses from JSON (``raxel.robot-poses`` v1), CSV (by the ``.csv`` suffix) or the
+    UR text export (a ``.txt`` recognised by its content, ``rigs.robot_poses_ur_text``; it has no
+    mount: identity unless ``ee_from_target`` is given - eye-in-hand needs none).
 
     Parameters
     ----------
@@ -151,6 +153,15 @@ def read_robot_poses(path, ee_from_target=None) -> RobotPoses:
     path = Path(path)
     if path.suffix.lower() == ".csv":
         return _read_csv(path, ee_from_target)
+    if path.suffix.lower() == ".txt" and path.is_file():
+        from .robot_poses_ur_text import is_ur_pose_text, read_ur_pose_text
+
+        if is_ur_pose_text(path.read_text()):  # the UR scripts' text export (metres, rotation vectors)
+            indices, poses = read_ur_pose_text(path)
+            mount = np.eye(4) if ee_from_target is None else _matrix(ee_from_target, f"{path}: ee_from_target")
+            return RobotPoses(indices, poses, mount, path)
+        raise ValueError(f"{path}: not a known robot-poses text file (JSON raxel.robot-poses, CSV, or the UR "
+                         "text export 'N:' / 'Rotation:' / 'Translation:')")
     data = read_json(path, "robot-poses file")
     check_format(data, path, FORMAT, (1,))
     if ee_from_target is None:

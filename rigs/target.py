@@ -7,7 +7,9 @@ A target file (TOML) describes an ArUco grid, a ChArUco board or a chessboard::
     format = "raxel.target"
     version = 1
     type = "aruco-grid"            # or "charuco", "chessboard"
-    dictionary = "DICT_4X4_50"     # any cv2.aruco.DICT_* name (not for chessboards)
+    dictionary = "DICT_4X4_50"     # any cv2.aruco.DICT_* name (not for chessboards), or a custom one:
+    # dictionary = {markers = 17, bits = 5, seed = 42}   cv2.aruco.extendDictionary(17, 5, randomSeed=42)
+    # dictionary = {file = "markers.json"}               marker bits (raxel.aruco-dictionary, rigs/aruco_dictionaries.py)
     markers = [4, 3]               # aruco-grid: marker columns, rows
     marker_mm = 40.0               # side of the black marker square, mm (not for chessboards)
     separation_mm = 10.0           # aruco-grid: gap between markers, mm
@@ -24,6 +26,9 @@ Spec strings (:func:`parse_target`; lengths take ``mm`` (default), ``cm``, ``m``
     aruco:MARKERSXxMARKERSY:MARKER:SEPARATION:DICT  ArUco grid, e.g. aruco:5x7:40mm:10mm:DICT_6X6_250
 
 and the path of a ``raxel.target`` or ``raxel.board`` TOML file construct the same :class:`Target`.
+DICT is a ``cv2.aruco.DICT_*`` name, ``generated-17-5x5-seed42`` (17 markers of 5 x 5 bits,
+``cv2.aruco.extendDictionary(17, 5, randomSeed=42)``) or the path of a ``.json`` file of marker
+bits, e.g. ``charuco:7x5:25.62mm:20.56mm:generated-17-5x5-seed42``.
 
 Target frame: exactly OpenCV's board frame (``cv2.aruco.GridBoard`` / ``cv2.aruco.CharucoBoard``
 object points): origin at the top-left corner of the board, x right, y down, z into the board
@@ -44,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .aruco_dictionaries import dictionary_name, dictionary_toml, make_dictionary
 from .fileio import atomic_path, check_format, read_toml
 from .screens import Plane
 from .transforms import make_transform
@@ -61,7 +67,8 @@ class Target:
     """A printed ArUco grid, ChArUco board or chessboard (see the module docstring for the files).
 
     type : "aruco-grid", "charuco" or "chessboard"
-    dictionary : cv2.aruco dictionary name, e.g. "DICT_4X4_50" ("" for a chessboard)
+    dictionary : ArUco dictionary, e.g. "DICT_4X4_50", "generated-17-5x5-seed42" or
+        "file:/path/markers.json" (``rigs.aruco_dictionaries``; "" for a chessboard)
     markers : (columns, rows) of markers (aruco-grid); for charuco and chessboard the (columns,
         rows) of squares (a chessboard of 10 x 7 squares has 9 x 6 inner corners)
     marker_mm : marker side, mm (0 for a chessboard)
@@ -83,8 +90,6 @@ class Target:
     name: str = "target"
 
     def __post_init__(self):
-        import cv2
-
         if self.type not in TARGET_TYPES:
             raise ValueError(f"target type must be one of {TARGET_TYPES}, got {self.type!r}")
         cols, rows = (int(v) for v in self.markers)
@@ -95,8 +100,8 @@ class Target:
             if not self.square_mm > 0:
                 raise ValueError(f"square_mm must be > 0, got {self.square_mm}")
             return
-        if not (self.dictionary.startswith("DICT_") and hasattr(cv2.aruco, self.dictionary)):
-            raise ValueError(f"unknown ArUco dictionary {self.dictionary!r} (use a cv2.aruco.DICT_* name, e.g. 'DICT_4X4_50')")
+        object.__setattr__(self, "dictionary", dictionary_name(self.dictionary))
+        self.cv_dictionary()  # an unknown name or a bad bits file fails here
         if cols < 1 or rows < 1 or (self.type == "charuco" and (cols < 2 or rows < 2)):
             raise ValueError(f"markers/squares must be [columns, rows] >= 1 (charuco >= 2), got {list(self.markers)}")
         if not self.marker_mm > 0:
@@ -148,16 +153,16 @@ class Target:
         cols, rows = self.markers
         if self.type == "chessboard":
             return f"chessboard:{cols - 1}x{rows - 1}:{self.square_mm:g}mm"
+        d = self.dictionary.removeprefix("file:")  # a bits file is named by its path in a spec
         if self.type == "charuco":
-            return f"charuco:{cols}x{rows}:{self.square_mm:g}mm:{self.marker_mm:g}mm:{self.dictionary}"
-        return f"aruco:{cols}x{rows}:{self.marker_mm:g}mm:{self.separation_mm:g}mm:{self.dictionary}"
+            return f"charuco:{cols}x{rows}:{self.square_mm:g}mm:{self.marker_mm:g}mm:{d}"
+        return f"aruco:{cols}x{rows}:{self.marker_mm:g}mm:{self.separation_mm:g}mm:{d}"
 
     def cv_dictionary(self):
-        import cv2
-
+        """The ``cv2.aruco.Dictionary`` of the target's markers."""
         if self.type == "chessboard":
             raise ValueError(f"target {self.name!r}: a chessboard has no ArUco dictionary")
-        return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        return make_dictionary(self.dictionary)
 
     def cv_board(self):
         """The OpenCV board (``cv2.aruco.GridBoard`` or ``cv2.aruco.CharucoBoard``), ids from ``first_id``."""
@@ -231,7 +236,7 @@ class Target:
         if self.type == "chessboard":
             lines += [f"squares = [{self.markers[0]}, {self.markers[1]}]", f"square_mm = {self.square_mm!r}"]
             return "\n".join(lines) + "\n"
-        lines.append(f'dictionary = "{self.dictionary}"')
+        lines.append(f"dictionary = {dictionary_toml(self.dictionary)}")
         key = "squares" if self.type == "charuco" else "markers"
         lines.append(f"{key} = [{self.markers[0]}, {self.markers[1]}]")
         lines.append(f"marker_mm = {self.marker_mm!r}")
@@ -286,7 +291,7 @@ def parse_target(spec) -> Target:
     try:
         if kind == "chessboard":
             return Target(type="chessboard", markers=(cols + 1, rows + 1), square_mm=size, name=spec)
-        second, dictionary = _length(parts[3], spec), parts[4].strip()
+        second, dictionary = _length(parts[3], spec), dictionary_name(parts[4].strip())
         if kind == "charuco":
             if not second < size:
                 raise ValueError(f"ChArUco marker ({second:g} mm) must be smaller than the square ({size:g} mm)")
@@ -305,7 +310,7 @@ def _from_board_file(path: Path, data: dict) -> Target:
     try:
         kind, cols, rows = str(data["kind"]), int(data["cols"]), int(data["rows"])
         square, second = float(data["square_mm"]), float(data.get("marker_mm", 0.0))
-        dictionary = str(data.get("dictionary", "DICT_6X6_250"))
+        dictionary = _dictionary(data, path, "DICT_6X6_250")
         if kind == "chessboard":
             if cols < 2 or rows < 2:
                 raise ValueError(f"a chessboard needs at least 2x2, got {cols}x{rows}")
@@ -320,6 +325,15 @@ def _from_board_file(path: Path, data: dict) -> Target:
     except KeyError as err:
         raise ValueError(f"{path}: missing key {err.args[0]!r}") from None
     except (TypeError, ValueError) as err:
+        raise ValueError(f"{path}: {err}") from None
+
+
+def _dictionary(data: dict, path: Path, default: str = "") -> str:
+    """The canonical dictionary string of a target file's ``dictionary`` (relative bits files are
+    relative to the target file)."""
+    try:
+        return dictionary_name(data.get("dictionary", default), path.parent)
+    except ValueError as err:
         raise ValueError(f"{path}: {err}") from None
 
 
@@ -352,7 +366,7 @@ def load_target(path) -> Target:
     try:
         return Target(
             type=kind,
-            dictionary=str(data.get("dictionary", "")),
+            dictionary=_dictionary(data, path),
             markers=(grid[0], grid[1]),
             marker_mm=float(data.get("marker_mm", 0.0)),
             separation_mm=float(data.get("separation_mm", 0.0)),

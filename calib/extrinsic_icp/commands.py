@@ -30,7 +30,13 @@ def register(cli) -> None:
     s.add_argument("--loss", choices=("huber", "cauchy", "linear"), default="huber", help="robust loss of the refinement")
     s.add_argument("--icp-only", action="store_true", help="stop after point-to-line ICP (no joint refinement)")
     s.add_argument("--skip-empty", action="store_true", help="leave out images without target corners instead of failing")
-    s.add_argument("-o", "--output", required=True, help="calibrated rig TOML (rig frame = robot base frame)")
+    s.add_argument("--eye-in-hand", action="store_true",
+                   help="cameras on the flange, a static target: estimate every ee_from_camera and base_from_target "
+                        "(rig frame = flange); seeded by OpenCV's hand-eye solvers, compared by leave-one-out")
+    s.add_argument("--no-leave-one-out", action="store_true",
+                   help="eye-in-hand: skip the leave-one-pose-out comparison with OpenCV's hand-eye solvers")
+    s.add_argument("-o", "--output", required=True,
+                   help="calibrated rig TOML (rig frame = robot base frame; with --eye-in-hand the flange)")
     s.add_argument("--plots", metavar="DIR", help="report folder: summary.json, view_residuals.png "
                                                   "(default OUTPUT_STEM-report beside the rig)")
     s.set_defaults(func=_cmd_calib_extrinsic)
@@ -56,21 +62,44 @@ def _table(result) -> list[str]:
     return lines
 
 
-def _cmd_calib_extrinsic(args, cli) -> int:
+def write_outputs(out: Path, report: Path, summary: dict, calibrated, result) -> None:
+    """Render the report (summary.json, view_residuals.png of ``result``) into a temporary folder,
+    write the rig atomically, then move the report into place."""
     import os
     import shutil
     import tempfile
 
+    from rigs import save_rig
+    from rigs.fileio import write_json
+
+    from .plots import plot_view_residuals
+
+    report.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{report.name}.", suffix=".part", dir=report.parent))
+    try:
+        write_json(tmp / "summary.json", summary)
+        plot_view_residuals(result, tmp / "view_residuals.png")
+        save_rig(calibrated, out)
+        report.mkdir(parents=True, exist_ok=True)
+        for f in sorted(tmp.iterdir()):
+            os.replace(f, report / f.name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _cmd_calib_extrinsic(args, cli) -> int:
+    if args.eye_in_hand:
+        from .hand_eye_command import run_eye_in_hand
+
+        return run_eye_in_hand(args, cli)
     import numpy as np
 
     from calib import check_outputs
-    from rigs import load_rig, load_target, save_rig
-    from rigs.fileio import write_json
+    from rigs import load_rig, load_target
+    from rigs.robot_poses import read_robot_poses
 
     from .calibrate import ExtrinsicOptions, calibrate_extrinsics
     from .detect import detect_captures
-    from .plots import plot_view_residuals
-    from rigs.robot_poses import read_robot_poses
 
     out = Path(args.output)
     if out.suffix.lower() != ".toml":
@@ -121,16 +150,6 @@ def _cmd_calib_extrinsic(args, cli) -> int:
     summary = dict(result.summary(), rig=str(args.rig), target=str(args.target), robot_poses=str(args.robot_poses),
                    capdir=str(args.capdir), output=str(out), loss=args.loss)
 
-    report.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{report.name}.", suffix=".part", dir=report.parent))
-    try:
-        write_json(tmp / "summary.json", summary)
-        plot_view_residuals(result, tmp / "view_residuals.png")
-        save_rig(calibrated, out)
-        report.mkdir(parents=True, exist_ok=True)
-        for f in sorted(tmp.iterdir()):
-            os.replace(f, report / f.name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    write_outputs(out, report, summary, calibrated, result)
     print(f"calibrated rig -> {out} (rig frame = robot base frame); report (summary.json, view_residuals.png) in {report}/")
     return 0

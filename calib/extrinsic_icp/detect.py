@@ -1,5 +1,7 @@
 """Target corners in the capture folder: ``CAPDIR/<camera>/NNNN.png`` is camera <camera>'s image at
-robot pose index NNNN (PNG or TIFF, 8 or 16 bit; any number of digits).
+robot pose index NNNN (PNG or TIFF, 8 or 16 bit; any number of digits; a suffix after an
+underscore is allowed, e.g. ``12_Color.png``). A rig of one camera may have its images directly
+in CAPDIR (no camera folder).
 
 Every image is read with ``rigs.images.read_grey`` and searched with
 ``rigs.detection.detect_target`` using the camera's model (marker sides straight in space).
@@ -20,7 +22,7 @@ import numpy as np
 
 __all__ = ["capture_paths", "detect_captures", "diagnose_image"]
 
-_IMAGE = re.compile(r"^(\d+)\.(png|tif|tiff)$", re.IGNORECASE)
+_IMAGE = re.compile(r"^(\d+)(?:_[A-Za-z0-9-]+)?\.(png|tif|tiff)$", re.IGNORECASE)
 _SUFFIXES = (".png", ".tif", ".tiff")
 #: dictionaries tried when an image shows no marker of the target's dictionary
 _OTHER_DICTIONARIES = ("DICT_4X4_50", "DICT_5X5_100", "DICT_6X6_250", "DICT_7X7_250", "DICT_ARUCO_ORIGINAL",
@@ -51,6 +53,8 @@ def capture_paths(capdir, cameras: Sequence[str], indices=None) -> dict[str, dic
     problems, out = [], {}
     for cam in cameras:
         folder = capdir / cam
+        if not folder.is_dir() and len(cameras) == 1 and any(p.suffix.lower() in _SUFFIXES for p in capdir.iterdir()):
+            folder = capdir  # one camera, its images directly in CAPDIR
         if not folder.is_dir():
             problems.append(f"camera {cam!r}: no folder {folder}")
             continue

@@ -1,0 +1,81 @@
+"""``raxel calib extrinsic --eye-in-hand``: cameras on the flange, a static target (``hand_eye.py``).
+
+Same inputs as the eye-to-hand command (``commands.py``): the rig's models, the target, the robot
+poses (any format of ``rigs.robot_poses.read_robot_poses``; the mount options do not apply) and the
+captures; writes the rig with ``rig_from_camera = ee_from_camera`` (rig frame = flange) and a report
+whose ``summary.json`` holds ``base_from_target``, every OpenCV seed and the leave-one-out table.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["run_eye_in_hand"]
+
+
+def run_eye_in_hand(args, cli) -> int:
+    """The body of ``calib extrinsic --eye-in-hand`` (``args`` of ``commands.register``)."""
+    from calib import check_outputs
+    from rigs import load_rig, parse_target
+    from rigs.robot_poses import read_robot_poses
+
+    from .calibrate import ExtrinsicOptions
+    from .commands import write_outputs
+    from .detect import detect_captures
+    from .hand_eye import calibrate_eye_in_hand, leave_one_out
+
+    for flag, given in (("--ee-from-target", args.ee_from_target), ("--estimate-mount", args.estimate_mount)):
+        if given:
+            raise ValueError(f"{flag} is for a robot-held target; with --eye-in-hand the target is static and "
+                             "base_from_target is estimated")
+    out = Path(args.output)
+    if out.suffix.lower() != ".toml":
+        raise ValueError(f"{out}: the calibrated rig is a TOML file: give -o NAME.toml")
+    report = Path(args.plots) if args.plots else out.with_name(out.stem + "-report")
+    check_outputs((out, "-o", "file"), (report, "--plots" if args.plots else "-o (its report folder)", "folder"))
+    rig = load_rig(args.rig)
+    target = parse_target(args.target)
+    poses = read_robot_poses(args.robot_poses)
+    observations = detect_captures(args.capdir, rig, target, cli.progress, indices=poses.indices,
+                                   skip_empty=args.skip_empty)
+    options = ExtrinsicOptions(loss=args.loss, refine=not args.icp_only)
+    try:
+        result = calibrate_eye_in_hand(rig, target, poses, observations, options)
+        loo = None if args.no_leave_one_out else leave_one_out(rig, target, poses, observations, options,
+                                                               progress=cli.progress)
+    except ValueError as err:
+        raise ValueError(f"{args.capdir}: {err}") from None
+
+    print(f"{args.capdir}: eye-in-hand, {len(poses)} robot poses, {len(result.ee_from_camera)} camera(s), static target "
+          f"{target.name!r} ({target.type}, {target.dictionary})")
+    print(f"{'camera':10s} {'solver':18s} {'RMS px':>8s}")
+    for name, seeds in result.seeds.items():
+        for m, s in seeds.items():
+            print(f"{name:10s} {m:18s} {s.rms_px:8.3f}" + ("  (seed)" if m == result.seed_method else ""))
+        c = result.extrinsics.cameras[name]
+        print(f"{name:10s} {'raxel':18s} {result.rms_px[name]:8.3f}  point-to-ray RMSE {c.rmse_mm:.4f} mm, "
+              f"{c.n_views} views, {c.n_corners} corners, outlier views: {', '.join(map(str, c.outliers)) or '-'}")
+    b = result.base_from_target[:3, 3]
+    print(f"base_from_target: t = [{', '.join(f'{v:.3f}' for v in b)}] mm")
+    if loo is not None:
+        print(f"leave-one-pose-out prediction of held-out views ({loo.folds} folds), RMS:")
+        for line in loo.table():
+            print("  " + line)
+    cams = {}
+    calibrated = result.rig(rig)
+    for name, cam in calibrated.cameras.items():
+        if name in result.ee_from_camera:
+            c = result.extrinsics.cameras[name]
+            cal = {"method": "eye-in-hand", "robot_poses": Path(args.robot_poses).name, "views": c.n_views,
+                   "corners": c.n_corners, "rmse_mm": c.rmse_mm, "max_mm": c.max_mm, "rms_px": result.rms_px[name],
+                   "outlier_views": len(c.outliers), "seed": result.seed_method}
+            cam = type(cam)(cam.name, cam.model, cam.rig_from_camera, cam.model_path, cam.description, cal)
+        cams[name] = cam
+    calibrated = type(calibrated)(cams, calibrated.description or "cameras on the robot flange (rig frame = flange)", None)
+    summary = dict(result.summary(), rig=str(args.rig), target=str(args.target), robot_poses=str(args.robot_poses),
+                   capdir=str(args.capdir), output=str(out), loss=args.loss)
+    if loo is not None:
+        summary["leave_one_out"] = loo.summary()
+    write_outputs(out, report, summary, calibrated, result.extrinsics)
+    print(f"calibrated rig -> {out} (rig frame = the robot flange); report (summary.json, view_residuals.png) in {report}/")
+    return 0

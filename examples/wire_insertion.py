@@ -11,8 +11,12 @@ The library calls, in order::
     sigma_s = triangulate.wire_end_frame(points[-1], tangent, toward_camera)
     sigma_w = triangulate.wire_end_frame(points[-1], tangent, triangulate.label_normal(label))
 
-and the same end from ``triangulate.two_view`` (general two-view, optimal correction) and
-``triangulate.closest_point`` over the rays of three robot poses (n-ray). The images are
+and the same end from ``triangulate.two_view`` (general two-view, optimal correction),
+``triangulate.closest_point`` over the rays of three robot poses (n-ray, the ideal camera poses),
+and ``triangulate.from_robot_poses`` over the same rays placed by what a cell knows: the robot's
+reported flange poses (with its pose noise) and the camera's calibrated hand-eye ``ee_from_camera``
+(``raxel calib extrinsic --eye-in-hand``) instead of an ideal 70 mm translation; its errors are
+in the robot base frame (expressed in camera 0's axes), where the gripper acts. The images are
 rendered by :mod:`examples.scenes`; nothing is learned.
 """
 
@@ -22,11 +26,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rigs import invert, rotate_vectors, transform_points
+from rigs import Rig, RigCamera, invert, make_transform, rotate_vectors, rotvec_to_matrix, transform_points
+from rigs.robot_poses import RobotPoses
 from rigs.simulate import Sensor
 from triangulate import (
-    LABEL_POSITIONS, WireAxis, closest_point, end_tangent, extract_wire, label_features, label_normal, label_position,
-    match_columns, parallel_baseline, tangent_angles, two_view, wire_end_frame,
+    LABEL_POSITIONS, WireAxis, closest_point, end_tangent, extract_wire, from_robot_poses, label_features, label_normal,
+    label_position, match_columns, parallel_baseline, tangent_angles, two_view, view_name, wire_end_frame,
 )
 
 from .scenes import WireScene, render_wire, wire_scene
@@ -34,7 +39,14 @@ from .scenes import WireScene, render_wire, wire_scene
 __all__ = ["WireEstimate", "WireInsertionResult", "run", "report", "table", "write_overlay"]
 
 SENSOR = Sensor(exposure=0.75, vignetting=0.1, blur_sigma_px=0.5)
+#: the camera on the flange (true): 60 mm ahead of the flange, offset and turned
+EE_FROM_CAMERA = make_transform(rotvec_to_matrix([0.02, -0.04, 1.57]), [30.0, -45.0, 60.0])
 
+
+def _perturbed(T, rng, sigma_mm: float, sigma_deg: float) -> np.ndarray:
+    """``T @ [exp(w) | dt]``: Gaussian rotation (deg per axis) and translation (mm per axis)."""
+    return T @ make_transform(rotvec_to_matrix(np.deg2rad(rng.normal(scale=sigma_deg, size=3))),
+                              rng.normal(scale=sigma_mm, size=3))
 
 @dataclass(frozen=True)
 class WireEstimate:
@@ -67,10 +79,15 @@ def _estimate(points: np.ndarray, label: str, n_fit: int) -> WireEstimate:
 
 
 def run(seed: int = 0, *, scale: float = 0.25, label: str | None = None, n_fit: int = 120,
-        gradient: float = 0.3, shadow: float = 0.25, band: float = 0.3) -> WireInsertionResult:
-    """Simulate the scene (seeded), extract, decide the label, triangulate by three methods.
+        gradient: float = 0.3, shadow: float = 0.25, band: float = 0.3, hand_eye=None,
+        hand_eye_error: tuple[float, float] = (0.1, 0.02), robot_sigma: tuple[float, float] = (0.05, 0.01)
+        ) -> WireInsertionResult:
+    """Simulate the scene (seeded), extract, decide the label, triangulate by four methods.
 
     ``n_fit``: axis samples (columns) of the quadratic end fit, scaled with ``scale`` from 0.25.
+    ``hand_eye``: the calibrated ``ee_from_camera`` (4, 4) mm of the flange camera whose truth is
+    :data:`EE_FROM_CAMERA`; None draws one ``hand_eye_error`` (mm, deg per axis) off the truth.
+    ``robot_sigma``: (mm, deg per axis) noise of the robot's reported flange poses.
     """
     rng = np.random.default_rng(seed)
     scene = wire_scene(rng, scale=scale, label=label, gradient=gradient, shadow=shadow, band=band)
@@ -101,6 +118,13 @@ def run(seed: int = 0, *, scale: float = 0.25, label: str | None = None, n_fit: 
         directions.append(rotate_vectors(scene.base_from_camera[k], d))
     p_base, _ = closest_point(np.stack(origins, axis=1), np.stack(directions, axis=1))
     est[f"n-ray ({len(matched)} poses)"] = _estimate(transform_points(invert(scene.base_from_camera[0]), p_base), decided, n_fit)
+    ee_from_camera = _perturbed(EE_FROM_CAMERA, rng, *hand_eye_error) if hand_eye is None else np.asarray(hand_eye, float)
+    reported = np.stack([_perturbed(T @ invert(EE_FROM_CAMERA), rng, *robot_sigma) for T in scene.base_from_camera])
+    rig = Rig({"cam": RigCamera("cam", cam, ee_from_camera)}, "wire camera on the flange")
+    p_base, _ = from_robot_poses(rig, RobotPoses(np.arange(len(matched)), reported, np.eye(4)),
+                                 {view_name("cam", k): uv for k, uv in enumerate(matched)})
+    est[f"robot poses + hand-eye ({len(matched)})"] = _estimate(
+        transform_points(invert(scene.base_from_camera[0]), p_base), decided, n_fit)
     t = scene.end_tangent
     truth = WireEstimate(scene.centreline, scene.end_point, t, wire_end_frame(scene.end_point, t, LABEL_POSITIONS["centred"]),
                          wire_end_frame(scene.end_point, t, label_normal(scene.label)))
@@ -130,10 +154,10 @@ def report(result: WireInsertionResult) -> dict:
 
 def table(rep: dict) -> list[str]:
     lines = [f"label: {rep['label']} (truth {rep['label_truth']})",
-             f"  {'method':22s} {'end (mm)':>8s} {'d alpha':>8s} {'d beta':>8s} {'tangent':>8s}  Sigma_w x/y/z (deg)"]
+             f"  {'method':26s} {'end (mm)':>8s} {'d alpha':>8s} {'d beta':>8s} {'tangent':>8s}  Sigma_w x/y/z (deg)"]
     for name, m in rep["methods"].items():
         ax = "/".join(f"{v:.2f}" for v in m["sigma_w_axes_deg"])
-        lines.append(f"  {name:22s} {m['end_mm']:8.3f} {m['alpha_deg']:+8.3f} {m['beta_deg']:+8.3f} {m['tangent_deg']:8.3f}  {ax}")
+        lines.append(f"  {name:26s} {m['end_mm']:8.3f} {m['alpha_deg']:+8.3f} {m['beta_deg']:+8.3f} {m['tangent_deg']:8.3f}  {ax}")
     return lines
 
 

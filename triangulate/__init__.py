@@ -15,6 +15,7 @@ from .geometry import (
     solve_pnp, tangent_angles, wire_end_frame,
 )
 from .lines import Line2D, Line3D, fit_line_3d, fit_line_ransac, line_from_parallel_views, line_from_views
+from .robot_poses import from_robot_poses, posed_rig, split_view_name, view_name
 from .stereo import Rectification, focal_length_px, moved_camera, parallel_baseline, rectify, two_view
 from .wire import (
     LABEL_POSITIONS, LabelFeatures, LabelOptions, WireAxis, WireOptions, extract_wire, label_features, label_normal,
@@ -28,7 +29,7 @@ __all__ = [
     "parallel_baseline", "moved_camera", "two_view", "focal_length_px", "Rectification", "rectify",
     "Curve", "curve_through", "curve_from_keypoints", "end_tangent", "tangent_angles", "wire_end_frame",
     "grasp_pose", "grasp_clearance_mm", "rotation_between", "solve_pnp",
-    "ViewSelection", "drop_inconsistent_views",
+    "ViewSelection", "drop_inconsistent_views", "from_robot_poses", "posed_rig", "view_name", "split_view_name",
     "Line2D", "Line3D", "fit_line_ransac", "fit_line_3d", "line_from_views", "line_from_parallel_views",
     "WireOptions", "WireAxis", "extract_wire", "LabelOptions", "LabelFeatures", "LABEL_POSITIONS", "label_features",
     "label_position", "label_normal", "match_columns",

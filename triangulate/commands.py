@@ -23,6 +23,9 @@ def register(cli) -> None:
     s.add_argument("--max-rmse-ratio", type=float, default=5.0,
                    help="flag a point 'inconsistent' when its RMSE exceeds this many times what the keypoint noise "
                         "(--pixel-sigma, else 1 px) predicts (default 5)")
+    s.add_argument("--robot-poses", metavar="POSES",
+                   help="cameras on the flange (an eye-in-hand rig): keypoints of views CAMERA@POSE_INDEX at these "
+                        "robot poses (any robot-poses format); points in the robot base frame")
     s.set_defaults(func=_cmd_triangulate)
 
     s = cli.commands.add_parser("validate", help="metrology validation of a calibrated rig")
@@ -53,14 +56,25 @@ def _cmd_triangulate(args, cli) -> int:
         raise ValueError(f"--max-rmse must be > 0 mm, got {args.max_rmse}")
     rig = load_rig(args.rig)
     ids, keypoints = load_keypoints(args.keypoints)
+    if args.robot_poses:
+        from rigs.robot_poses import read_robot_poses
+
+        from .robot_poses import posed_rig
+
+        try:
+            rig = posed_rig(rig, read_robot_poses(args.robot_poses), keypoints)
+        except (KeyError, ValueError) as err:
+            raise ValueError(f"{args.keypoints}: {err.args[0] if err.args else err} (--robot-poses {args.robot_poses})") from None
     points, rmse, info, cov, uncertainty, note = _solve_with_uncertainty(rig, keypoints, args.pixel_sigma, args.max_rmse)
     sigma = args.pixel_sigma or 1.0
     expected = expected_rmse_mm(rig, keypoints, points, sigma, used=info.used)
     save_points(args.output, ids, points, rmse, info, list(keypoints), cov, expected_rmse_mm=expected,
-                max_rmse_ratio=args.max_rmse_ratio, rig=str(args.rig), keypoints=str(args.keypoints), uncertainty=uncertainty)
+                max_rmse_ratio=args.max_rmse_ratio, rig=str(args.rig), keypoints=str(args.keypoints), uncertainty=uncertainty,
+                robot_poses=args.robot_poses, points_frame="robot base" if args.robot_poses else None)
     ok = (info.status == 0) & np.isfinite(points).all(axis=1)
     bad = ok & inconsistent(rmse, expected, args.max_rmse_ratio)
-    print(f"{int((ok & ~bad).sum())}/{len(ids)} points triangulated, {int(bad.sum())} inconsistent -> {args.output}")
+    frame = " (robot base frame)" if args.robot_poses else ""
+    print(f"{int((ok & ~bad).sum())}/{len(ids)} points triangulated{frame}, {int(bad.sum())} inconsistent -> {args.output}")
     print(f"  {note}")
     if bad.any():
         worst = sorted(np.flatnonzero(bad), key=lambda i: -rmse[i] / expected[i])

@@ -62,31 +62,6 @@ def _table(result) -> list[str]:
     return lines
 
 
-def write_outputs(out: Path, report: Path, summary: dict, calibrated, result) -> None:
-    """Render the report (summary.json, view_residuals.png of ``result``) into a temporary folder,
-    write the rig atomically, then move the report into place."""
-    import os
-    import shutil
-    import tempfile
-
-    from rigs import save_rig
-    from rigs.fileio import write_json
-
-    from .plots import plot_view_residuals
-
-    report.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{report.name}.", suffix=".part", dir=report.parent))
-    try:
-        write_json(tmp / "summary.json", summary)
-        plot_view_residuals(result, tmp / "view_residuals.png")
-        save_rig(calibrated, out)
-        report.mkdir(parents=True, exist_ok=True)
-        for f in sorted(tmp.iterdir()):
-            os.replace(f, report / f.name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
 def _cmd_calib_extrinsic(args, cli) -> int:
     if args.eye_in_hand:
         from .hand_eye_command import run_eye_in_hand
@@ -100,6 +75,7 @@ def _cmd_calib_extrinsic(args, cli) -> int:
 
     from .calibrate import ExtrinsicOptions, calibrate_extrinsics
     from .detect import detect_captures
+    from .report import write_outputs
 
     out = Path(args.output)
     if out.suffix.lower() != ".toml":

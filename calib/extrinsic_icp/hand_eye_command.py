@@ -20,7 +20,7 @@ def run_eye_in_hand(args, cli) -> int:
     from rigs.robot_poses import read_robot_poses
 
     from .calibrate import ExtrinsicOptions
-    from .commands import write_outputs
+    from .report import write_outputs
     from .detect import detect_captures
     from .hand_eye import calibrate_eye_in_hand, leave_one_out
 

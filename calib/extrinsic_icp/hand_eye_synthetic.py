@@ -35,14 +35,21 @@ class HandEyeCell:
 
 
 def hand_eye_cell(n_poses: int = 20, seed: int = 0, *, distance_mm: float = 450.0, tilt_deg: float = 35.0,
-                  margin_px: float = 10.0) -> HandEyeCell:
+                  square_mm: float = 40.0, baseline_mm: float = 0.0, margin_px: float = 10.0) -> HandEyeCell:
     """A RealSense-like 1280 x 720 pinhole (f = 920 px, mild distortion) on the flange looking at a
-    7 x 5 ChArUco board of 40 mm squares (DICT_5X5_100) from ``n_poses`` random robot poses."""
+    7 x 5 ChArUco board of ``square_mm`` squares (markers 0.8 of it, DICT_5X5_100) from ``n_poses``
+    random robot poses. ``baseline_mm`` > 0 adds a second camera "right", that far along the
+    first one's x axis and turned 2 degrees towards it (a binocular head)."""
     rng = np.random.default_rng(seed)
     model = PinholeCamera((1280, 720), [[920.0, 0, 640.5], [0, 920.0, 359.5], [0, 0, 1]], [0.08, -0.15, 0.0005, -0.0003, 0.05])
     ee_from_camera = make_transform(rotvec_to_matrix([0.03, -0.05, 1.2]), [35.0, -48.0, 62.0])
-    rig = Rig({"cam": RigCamera("cam", model, ee_from_camera)}, "simulated eye-in-hand")
-    target = Target(type="charuco", dictionary="DICT_5X5_100", markers=(7, 5), square_mm=40.0, marker_mm=30.0,
+    cameras = {"cam": RigCamera("cam", model, ee_from_camera)}
+    if baseline_mm > 0:
+        right = ee_from_camera @ make_transform(rotvec_to_matrix([0.0, np.deg2rad(-2.0), 0.0]), [baseline_mm, 0.0, 0.0])
+        cameras["right"] = RigCamera("right", model, right)
+    rig = Rig(cameras, "simulated eye-in-hand")
+    target = Target(type="charuco", dictionary="DICT_5X5_100", markers=(7, 5), square_mm=square_mm,
+                    marker_mm=0.8 * square_mm,
                     name="hand-eye-board")
     _, X = target.features()
     centre = X.mean(axis=0)
@@ -58,10 +65,14 @@ def hand_eye_cell(n_poses: int = 20, seed: int = 0, *, distance_mm: float = 450.
         aim = c_base + rng.normal(scale=30.0, size=3) * [1, 1, 0]
         roll = rng.uniform(-np.pi / 2, np.pi / 2)
         base_from_camera = look_at(eye, aim, up=(np.cos(roll), np.sin(roll), 0.0))
-        camera_from_target = invert(base_from_camera) @ base_from_target
-        uv = model.project(X @ camera_from_target[:3, :3].T + camera_from_target[:3, 3])
-        if np.isfinite(uv).all() and model.in_image(uv, -margin_px).all():
-            poses.append(base_from_camera @ invert(ee_from_camera))
+        base_from_ee = base_from_camera @ invert(ee_from_camera)
+        ok = True
+        for cam in cameras.values():
+            camera_from_target = invert(base_from_ee @ cam.rig_from_camera) @ base_from_target
+            uv = model.project(X @ camera_from_target[:3, :3].T + camera_from_target[:3, 3])
+            ok &= bool(np.isfinite(uv).all() and model.in_image(uv, -margin_px).all())
+        if ok:
+            poses.append(base_from_ee)
     return HandEyeCell(rig, target, base_from_target, RobotPoses(np.arange(n_poses), np.array(poses), np.eye(4)))
 
 

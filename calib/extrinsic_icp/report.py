@@ -1,0 +1,33 @@
+"""Writing an extrinsic calibration's outputs: the rig and its report folder, so that a failure leaves
+neither half-written (used by ``raxel calib extrinsic`` in both modes)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["write_outputs"]
+
+
+def write_outputs(out: Path, report: Path, summary: dict, calibrated, result) -> None:
+    """Render the report (summary.json, view_residuals.png of ``result``) into a temporary folder,
+    write the rig atomically, then move the report into place."""
+    import os
+    import shutil
+    import tempfile
+
+    from rigs import save_rig
+    from rigs.fileio import write_json
+
+    from .plots import plot_view_residuals
+
+    report.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{report.name}.", suffix=".part", dir=report.parent))
+    try:
+        write_json(tmp / "summary.json", summary)
+        plot_view_residuals(result, tmp / "view_residuals.png")
+        save_rig(calibrated, out)
+        report.mkdir(parents=True, exist_ok=True)
+        for f in sorted(tmp.iterdir()):
+            os.replace(f, report / f.name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

@@ -52,6 +52,7 @@ def test_pixel_noise_only_raxel_is_far_closer_to_the_truth_than_opencv():
     assert 0.12 < res.rms_px["cam"] < 0.15
 
 
+@pytest.mark.slow
 def test_two_cameras_on_one_flange_share_the_target():
     cell = hand_eye_cell(10, seed=2, baseline_mm=50.0)
     obs = observe(cell, 0.05, rng=4)
@@ -77,6 +78,27 @@ def test_opencv_seed_and_prediction_of_one_view_agree_with_the_truth():
         opencv_hand_eye(cell.poses.base_from_ee, np.array([vp[i] for i in cell.poses.indices]), "zhang")
 
 
+def test_robot_pose_corrections_bring_the_hand_eye_closer_and_name_a_bad_pose():
+    # robot 0.05 mm / 0.01 deg per axis, pose 4 off by 0.6 mm more: trusting the robot puts the
+    # pose errors into the camera; with the prior it is closer, and pose 4 is named
+    cell = hand_eye_cell(12, seed=0)
+    rng = np.random.default_rng(1)
+    obs = observe(cell, 0.1, rng)
+    noisy = perturb_poses(cell.poses, rng, translation_mm=0.05, rotation_rad=np.deg2rad(0.01))
+    B = noisy.base_from_ee.copy()
+    B[4, :3, 3] += [0.6, 0.0, 0.0]
+    noisy = type(noisy)(noisy.indices, B, noisy.ee_from_target)
+    plain = calibrate_eye_in_hand(cell.rig, cell.target, noisy, obs)
+    fixed = calibrate_eye_in_hand(cell.rig, cell.target, noisy, obs, robot_sigma=(0.05, 0.01))
+    e_plain = pose_errors(cell.ee_from_camera("cam"), plain.ee_from_camera["cam"])
+    e_fixed = pose_errors(cell.ee_from_camera("cam"), fixed.ee_from_camera["cam"])
+    assert e_fixed[1] < 0.7 * e_plain[1] and e_fixed[0] < e_plain[0]
+    assert fixed.bad_poses == (4,)
+    # a flange shift at 450 mm looks like a flange turn: the prior takes the cheaper mix of both
+    assert max(fixed.pose_corrections, key=lambda i: fixed.pose_corrections[i][1]) == 4
+    assert plain.pose_corrections == {} and plain.bad_poses == ()
+
+
 @pytest.mark.slow
 def test_leave_one_out_with_robot_noise_beats_opencv_and_nears_the_noise_floor():
     # 0.1 px corners, robot 0.05 mm / 0.01 deg per axis: the held-out views' corners cannot be
@@ -85,14 +107,14 @@ def test_leave_one_out_with_robot_noise_beats_opencv_and_nears_the_noise_floor()
     rng = np.random.default_rng(1)
     obs = observe(cell, 0.1, rng)
     noisy = perturb_poses(cell.poses, rng, translation_mm=0.05, rotation_rad=np.deg2rad(0.01))
-    loo = leave_one_out(cell.rig, cell.target, noisy, obs)
+    loo = leave_one_out(cell.rig, cell.target, noisy, obs, robot_sigma=(0.05, 0.01))
     ids, X = cell.target.features()
     floor = np.sqrt(np.mean(np.concatenate([
         predict_view(cell.rig["cam"].model, cell.ee_from_camera("cam"), cell.base_from_target, noisy.pose(i), X,
                      obs["cam"][i].uv)[0] for i in noisy.indices]) ** 2))
     ratio_px, ratio_mm = loo.ratio("cam")
-    assert ratio_px < 1.0 and ratio_mm < 1.0
-    assert loo.rms_px["raxel"]["cam"] < 1.35 * floor
+    assert ratio_px < 0.95 and ratio_mm < 1.0
+    assert loo.rms_px["raxel"]["cam"] < 1.25 * floor
 
 
 def _real_rig():

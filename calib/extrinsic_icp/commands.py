@@ -33,6 +33,10 @@ def register(cli) -> None:
     s.add_argument("--eye-in-hand", action="store_true",
                    help="cameras on the flange, a static target: estimate every ee_from_camera and base_from_target "
                         "(rig frame = flange); seeded by OpenCV's hand-eye solvers, compared by leave-one-out")
+    s.add_argument("--robot-sigma-mm", type=float, metavar="MM",
+                   help="eye-in-hand: the robot's pose accuracy per axis (mm); with --robot-sigma-deg, every robot pose "
+                        "gets a correction with this prior, estimated jointly")
+    s.add_argument("--robot-sigma-deg", type=float, metavar="DEG", help="eye-in-hand: the robot's rotation accuracy per axis")
     s.add_argument("--no-leave-one-out", action="store_true",
                    help="eye-in-hand: skip the leave-one-pose-out comparison with OpenCV's hand-eye solvers")
     s.add_argument("-o", "--output", required=True,
@@ -67,6 +71,8 @@ def _cmd_calib_extrinsic(args, cli) -> int:
         from .hand_eye_command import run_eye_in_hand
 
         return run_eye_in_hand(args, cli)
+    if args.robot_sigma_mm is not None or args.robot_sigma_deg is not None:
+        raise ValueError("--robot-sigma-mm / --robot-sigma-deg are used with --eye-in-hand")
     import numpy as np
 
     from calib import check_outputs

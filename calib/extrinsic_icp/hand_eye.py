@@ -19,6 +19,8 @@ the mount, which the eye-to-hand problem knows from the gripper and this one doe
 3. **ICP and the joint refinement** of the dual problem, twice: the second pass starts from the
    first pass's ``base_from_target``, so that the corner scales (inflated by the ICP residuals
    when the robot's errors add to the pixel noise) are measured at a good mount.
+4. With the robot's stated accuracy (``robot_sigma``): a correction of every robot pose with that
+   prior, jointly with the cameras and the target (``hand_eye_robot.refine_with_robot_errors``).
 
 :func:`leave_one_out` predicts each held-out robot pose's corners (pixels and mm) from the
 other poses, for raxel and for every OpenCV method, on the same detections.
@@ -26,7 +28,7 @@ other poses, for raxel and for every OpenCV method, on the same detections.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Mapping
 
 import numpy as np
@@ -135,7 +137,10 @@ class HandEyeResult:
     seed_method : the method whose solution started the refinement
     extrinsics : the dual eye-to-hand result (``base`` = flange, mount = ``base_from_target``):
         per camera its corners, views, RMSE / max point-to-ray distance (mm), outliers
-    rms_px : {camera: reprojection RMS, pixels, of the corners kept}
+    rms_px : {camera: reprojection RMS, pixels, of the corners kept, through the reported poses}
+    pose_corrections : {pose index: (mm, deg)} size of each robot pose's estimated correction
+        (with ``robot_sigma``; else empty)
+    bad_poses : pose indices whose correction exceeds 3 sigma of the prior on some axis
     """
 
     ee_from_camera: dict[str, np.ndarray]
@@ -144,6 +149,8 @@ class HandEyeResult:
     seed_method: str
     extrinsics: ExtrinsicResult
     rms_px: dict[str, float]
+    pose_corrections: dict = field(default_factory=dict)
+    bad_poses: tuple = ()
 
     def rig(self, rig: Rig) -> Rig:
         """``rig`` with every calibrated camera's ``rig_from_camera`` = ``ee_from_camera`` (rig frame = flange)."""
@@ -162,7 +169,9 @@ class HandEyeResult:
             cams[n] = s
         return {"mode": "eye-in-hand", "rig_frame": "flange (ee)", "base_from_target": self.base_from_target.tolist(),
                 "seed_method": self.seed_method, "refine_steps": self.extrinsics.refine_steps,
-                "refine_converged": self.extrinsics.refine_converged, "cameras": cams}
+                "refine_converged": self.extrinsics.refine_converged, "cameras": cams,
+                "pose_corrections": {str(i): {"mm": v[0], "deg": v[1]} for i, v in self.pose_corrections.items()},
+                "bad_poses": list(self.bad_poses)}
 
 
 def _view_arrays(target: Target, det):
@@ -207,7 +216,7 @@ def _seeds(rig, target, poses: RobotPoses, observations, methods) -> dict[str, d
 def calibrate_eye_in_hand(rig: Rig, target: Target, robot_poses: RobotPoses,
                           observations: Mapping[str, Mapping[int, object]],
                           options: ExtrinsicOptions = ExtrinsicOptions(),
-                          methods=HAND_EYE_METHODS) -> HandEyeResult:
+                          methods=HAND_EYE_METHODS, robot_sigma: tuple[float, float] | None = None) -> HandEyeResult:
     """``ee_from_camera`` of every camera on the flange and ``base_from_target`` of a static target.
 
     Parameters
@@ -218,6 +227,8 @@ def calibrate_eye_in_hand(rig: Rig, target: Target, robot_poses: RobotPoses,
     observations : ``{camera: {pose index: detection}}`` as for ``calibrate_extrinsics``
     options : the dual problem's options (``estimate_mount`` is forced on: it is ``base_from_target``)
     methods : OpenCV solvers to run as seeds (:data:`HAND_EYE_METHODS`)
+    robot_sigma : the robot's pose accuracy (mm, deg per axis): also estimate a correction of every
+        robot pose with that prior (step 4); None trusts the robot poses
 
     Raises ``ValueError`` naming the camera for too few views or no OpenCV solution.
     """
@@ -237,9 +248,42 @@ def calibrate_eye_in_hand(rig: Rig, target: Target, robot_poses: RobotPoses,
         if not options.refine:
             break
     ee_from_camera = {n: c.base_from_camera for n, c in dual.cameras.items()}
-    rms = {n: _rms_px(rig[n].model, target, {i: d for i, d in observations[n].items() if i not in dual.cameras[n].outliers},
-                      robot_poses, T, mount) for n, T in ee_from_camera.items()}
-    return HandEyeResult(ee_from_camera, mount, seeds, best.method, dual, rms)
+    kept = {n: {i: d for i, d in observations[n].items() if i not in dual.cameras[n].outliers} for n in ee_from_camera}
+    corrections, bad = {}, ()
+    if robot_sigma is not None:
+        ee_from_camera, mount, corrections, bad = _with_robot_errors(rig, target, robot_poses, kept, ee_from_camera,
+                                                                     mount, robot_sigma, options)
+    rms = {n: _rms_px(rig[n].model, target, kept[n], robot_poses, T, mount) for n, T in ee_from_camera.items()}
+    return HandEyeResult(ee_from_camera, mount, seeds, best.method, dual, rms, corrections, bad)
+
+
+def _with_robot_errors(rig, target, poses: RobotPoses, kept, ee_from_camera, mount, robot_sigma, options):
+    from rigs.transforms import matrix_to_rotvec
+
+    from .hand_eye_robot import refine_with_robot_errors
+
+    names = list(ee_from_camera)
+    row_of = {int(i): k for k, i in enumerate(poses.indices)}
+    cam, pose, X, uv, sig = [], [], [], [], []
+    for c, n in enumerate(names):
+        for i, det in kept[n].items():
+            x, u = _view_arrays(target, det)
+            s = getattr(det, "sigma_px", None)
+            s = np.full(len(u), options.default_sigma_px) if s is None else np.asarray(s, float).ravel()
+            cam += [c] * len(u)
+            pose += [row_of[int(i)]] * len(u)
+            X.append(x)
+            uv.append(u)
+            sig.append(np.where(np.isfinite(s) & (s > 0), s, options.default_sigma_px))
+    ref = refine_with_robot_errors([rig[n].model for n in names], cam, pose, np.concatenate(X), np.concatenate(uv),
+                                   np.concatenate(sig), poses.base_from_ee, np.array([ee_from_camera[n] for n in names]),
+                                   mount, *robot_sigma, loss_scale=options.loss_scale)
+    seen = sorted(set(pose))
+    corrections = {int(poses.indices[k]): (float(np.linalg.norm(ref.corrections[k][:3, 3])),
+                                           float(np.degrees(np.linalg.norm(matrix_to_rotvec(ref.corrections[k][:3, :3])))))
+                   for k in seen}
+    bad = tuple(int(poses.indices[k]) for k in seen if ref.correction_sigma[k] > 3.0)
+    return dict(zip(names, ref.ee_from_camera)), ref.base_from_target, corrections, bad
 
 
 @dataclass(frozen=True)
@@ -276,12 +320,13 @@ class LeaveOneOut:
 
 def leave_one_out(rig: Rig, target: Target, robot_poses: RobotPoses, observations: Mapping[str, Mapping[int, object]],
                   options: ExtrinsicOptions = ExtrinsicOptions(), methods=HAND_EYE_METHODS,
-                  progress=None) -> LeaveOneOut:
+                  progress=None, robot_sigma: tuple[float, float] | None = None) -> LeaveOneOut:
     """Hold every robot pose out in turn, calibrate on the rest (raxel, and each OpenCV method as
     it is: its ``ee_from_camera`` and ``base_from_target``), and predict the held-out views' corners.
 
     A method is scored only on the folds where it found a solution for every camera (the table
-    lists it only when it found one in all folds). ``progress(total=..., desc=...)`` is an optional bar.
+    lists it only when it found one in all folds). ``progress(total=..., desc=...)`` is an optional bar;
+    ``robot_sigma`` as for :func:`calibrate_eye_in_hand` (the held-out pose is predicted as reported).
     """
     check_observations(observations, rig, target, robot_poses)
     observations = {n: observations[n] for n in rig.names if n in observations}
@@ -293,7 +338,7 @@ def leave_one_out(rig: Rig, target: Target, robot_poses: RobotPoses, observation
     try:
         for i in held:
             train = {n: {j: d for j, d in v.items() if j != i} for n, v in observations.items()}
-            res = calibrate_eye_in_hand(rig, target, robot_poses, train, options, methods)
+            res = calibrate_eye_in_hand(rig, target, robot_poses, train, options, methods, robot_sigma)
             solutions = {"raxel": {n: (res.ee_from_camera[n], res.base_from_target) for n in observations}}
             for m in methods:
                 if all(m in res.seeds[n] for n in observations):

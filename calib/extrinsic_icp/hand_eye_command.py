@@ -28,6 +28,12 @@ def run_eye_in_hand(args, cli) -> int:
         if given:
             raise ValueError(f"{flag} is for a robot-held target; with --eye-in-hand the target is static and "
                              "base_from_target is estimated")
+    sigma = (args.robot_sigma_mm, args.robot_sigma_deg)
+    if (sigma[0] is None) != (sigma[1] is None):
+        raise ValueError("give both --robot-sigma-mm and --robot-sigma-deg (the robot's accuracy) or neither")
+    if sigma[0] is not None and not (sigma[0] > 0 and sigma[1] > 0):
+        raise ValueError(f"--robot-sigma-mm and --robot-sigma-deg must be > 0, got {sigma[0]} and {sigma[1]}")
+    robot_sigma = None if sigma[0] is None else sigma
     out = Path(args.output)
     if out.suffix.lower() != ".toml":
         raise ValueError(f"{out}: the calibrated rig is a TOML file: give -o NAME.toml")
@@ -40,9 +46,9 @@ def run_eye_in_hand(args, cli) -> int:
                                    skip_empty=args.skip_empty)
     options = ExtrinsicOptions(loss=args.loss, refine=not args.icp_only)
     try:
-        result = calibrate_eye_in_hand(rig, target, poses, observations, options)
+        result = calibrate_eye_in_hand(rig, target, poses, observations, options, robot_sigma=robot_sigma)
         loo = None if args.no_leave_one_out else leave_one_out(rig, target, poses, observations, options,
-                                                               progress=cli.progress)
+                                                               progress=cli.progress, robot_sigma=robot_sigma)
     except ValueError as err:
         raise ValueError(f"{args.capdir}: {err}") from None
 
@@ -55,6 +61,11 @@ def run_eye_in_hand(args, cli) -> int:
         c = result.extrinsics.cameras[name]
         print(f"{name:10s} {'raxel':18s} {result.rms_px[name]:8.3f}  point-to-ray RMSE {c.rmse_mm:.4f} mm, "
               f"{c.n_views} views, {c.n_corners} corners, outlier views: {', '.join(map(str, c.outliers)) or '-'}")
+    if robot_sigma is not None:
+        worst = sorted(result.pose_corrections.items(), key=lambda kv: -kv[1][0])[:3]
+        print(f"robot pose corrections (prior {robot_sigma[0]:g} mm / {robot_sigma[1]:g} deg per axis): largest "
+              + ", ".join(f"pose {i} {mm:.3f} mm / {deg:.4f} deg" for i, (mm, deg) in worst)
+              + (f"; beyond 3 sigma (bad poses): {', '.join(map(str, result.bad_poses))}" if result.bad_poses else ""))
     b = result.base_from_target[:3, 3]
     print(f"base_from_target: t = [{', '.join(f'{v:.3f}' for v in b)}] mm")
     if loo is not None:
@@ -68,7 +79,8 @@ def run_eye_in_hand(args, cli) -> int:
             c = result.extrinsics.cameras[name]
             cal = {"method": "eye-in-hand", "robot_poses": Path(args.robot_poses).name, "views": c.n_views,
                    "corners": c.n_corners, "rmse_mm": c.rmse_mm, "max_mm": c.max_mm, "rms_px": result.rms_px[name],
-                   "outlier_views": len(c.outliers), "seed": result.seed_method}
+                   "outlier_views": len(c.outliers), "seed": result.seed_method,
+                   "robot_pose_corrections": robot_sigma is not None}
             cam = type(cam)(cam.name, cam.model, cam.rig_from_camera, cam.model_path, cam.description, cal)
         cams[name] = cam
     calibrated = type(calibrated)(cams, calibrated.description or "cameras on the robot flange (rig frame = flange)", None)

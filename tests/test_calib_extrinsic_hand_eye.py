@@ -149,3 +149,17 @@ def test_eye_in_hand_refuses_mount_options(tmp_path):
     code = cli.main(["calib", "extrinsic", "--eye-in-hand", str(tmp_path), "--rig", "r.toml", "--target", UR5E_BOARD,
                      "--robot-poses", "p.txt", "--estimate-mount", "-o", str(tmp_path / "o.toml")])
     assert code == 2
+
+
+def test_one_camera_reads_suffixed_images_directly_in_the_capture_folder(tmp_path):
+    from calib.extrinsic_icp.detect import capture_paths
+
+    for i in (0, 1, 12):
+        (tmp_path / f"{i}_Color.png").write_bytes(b"")
+    paths = capture_paths(tmp_path, ["realsense"], indices=[0, 1, 12])
+    assert sorted(paths["realsense"]) == [0, 1, 12] and paths["realsense"][12].name == "12_Color.png"
+    (tmp_path / "12_Depth.png").write_bytes(b"")
+    with pytest.raises(ValueError, match="two images for one pose index"):
+        capture_paths(tmp_path, ["realsense"])
+    with pytest.raises(ValueError, match="no folder"):  # two cameras need their folders
+        capture_paths(tmp_path, ["left", "right"])

@@ -19,9 +19,11 @@ def register(cli) -> None:
     s = cli.calib.add_parser("extrinsic", help="rig poses in the robot base frame from a robot-held ArUco target (ICP)")
     s.add_argument("capdir", metavar="CAPDIR", help="captures: CAPDIR/<camera>/NNNN.png at robot pose index NNNN")
     s.add_argument("--rig", required=True, help="rig TOML with every camera's model (poses are not used)")
-    s.add_argument("--target", required=True, help="target TOML (raxel.target) of the robot-held board")
+    s.add_argument("--target", required=True, help="target TOML (raxel.target) of the robot-held board (with "
+                                                   "--eye-in-hand: the static one; a spec string works too)")
     s.add_argument("--robot-poses", required=True, metavar="POSES",
-                   help="robot poses: JSON (raxel.robot-poses v1) or CSV (index,x,y,z,qw,qx,qy,qz; mm)")
+                   help="robot poses: JSON (raxel.robot-poses v1), CSV (index,x,y,z,qw,qx,qy,qz; mm) or the "
+                        "UR scripts' text export (.txt: N: Rotation: [rad] Translation: [m])")
     s.add_argument("--ee-from-target", metavar="JSON",
                    help="the mount (target in the flange frame): a JSON file with 'ee_from_target' (4x4 mm); "
                         "required for CSV poses, overrides the poses file's")

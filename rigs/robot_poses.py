@@ -266,8 +266,10 @@ def _read_csv(path: Path, ee_from_target, require_mount: bool = True) -> RobotPo
 
 
 def read_robot_poses(path, ee_from_target=None, *, require_mount: bool = True) -> RobotPoses:
-    """Read robot poses from JSON (``raxel.robot-poses`` v1) or CSV (by the ``.csv`` or ``.txt``
-    suffix; named columns, see the module docstring).
+    """Read robot poses from JSON (``raxel.robot-poses`` v1), CSV (by the ``.csv`` suffix; named
+    columns, see the module docstring) or a ``.txt``: the UR scripts' text export when its content
+    is that (``rigs.robot_poses_ur_text``; it has no mount: a placeholder unless ``ee_from_target``
+    is given - eye-in-hand needs none), else CSV.
 
     Parameters
     ----------
@@ -281,6 +283,14 @@ def read_robot_poses(path, ee_from_target=None, *, require_mount: bool = True) -
     ValueError / FileNotFoundError naming the file (and the pose) for anything malformed.
     """
     path = Path(path)
+    if path.suffix.lower() == ".txt" and path.is_file():
+        from .robot_poses_ur_text import is_ur_pose_text, read_ur_pose_text
+
+        if is_ur_pose_text(path.read_text(errors="replace")):  # the UR scripts' text export (metres, rotation vectors)
+            indices, poses = read_ur_pose_text(path)
+            given = ee_from_target is not None
+            mount = _matrix(ee_from_target, f"{path}: ee_from_target") if given else np.eye(4)
+            return RobotPoses(indices, poses, mount, path, "rotation vector", given)
     if path.suffix.lower() in (".csv", ".txt"):
         return _read_csv(path, ee_from_target, require_mount)
     data = read_json(path, "robot-poses file")

@@ -19,10 +19,12 @@ def register(cli) -> None:
     s = cli.calib.add_parser("extrinsic", help="rig poses in the robot base frame from a robot-held ArUco target (ICP)")
     s.add_argument("capdir", metavar="CAPDIR", help="captures: CAPDIR/<camera>/NNNN.png at robot pose index NNNN")
     s.add_argument("--rig", required=True, help="rig TOML with every camera's model (poses are not used)")
-    s.add_argument("--target", required=True, help="target TOML (raxel.target) of the robot-held board")
+    s.add_argument("--target", required=True, help="target TOML (raxel.target) of the robot-held board (with "
+                                                   "--eye-in-hand: the static one; a spec string works too)")
     s.add_argument("--robot-poses", required=True, metavar="POSES",
-                   help="robot poses: JSON (raxel.robot-poses v1) or CSV with named columns (index,x,y,z,qw,qx,qy,qz in "
-                        "mm; UR x_m,y_m,z_m,rx,ry,rz; ABB q1..q4; KUKA a,b,c: docs/FORMATS.md)")
+                   help="robot poses: JSON (raxel.robot-poses v1), CSV with named columns (index,x,y,z,qw,qx,qy,qz in "
+                        "mm; UR x_m,y_m,z_m,rx,ry,rz; ABB q1..q4; KUKA a,b,c: docs/FORMATS.md) or the UR scripts' text "
+                        "export (.txt: N: Rotation: [rad] Translation: [m])")
     s.add_argument("--ee-from-target", metavar="JSON",
                    help="the mount (target in the flange frame): a JSON file with 'ee_from_target' (4x4 mm); "
                         "required for CSV poses unless --estimate-mount, overrides the poses file's")
@@ -45,7 +47,13 @@ def register(cli) -> None:
     s.add_argument("--skip-empty", action="store_true",
                    help="leave out images without target corners (the default; kept for old scripts): they are listed, "
                         "and only a camera keeping fewer than 3 views fails")
-    s.add_argument("-o", "--output", required=True, help="calibrated rig TOML (rig frame = robot base frame)")
+    s.add_argument("--eye-in-hand", action="store_true",
+                   help="cameras on the flange, a static target: estimate every ee_from_camera and base_from_target "
+                        "(rig frame = flange); seeded by OpenCV's hand-eye solvers, compared by leave-one-out")
+    s.add_argument("--no-leave-one-out", action="store_true",
+                   help="eye-in-hand: skip the leave-one-pose-out comparison with OpenCV's hand-eye solvers")
+    s.add_argument("-o", "--output", required=True,
+                   help="calibrated rig TOML (rig frame = robot base frame; with --eye-in-hand the flange)")
     s.add_argument("--plots", metavar="DIR", help="report folder: summary.json, view_residuals.png "
                                                   "(default OUTPUT_STEM-report beside the rig)")
     s.set_defaults(func=_cmd_calib_extrinsic)
@@ -114,21 +122,20 @@ def _refusal(result, diagnosis, args) -> str:
 
 
 def _cmd_calib_extrinsic(args, cli) -> int:
-    import os
-    import shutil
-    import tempfile
+    if args.eye_in_hand:
+        from .hand_eye_command import run_eye_in_hand
 
+        return run_eye_in_hand(args, cli)
     import numpy as np
 
     from calib import check_outputs
-    from rigs import load_rig, load_target, save_rig
-    from rigs.fileio import write_json
+    from rigs import load_rig, load_target
+    from rigs.robot_poses import read_robot_poses
 
     from .calibrate import ExtrinsicOptions, calibrate_extrinsics, icp_fit
     from .robot_checks import diagnose
     from .detect import detect_captures
-    from .plots import plot_view_residuals
-    from rigs.robot_poses import read_robot_poses
+    from .report import write_outputs
 
     out = Path(args.output)
     if out.suffix.lower() != ".toml":
@@ -215,16 +222,6 @@ def _cmd_calib_extrinsic(args, cli) -> int:
         summary["edge_growth"] = growth
         print(growth_line(growth))
 
-    report.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{report.name}.", suffix=".part", dir=report.parent))
-    try:
-        write_json(tmp / "summary.json", summary)
-        plot_view_residuals(result, tmp / "view_residuals.png")
-        save_rig(calibrated, out)
-        report.mkdir(parents=True, exist_ok=True)
-        for f in sorted(tmp.iterdir()):
-            os.replace(f, report / f.name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    write_outputs(out, report, summary, calibrated, result)
     print(f"calibrated rig -> {out} (rig frame = robot base frame); report (summary.json, view_residuals.png) in {report}/")
     return 0

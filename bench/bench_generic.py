@@ -36,7 +36,7 @@ the ray accuracy of the per-pixel lines over the whole image fitted with their p
 Usage::
 
     .venv/bin/python bench/bench_generic.py [--sizes 640x480,1014x760,2028x1520] [--full] [--keep] [--out DIR]
-        [--against ../main]
+        [--reuse] [--against ../main]
 """
 
 from __future__ import annotations
@@ -381,6 +381,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", default="640x480,1014x760,2028x1520", help="comma-separated WxH image sizes")
     ap.add_argument("--full", action="store_true", help="also the full Pi HQ 4056x3040 (~2-3 GB registration)")
     ap.add_argument("--keep", action="store_true", help="keep the registration files")
+    ap.add_argument("--reuse", action="store_true", help="use the registration files already in --out (same scene, "
+                                                         "written by an earlier --keep run) instead of writing them")
     ap.add_argument("--out", help="directory for the registration files (default a temporary directory)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the naive-alternation / varpro comparison")
     ap.add_argument("--naive-iterations", type=int, default=1000, help="cap of the naive alternation")
@@ -414,12 +416,16 @@ def main(argv=None) -> int:
     try:
         for w, h in sizes:
             path = str(out_dir / f"registration_{w}x{h}.h5")
-            print(f"  {w}x{h}: writing the registration ...", flush=True)
-            gen = run_child({"kind": "generate", "size": [w, h], "path": path}, args.max_gb)
+            if args.reuse and Path(path).exists():
+                print(f"  {w}x{h}: reusing {path}", flush=True)
+                gen = {"seconds": None, "peak_gb": None, "file_gb": os.path.getsize(path) / 1e9}
+            else:
+                print(f"  {w}x{h}: writing the registration ...", flush=True)
+                gen = run_child({"kind": "generate", "size": [w, h], "path": path}, args.max_gb)
             if "error" in gen:
                 rows.append({"size": [w, h], "generate": gen, "calibrate": {"error": "no registration"}})
                 continue
-            print(f"  {w}x{h}: written in {gen['seconds']:.1f} s ({gen['file_gb']:.2f} GB); calibrating ...", flush=True)
+            print(f"  {w}x{h}: written in {_fmt(gen['seconds'], '.1f')} s ({gen['file_gb']:.2f} GB); calibrating ...", flush=True)
             prof = str(Path(args.profile) / f"calibrate_{w}x{h}.prof") if args.profile else None
             saves = [str(out_dir / f"lines_{w}x{h}_{tag}.npz") for tag in ("this", "against")] if args.against else [None]
             cal = run_child({"kind": "calibrate", "size": [w, h], "path": path, "profile": prof, "save": saves[0]},
@@ -457,7 +463,7 @@ def main(argv=None) -> int:
                   f"(peak {_fmt(c.get('peak_gb'), '.2f')} GB after {c.get('wall_seconds', 0):.0f} s)")
             continue
         a = c["accuracy"]
-        print(f"{f'{w}x{h}':>10s} {mpx:6.2f} {g['seconds']:7.1f} {c['read_seconds']:7.1f} {c['seconds']:8.1f} "
+        print(f"{f'{w}x{h}':>10s} {mpx:6.2f} {_fmt(g['seconds'], '7.1f'):>7s} {c['read_seconds']:7.1f} {c['seconds']:8.1f} "
               f"{c['peak_gb']:8.2f} {c['seconds'] / mpx:6.1f} {_fmt(a['median_um'], '7.2f'):>7s} {_fmt(a['p95_um'], '7.2f'):>7s} "
               f"{100 * c['valid_fraction']:5.1f}%")
     print("(calib s: calibrate_generic alone, after read s of read_observations; peak GB: VmHWM of the calibrating "

@@ -21,7 +21,6 @@ Steps (``calibrate_generic``):
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, NamedTuple
@@ -31,7 +30,8 @@ import numpy as np
 from rigs.raxel_camera import RaxelCamera
 
 from .gauge import canonical_from_working, transform_covariance, transform_lines
-from .lines import fit_lines, fit_round, fixed_line_residuals, residual_variance, screen_points
+from .field import Field, _workers, fit_and_score, fit_field
+from .lines import fit_lines, residual_variance, screen_points
 from .observations import MAX_BIAS_RATIO, MIN_POSES, Observations, biased_poses, pose_subset
 from .poses import refine_screen_poses
 from .screen_model import FITTABLE, ScreenParams
@@ -189,39 +189,6 @@ class GenericCalibration:
         } | self.info
 
 
-class _Field:
-    """Accumulates a full-image fit chunk by chunk (``with_cov``: the lines' covariances too)."""
-
-    def __init__(self, h: int, w: int, k: int, with_cov: bool = True):
-        self.lines = np.full((h * w, 4), np.nan)
-        self.cov = np.full((h * w, 10), np.nan, np.float32) if with_cov else None
-        self.rms = np.full(h * w, np.nan, np.float32)
-        self.used = np.zeros((k, h * w), bool)
-        self.chi2 = self.dof = self.pred = self.n = 0.0
-        self.pose_sq = np.zeros(k)
-        self.pose_n = np.zeros(k)
-        self.cov_pose = None  # (h * w, 10) float32: the poses' and screen's part (already scaled)
-
-    def add(self, c: "_ChunkFit"):
-        good = c.idx[c.ok]
-        self.lines[good] = c.lines
-        if c.cov is not None:
-            self.cov[good] = c.cov
-        self.rms[good] = c.rms_mm
-        self.used[:, c.idx] = c.used
-        self.chi2 += c.totals.chi2
-        self.dof += c.totals.dof
-        self.pred += c.totals.pred
-        self.n += c.totals.n
-        self.pose_sq += c.pose_sq
-        self.pose_n += c.pose_n
-
-
-def _workers() -> int:
-    """Threads of the full-image passes (the line kernels, numpy and jax release the GIL)."""
-    return max(1, min(4, os.cpu_count() or 1))
-
-
 def _chunks(n: int, size: int):
     for start in range(0, n, size):
         yield np.arange(start, min(n, start + size))
@@ -239,114 +206,27 @@ def model_points(S: np.ndarray, R: np.ndarray, t: np.ndarray, screen: ScreenPara
     return np.einsum("kij,knj->kni", R, screen.points(np, S, d)) + t[:, None, :]
 
 
-class _Totals(NamedTuple):
-    """Sums over a chunk's kept pixels: chi2, its dof, the predicted squared distance, observations."""
-
-    chi2: float
-    dof: float
-    pred: float
-    n: float
-
-
-class _ChunkFit(NamedTuple):
-    """One chunk of :func:`_fit_field`.
-
-    idx : (n,) flat pixel indices; ok : (n,) the pixels kept; lines : (n_ok, 4); cov : (n_ok, 10)
-    packed covariances (None for fixed lines); rms_mm : (n_ok,); used : (K, n) observations used;
-    pose_sq, pose_n : (K,) squared distances (mm^2) and observations per pose
-    """
-
-    idx: np.ndarray
-    ok: np.ndarray
-    lines: np.ndarray
-    cov: np.ndarray | None
-    rms_mm: np.ndarray
-    used: np.ndarray
-    totals: _Totals
-    pose_sq: np.ndarray
-    pose_n: np.ndarray
-
-
-def _robust_lines(S, sig, m, R, t, screen, threshold: float, centre):
-    """Lines of one chunk with the weights (and refraction) from the current slopes, outlier
-    observations (normalized residual > ``threshold``) rejected and refitted until none; returns
-    the last :class:`~.lines.RoundFit` and the observations it used."""
-    fixed_points = screen is None or screen.is_ideal
-    P = model_points(S, R, t, screen, None)
-    fit = fit_round(P, sig, R, m, None, centre, threshold)
-    for _ in range(4):
-        if not fixed_points:
-            P = model_points(S, R, t, screen, fit.lines[:, 2:])
-        fit = fit_round(P, sig, R, m, fit.lines[:, 2:], centre, threshold)
-        if not fit.outlier.any():
-            break
-        m = m & ~fit.outlier
-    else:  # still rejecting after the last round: the lines must come from the observations kept
-        fit = fit_round(P, sig, R, m, fit.lines[:, 2:], centre, threshold)
-    return fit, m
-
-
-def _chunk_fit(idx, ok, lines, cov, distance, var_sum, chi2, dof, m) -> _ChunkFit:
-    """The :class:`_ChunkFit` of pixels ``idx`` from their fit, keeping the pixels ``ok``."""
-    m = m & ok[None]
-    d2 = np.where(m, distance, 0.0) ** 2
-    nk = m.sum(axis=0)
-    vsum = np.where(m, var_sum, 0.0).sum(axis=0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rms = np.sqrt(d2.sum(axis=0)[ok] / nk[ok])
-    totals = _Totals(float(chi2[ok].sum()), float(dof[ok].sum()),
-                     float((vsum[ok] * dof[ok] / np.maximum(2 * nk[ok], 1)).sum()), float(nk[ok].sum()))
-    return _ChunkFit(idx, ok, lines[ok], cov, rms, m, totals, d2.sum(axis=1), m.sum(axis=1))
-
-
-def _fit_chunk(obs: Observations, idx, R, t, scale, outlier_sigma, centre, fixed_lines, masks, screen) -> _ChunkFit:
-    """One chunk of :func:`_fit_field`: lines (or residuals of fixed lines) of pixels ``idx``."""
-    S, sig, m = obs.flat(idx)
-    if masks is not None:
-        m &= masks[:, idx]
-    S = np.nan_to_num(S)
-    if fixed_lines is not None:
-        L = fixed_lines[idx]
-        P = model_points(S, R, t, screen, L[:, 2:])
-        chi2, n_obs, dist, var_sum = fixed_line_residuals(P, sig, R, m, L)
-        m &= np.isfinite(L).all(axis=1)[None]
-        ok = np.isfinite(chi2) & (n_obs >= MIN_POSES)
-        return _chunk_fit(idx, ok, L, None, dist, var_sum, chi2, 2 * n_obs, m)
-    fit, m = _robust_lines(S, sig, m, R, t, screen, outlier_sigma * scale, centre)
-    with np.errstate(invalid="ignore"):
-        ok = (fit.n_obs >= MIN_POSES) & (fit.chi2 <= (3 * scale) ** 2 * np.maximum(fit.dof, 1))
-    cov = fit.cov[ok][:, _TRIU[0], _TRIU[1]]
-    return _chunk_fit(idx, ok, fit.lines, cov, fit.distance_mm, fit.var_sum, fit.chi2, fit.dof, m)
-
-
-def _fit_field(obs: Observations, R, t, *, scale: float, outlier_sigma: float, centre=None, fixed_lines=None,
-               masks=None, chunk: int, progress=None, screen: ScreenParams | None = None) -> _Field:
-    """Per-pixel lines (or residuals of ``fixed_lines`` (H*W, 4)) over the whole image, in chunks
-    on all cores (the line kernels and numpy release the GIL)."""
-    w, h = obs.image_size
-    out = _Field(h, w, obs.n_poses, with_cov=fixed_lines is None)
-    work = lambda idx: _fit_chunk(obs, idx, R, t, scale, outlier_sigma, centre, fixed_lines, masks, screen)  # noqa: E731
-    with ThreadPoolExecutor(max_workers=_workers()) as pool:
-        for c in pool.map(work, _chunks(h * w, chunk)):
-            out.add(c)
-            if progress:
-                progress(len(c.idx))
-    return out
-
-
-def _variant(name: str, fld: _Field, obs: Observations, meta: dict, with_cov: bool) -> VariantFit:
+def _variant(name: str, fld: Field, obs: Observations, meta: dict, with_cov: bool) -> VariantFit:
+    """The variant's camera from its field. The field's covariances become the camera's, scaled
+    in place (by the reduced chi-square when above 1, plus the poses' part), and its lines the
+    camera's copy: the field's own arrays are not used after this."""
     w, h = obs.image_size
     valid = np.isfinite(fld.lines).all(axis=1).reshape(h, w)
     with np.errstate(invalid="ignore", divide="ignore"):
         per_pose = np.sqrt(fld.pose_sq / fld.pose_n) * 1e3
         rms_um = float(np.sqrt(fld.pose_sq.sum() / max(fld.pose_n.sum(), 1)) * 1e3)
     s2 = fld.chi2 / max(fld.dof, 1)
-    cov = fld.cov.reshape(h, w, 10) * np.float32(max(s2, 1.0)) if with_cov else None
-    if cov is not None and fld.cov_pose is not None:
-        cov = cov + fld.cov_pose.reshape(h, w, 10)
+    cov = None
+    if with_cov:
+        cov = fld.cov
+        cov *= np.float32(max(s2, 1.0))
+        if fld.cov_pose is not None:
+            cov += fld.cov_pose
+        cov = cov.reshape(h, w, 10)
     meta = dict(meta, variant=name, per_pose_rms_um=[float(x) for x in per_pose], rms_um=rms_um,
                 normalized_rms=float(np.sqrt(s2)))
     camera = RaxelCamera(fld.lines.reshape(h, w, 4), valid, fld.rms.reshape(h, w), cov, meta)
+    fld.lines, fld.cov, fld.cov_pose = camera.lines.reshape(-1, 4), None, None
     return VariantFit(name, camera, rms_um, float(np.sqrt(s2)), per_pose, float(valid.mean()))
 
 
@@ -553,7 +433,7 @@ def _significant(est: ScreenParams, declared: ScreenParams, name: str, nsig: flo
     return any(abs(a - b) > nsig * s for a, b, s in zip(est.pitch_scale, declared.pitch_scale, est.sigma["pitch"]))
 
 
-def _regauge(fld: _Field, R, t, h: int, w: int, chunk: int):
+def _regauge(fld: Field, R, t, h: int, w: int, chunk: int):
     """Fix the gauge on the final lines of every pixel (the solve used a subsample): move the
     lines, their covariances and the poses into that frame; returns the new poses."""
     G = canonical_from_working(fld.lines.reshape(h, w, 4))
@@ -575,7 +455,7 @@ def _unpack(packed: np.ndarray) -> np.ndarray:
     return C
 
 
-def _mode_lines(obs, fld: _Field, idx, R, t, screen, modes: Modes):
+def _mode_lines(obs, fld: Field, idx, R, t, screen, modes: Modes):
     """Line changes (m, n, 4) of pixels ``idx`` along the modes, and (6, n, 4) along rigid motions."""
     S, sig, _ = obs.flat(idx)
     S = np.nan_to_num(S)
@@ -589,7 +469,7 @@ def _mode_lines(obs, fld: _Field, idx, R, t, screen, modes: Modes):
     return line_changes(P, var, m, L, C, dP), line_changes(P, var, m, L, C, rigid_point_changes(P))
 
 
-def _add_pose_covariance(fld: _Field, obs, R, t, screen, modes: Modes, chunk: int, rng) -> dict:
+def _add_pose_covariance(fld: Field, obs, R, t, screen, modes: Modes, chunk: int, rng) -> dict:
     """Every ray's covariance gains the poses' and screen's modes minus their rigid part."""
     if modes.count == 0:
         return {"modes": 0}
@@ -619,9 +499,9 @@ def _add_pose_covariance(fld: _Field, obs, R, t, screen, modes: Modes, chunk: in
     return {"modes": modes.count, "x_sigma_um_at_600mm_median": float(np.median(np.concatenate(med)) * 1e3)}
 
 
-def _central(obs, per_pixel: _Field, sub, R, t, stage: bool, scale, opts, meta, progress, screen):
-    """Central variant: the poses (free poses only) and one centre re-solved on the subsample,
-    then every pixel's direction through the centre, which becomes the camera-frame origin."""
+def _central_poses(obs, per_pixel: Field, sub, R, t, stage: bool, screen):
+    """The central variant's poses (free poses only) and one centre, re-solved on the subsample
+    from the per-pixel lines; returns the solution and the poses with the centre as origin."""
     S, sig, m = obs.flat(sub)
     m &= per_pixel.used[:, sub]
     m &= (m.sum(axis=0) >= MIN_POSES)[None]
@@ -630,32 +510,58 @@ def _central(obs, per_pixel: _Field, sub, R, t, stage: bool, scale, opts, meta, 
     sol = refine_screen_poses(np.nan_to_num(S), var, m, R, t, fixed=None if stage else 0, central=True,
                               centre0=np.zeros(3), scale_mm=float(np.median(np.linalg.norm(t, axis=1))),
                               screen=screen, directions=D)
-    t_c = sol.t - sol.centre[None]
-    fld = _fit_field(obs, sol.R, t_c, scale=scale, outlier_sigma=opts.outlier_sigma,
-                     centre=np.zeros(3), chunk=opts.chunk_pixels, progress=progress, screen=screen)
-    poses = np.repeat(np.eye(4)[None], len(t_c), axis=0)
-    poses[:, :3, :3], poses[:, :3, 3] = sol.R, t_c
-    meta = dict(meta, centre_in_per_pixel_frame_mm=sol.centre.tolist(), camera_from_screen=poses.tolist())
-    return _variant("central", fld, obs, meta, True), sol.steps
+    return sol, sol.t - sol.centre[None]
 
 
-def _smooth(obs, per_pixel: _Field, R, t, scale, opts, meta, progress, screen):
-    """Smooth variant: a B-spline surface per line parameter, weighted by each line's precision
-    at the poses' median depth; its residuals against the per-pixel fit's inlier observations."""
-    w, h = obs.image_size
-    knots = opts.knot_spacing_px or max(8.0, w / 40.0)
+def _smooth_weights(per_pixel: Field, t) -> tuple[np.ndarray, np.ndarray]:
+    """The smooth fit's weights (H*W,): each line's precision at the poses' median depth (from its
+    unit-weight covariance, before :func:`_variant` scales it), and the pixels weighted (good)."""
     z = float(np.median(t[:, 2]))
     C = per_pixel.cov  # packed float32; only 6 of its columns are needed
     var = (C[:, 0] + 2 * z * C[:, 2] + z * z * C[:, 7]).astype(float) + (C[:, 4] + 2 * z * C[:, 6] + z * z * C[:, 9])
     good = np.isfinite(per_pixel.lines).all(axis=1) & (var > 0)
-    weights = np.where(good, 1.0 / np.where(good, var, 1.0), 0.0)
+    return np.where(good, 1.0 / np.where(good, var, 1.0), 0.0), good
+
+
+def _smooth_lines(obs, per_pixel: Field, weights, knots: float) -> np.ndarray:
+    """(H*W, 4) lines of the smooth variant: a B-spline surface per line parameter through the
+    per-pixel lines (NaN where fewer than MIN_POSES poses see the pixel)."""
+    w, h = obs.image_size
     spline = fit_bspline_field(per_pixel.lines.reshape(h, w, 4), weights.reshape(h, w), knot_spacing_px=knots)
     seen = (obs.valid.sum(axis=0) >= MIN_POSES).ravel()
     lines = spline.evaluate_grid().reshape(-1, 4)
     lines[~seen] = np.nan
-    fld = _fit_field(obs, R, t, scale=scale, outlier_sigma=opts.outlier_sigma, fixed_lines=lines,
-                     masks=per_pixel.used | ~good[None], chunk=opts.chunk_pixels, progress=progress, screen=screen)
-    return _variant("smooth", fld, obs, dict(meta, knot_spacing_px=knots), False)
+    return lines
+
+
+def _central_and_smooth(obs, per_pixel: Field, sub, R, t, stage: bool, scale, opts, meta, progress, screen,
+                        wanted, smooth_weights) -> tuple[dict, dict]:
+    """The central variant (every pixel's direction through one centre, which becomes the
+    camera-frame origin) and the smooth one (a B-spline field, scored against the per-pixel
+    fit's inlier observations), in one pass over the image; returns the variants and info."""
+    fit = score = None
+    out, info = {}, {}
+    if "central" in wanted:
+        sol, t_c = _central_poses(obs, per_pixel, sub, R, t, stage, screen)
+        info["central_pose_steps"] = sol.steps
+        fit = {"R": sol.R, "t": t_c, "screen": screen, "scale": scale, "outlier_sigma": opts.outlier_sigma,
+               "centre": np.zeros(3), "with_used": False}
+    if "smooth" in wanted:
+        knots = opts.knot_spacing_px or max(8.0, obs.image_size[0] / 40.0)
+        weights, good = smooth_weights
+        score = {"R": R, "t": t, "screen": screen, "lines": _smooth_lines(obs, per_pixel, weights, knots),
+                 "masks": per_pixel.used, "good": good}
+        info["knot_spacing_px"] = knots
+    central, smooth = fit_and_score(obs, fit, score, chunk=opts.chunk_pixels, progress=progress)
+    per_pixel.used = None
+    if central is not None:
+        poses = np.repeat(np.eye(4)[None], len(t_c), axis=0)
+        poses[:, :3, :3], poses[:, :3, 3] = sol.R, t_c
+        out["central"] = _variant("central", central, obs, dict(meta, centre_in_per_pixel_frame_mm=sol.centre.tolist(),
+                                                                 camera_from_screen=poses.tolist()), True)
+    if smooth is not None:
+        out["smooth"] = _variant("smooth", smooth, obs, dict(meta, knot_spacing_px=info["knot_spacing_px"]), False)
+    return out, info
 
 
 class _Start(NamedTuple):
@@ -757,27 +663,28 @@ def calibrate_generic(obs: Observations, options: GenericOptions = GenericOption
     G, R, t = _grid_gauge(obs, R, t, screen)
 
     meta = _metadata(obs, opts, stage, info, screen)
-    per_pixel = _fit_field(obs, R, t, scale=scale, outlier_sigma=opts.outlier_sigma, chunk=opts.chunk_pixels,
-                           progress=_progress_bar(progress, "per-pixel rays", w * h), screen=screen)
+    per_pixel = fit_field(obs, R, t, scale=scale, outlier_sigma=opts.outlier_sigma, chunk=opts.chunk_pixels,
+                          progress=_progress_bar(progress, "per-pixel rays", w * h), screen=screen)
     R, t, G2 = _regauge(per_pixel, R, t, h, w, opts.chunk_pixels)
+    wanted = set(opts.compare) | {opts.variant}
+    smooth_weights = _smooth_weights(per_pixel, t) if "smooth" in wanted else None
     info["pose_uncertainty"] = _add_pose_covariance(per_pixel, obs, R, t, screen,
                                                     Modes(pose_sol, G2[:3, :3] @ G[:3, :3], axis_modes), opts.chunk_pixels, rng)
     cam_from_screen = np.repeat(np.eye(4)[None], obs.n_poses, axis=0)
     cam_from_screen[:, :3, :3], cam_from_screen[:, :3, 3] = R, t
     meta["camera_from_screen"] = cam_from_screen.tolist()
+    pred, n_obs = per_pixel.pred, per_pixel.n
     variants = {"per-pixel": _variant("per-pixel", per_pixel, obs, meta, True)}
+    if wanted & {"central", "smooth"}:
+        names = " and ".join(v for v in ("central", "smooth") if v in wanted)
+        more, more_info = _central_and_smooth(obs, per_pixel, sub, R, t, stage is not None, scale, opts, meta,
+                                              _progress_bar(progress, f"{names} rays", w * h), screen, wanted,
+                                              smooth_weights)
+        variants |= more
+        info |= more_info
+    del per_pixel, smooth_weights
 
-    wanted = set(opts.compare) | {opts.variant}
-    if "central" in wanted:
-        variants["central"], info["central_pose_steps"] = _central(
-            obs, per_pixel, sub, R, t, stage is not None, scale, opts, meta,
-            _progress_bar(progress, "central rays", w * h), screen)
-    if "smooth" in wanted:
-        variants["smooth"] = _smooth(obs, per_pixel, R, t, scale, opts, meta,
-                                     _progress_bar(progress, "smooth field residuals", w * h), screen)
-        info["knot_spacing_px"] = variants["smooth"].camera.metadata["knot_spacing_px"]
-
-    predicted = float(np.sqrt(per_pixel.pred / max(per_pixel.n, 1)) * 1e3)
+    predicted = float(np.sqrt(pred / max(n_obs, 1)) * 1e3)
     info["screen"] = screen.to_summary(obs.pitch_mm)
     return GenericCalibration(variants[opts.variant].camera, variants, cam_from_screen, obs.pose_names, predicted,
                               start.seed, _recommend(variants), info, screen)

@@ -171,3 +171,32 @@ def test_one_pass_is_the_two():
     np.testing.assert_array_equal(b.lines, b1.lines)
     np.testing.assert_array_equal(_sums(a), _sums(a1))
     np.testing.assert_array_equal(_sums(b), _sums(b1))
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 2**16))
+def test_transform_field_is_transform_lines_and_covariance(seed):
+    """The compiled regauge of a field (in place) against the numpy transform of lines and
+    covariances (first order, central differences), NaN rows left alone."""
+    from calib.intrinsic_generic.gauge import transform_covariance, transform_field, transform_lines
+    from rigs import make_transform, rotvec_to_matrix
+
+    rng = np.random.default_rng(seed)
+    n = 500
+    lines = np.column_stack([rng.normal(0, 2, (n, 2)), rng.normal(0, 0.6, (n, 2))])
+    lines[rng.random(n) < 0.1] = np.nan
+    A = rng.normal(0, 1, (n, 4, 4)) * np.array([1e-3, 1e-3, 1e-5, 1e-5])[None, :, None]
+    C = A @ A.transpose(0, 2, 1)
+    packed = C[:, TRIU[0], TRIU[1]].astype(np.float32)
+    T = make_transform(rotvec_to_matrix(rng.normal(0, 0.1, 3)), rng.normal(0, 5, 3))
+    ok = np.isfinite(lines).all(axis=1)
+    C32 = np.zeros((n, 4, 4))
+    C32[:, TRIU[0], TRIU[1]] = packed
+    C32[:, TRIU[1], TRIU[0]] = packed
+    want_cov = transform_covariance(lines[ok], C32[ok], T)[:, TRIU[0], TRIU[1]].astype(np.float32)
+    want_lines = transform_lines(lines[ok], T)
+    got_lines, got_cov = lines.copy(), packed.copy()
+    transform_field(got_lines, got_cov, T)
+    np.testing.assert_allclose(got_lines[ok], want_lines, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got_cov[ok], want_cov, rtol=1e-5, atol=1e-14)
+    assert np.isnan(got_lines[~ok]).all() and (got_cov[~ok] == packed[~ok]).all()

@@ -29,7 +29,7 @@ import numpy as np
 
 from rigs.raxel_camera import RaxelCamera
 
-from .gauge import canonical_from_working, transform_covariance, transform_lines
+from .gauge import canonical_from_working, transform_field
 from .field import Field, _workers, fit_and_score, fit_field
 from .lines import fit_lines, residual_variance, screen_points
 from .observations import MAX_BIAS_RATIO, MIN_POSES, Observations, biased_poses, pose_subset
@@ -437,14 +437,9 @@ def _regauge(fld: Field, R, t, h: int, w: int, chunk: int):
     """Fix the gauge on the final lines of every pixel (the solve used a subsample): move the
     lines, their covariances and the poses into that frame; returns the new poses."""
     G = canonical_from_working(fld.lines.reshape(h, w, 4))
-    triu = np.triu_indices(4)
-    for idx in _chunks(h * w, chunk):
-        ok = idx[np.isfinite(fld.lines[idx]).all(axis=1)]
-        C = np.zeros((len(ok), 4, 4))
-        C[:, triu[0], triu[1]] = fld.cov[ok]
-        C[:, triu[1], triu[0]] = fld.cov[ok]
-        fld.cov[ok] = transform_covariance(fld.lines[ok], C, G)[:, triu[0], triu[1]]
-        fld.lines[ok] = transform_lines(fld.lines[ok], G)
+    spans = [slice(s, min(h * w, s + chunk)) for s in range(0, h * w, chunk)]
+    with ThreadPoolExecutor(max_workers=_workers()) as pool:
+        list(pool.map(lambda s: transform_field(fld.lines[s], fld.cov[s], G), spans))
     return G[:3, :3] @ R, t @ G[:3, :3].T + G[:3, 3], G
 
 

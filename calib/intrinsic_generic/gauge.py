@@ -10,10 +10,11 @@ mean pupil of a non-central one), z along the mean viewing direction, x along th
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from rigs.rays import closest_point
 
-__all__ = ["canonical_from_working", "transform_lines", "transform_covariance"]
+__all__ = ["canonical_from_working", "transform_lines", "transform_covariance", "transform_field"]
 
 
 def _unit_dirs(lines: np.ndarray) -> np.ndarray:
@@ -68,3 +69,81 @@ def transform_covariance(lines: np.ndarray, cov: np.ndarray, T: np.ndarray) -> n
         step[i] = h
         J[:, :, i] = (transform_lines(lines + step, T) - transform_lines(lines - step, T)) / (2 * h)
     return J @ cov @ np.swapaxes(J, 1, 2)
+
+
+#: central-difference steps of :func:`transform_covariance` (origins mm, slopes)
+_STEPS = (1e-4, 1e-4, 1e-7, 1e-7)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _transform_line(line, T, out):
+    """:func:`transform_lines` of one line (4,) into out (4,)."""
+    o0, o1 = line[0], line[1]
+    d0, d1 = line[2], line[3]
+    p = np.empty(3)
+    q = np.empty(3)
+    for r in range(3):
+        p[r] = T[r, 0] * o0 + T[r, 1] * o1 + T[r, 3]
+        q[r] = T[r, 0] * d0 + T[r, 1] * d1 + T[r, 2]
+    a, b = q[0] / q[2], q[1] / q[2]
+    out[0], out[1], out[2], out[3] = p[0] - a * p[2], p[1] - b * p[2], a, b
+    if not q[2] > 0:
+        for i in range(4):
+            out[i] = np.nan
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _transform_field(lines, cov, T):
+    """Lines (n, 4) and their packed covariances (n, 10) float32 moved by T in place, as
+    :func:`transform_lines` and :func:`transform_covariance` (rows with a NaN line are left)."""
+    n = lines.shape[0]
+    J = np.empty((4, 4))
+    C = np.empty((4, 4))
+    JC = np.empty((4, 4))
+    plus, minus, shifted = np.empty(4), np.empty(4), np.empty(4)
+    for i in range(n):
+        finite = True
+        for j in range(4):
+            finite = finite and np.isfinite(lines[i, j])
+        if not finite:
+            continue
+        p = 0
+        for r in range(4):
+            for c in range(r, 4):
+                C[r, c] = C[c, r] = np.float64(cov[i, p])
+                p += 1
+        for c in range(4):
+            for j in range(4):
+                shifted[j] = lines[i, j]
+            shifted[c] = lines[i, c] + _STEPS[c]
+            _transform_line(shifted, T, plus)
+            shifted[c] = lines[i, c] - _STEPS[c]
+            _transform_line(shifted, T, minus)
+            for r in range(4):
+                J[r, c] = (plus[r] - minus[r]) / (2 * _STEPS[c])
+        for r in range(4):
+            for c in range(4):
+                s = 0.0
+                for k in range(4):
+                    s += J[r, k] * C[k, c]
+                JC[r, c] = s
+        p = 0
+        for r in range(4):
+            for c in range(r, 4):
+                s = 0.0
+                for k in range(4):
+                    s += JC[r, k] * J[c, k]
+                cov[i, p] = np.float32(s)
+                p += 1
+        _transform_line(lines[i], T, plus)
+        for j in range(4):
+            lines[i, j] = plus[j]
+
+
+def transform_field(lines: np.ndarray, cov: np.ndarray, T: np.ndarray) -> None:
+    """Move a whole field in place by the rigid ``T`` (4, 4) (``new_from_old``): lines (n, 4)
+    float64 (:func:`transform_lines`) and their packed upper-triangle covariances (n, 10) float32
+    (:func:`transform_covariance`); rows with a NaN line are left as they are."""
+    if lines.dtype != np.float64 or cov.dtype != np.float32 or len(lines) != len(cov):
+        raise ValueError("transform_field needs float64 lines (n, 4) and float32 packed covariances (n, 10)")
+    _transform_field(lines, cov, np.ascontiguousarray(T, dtype=float))

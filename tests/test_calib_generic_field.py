@@ -200,3 +200,26 @@ def test_transform_field_is_transform_lines_and_covariance(seed):
     np.testing.assert_allclose(got_lines[ok], want_lines, rtol=0, atol=1e-12)
     np.testing.assert_allclose(got_cov[ok], want_cov, rtol=1e-5, atol=1e-14)
     assert np.isnan(got_lines[~ok]).all() and (got_cov[~ok] == packed[~ok]).all()
+
+
+def test_mode_covariance_is_the_line_changes_composition():
+    """The compiled pose-covariance of a chunk against line_changes along the modes and the rigid
+    motions, the rigid part removed, summed over the modes (numpy)."""
+    from calib.intrinsic_generic.pose_uncertainty import line_changes, mode_covariance, rigid_point_changes
+
+    rng = np.random.default_rng(4)
+    K, n, m = 6, 300, 9
+    P = np.concatenate([rng.normal(0, 50, (K, n, 2)), rng.uniform(200, 600, (K, n, 1))], axis=2)
+    var = rng.uniform(1e-5, 4e-5, (K, n, 2))
+    mask = rng.random((K, n)) > 0.2
+    lines = np.column_stack([rng.normal(0, 1, (n, 2)), rng.normal(0, 0.5, (n, 2))])
+    lines[::17] = np.nan
+    mask[:, ::17] = False
+    A = rng.normal(0, 1, (n, 4, 4)) * 1e-3
+    C = A @ A.transpose(0, 2, 1)
+    dP = rng.normal(0, 1e-3, (m, K, n, 3))
+    xi = rng.normal(0, 1e-4, (6, m))
+    dL = line_changes(P, var, mask, lines, C, dP) - np.einsum("km,kni->mni", xi,
+                                                              line_changes(P, var, mask, lines, C, rigid_point_changes(P)))
+    want = np.einsum("mni,mnj->nij", dL, dL)[:, TRIU[0], TRIU[1]]
+    np.testing.assert_allclose(mode_covariance(P, var, mask, lines, C, dP, xi), want, rtol=1e-10, atol=1e-30)

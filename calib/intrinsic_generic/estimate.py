@@ -35,7 +35,7 @@ from .lines import fit_lines, residual_variance, screen_points
 from .observations import MAX_BIAS_RATIO, MIN_POSES, Observations, biased_poses, pose_subset
 from .poses import refine_screen_poses
 from .screen_model import FITTABLE, ScreenParams
-from .pose_uncertainty import Modes, lateral, line_changes, rigid_point_changes
+from .pose_uncertainty import Modes, lateral, line_changes, mode_covariance, rigid_point_changes
 from .seed import PinholeSeed, axis_from_angles, fit_stage_axis, max_relative_tilt_deg, pinhole_seed, stage_offsets
 from .smooth import fit_bspline_field
 
@@ -450,8 +450,10 @@ def _unpack(packed: np.ndarray) -> np.ndarray:
     return C
 
 
-def _mode_lines(obs, fld: Field, idx, R, t, screen, modes: Modes):
-    """Line changes (m, n, 4) of pixels ``idx`` along the modes, and (6, n, 4) along rigid motions."""
+def _mode_inputs(obs, fld: Field, idx, R, t, screen, modes: Modes):
+    """What the line changes of pixels ``idx`` along the modes are computed from: points P (K, n, 3),
+    variances (K, n, 2), observations used (K, n), lines (n, 4), unit covariances (n, 4, 4) and
+    the modes' point changes dP (m, K, n, 3)."""
     S, sig, _ = obs.flat(idx)
     S = np.nan_to_num(S)
     L = fld.lines[idx]
@@ -460,7 +462,12 @@ def _mode_lines(obs, fld: Field, idx, R, t, screen, modes: Modes):
     var = residual_variance(R, sig, L[:, 2:])
     C = _unpack(fld.cov[idx].astype(float))
     D = np.column_stack([np.nan_to_num(L[:, 2:]), np.ones(len(idx))])
-    dP = modes.point_changes(S, D)
+    return P, var, m, L, C, modes.point_changes(S, D)
+
+
+def _mode_lines(obs, fld: Field, idx, R, t, screen, modes: Modes):
+    """Line changes (m, n, 4) of pixels ``idx`` along the modes, and (6, n, 4) along rigid motions."""
+    P, var, m, L, C, dP = _mode_inputs(obs, fld, idx, R, t, screen, modes)
     return line_changes(P, var, m, L, C, dP), line_changes(P, var, m, L, C, rigid_point_changes(P))
 
 
@@ -481,16 +488,14 @@ def _add_pose_covariance(fld: Field, obs, R, t, screen, modes: Modes, chunk: int
         keep = np.isfinite(fld.lines[idx]).all(axis=1)
         if not keep.any():
             return idx[keep], None
-        dL, dR = _mode_lines(obs, fld, idx, R, t, screen, modes)
-        dL = dL - np.einsum("km,kni->mni", xi, dR)
-        return idx[keep], np.einsum("mni,mnj->nij", dL[:, keep], dL[:, keep])
+        return idx[keep], mode_covariance(*_mode_inputs(obs, fld, idx, R, t, screen, modes), xi)[keep]
 
     with ThreadPoolExecutor(max_workers=_workers()) as pool:
         for idx, C in pool.map(work, _chunks(len(fld.lines), step)):
             if C is None:
                 continue
-            fld.cov_pose[idx] = C[:, _TRIU[0], _TRIU[1]]
-            med.append(np.sqrt(np.maximum(C[:, 0, 0] + 2 * 600 * C[:, 0, 2] + 600**2 * C[:, 2, 2], 0)))
+            fld.cov_pose[idx] = C
+            med.append(np.sqrt(np.maximum(C[:, 0] + 2 * 600 * C[:, 2] + 600**2 * C[:, 7], 0)))
     return {"modes": modes.count, "x_sigma_um_at_600mm_median": float(np.median(np.concatenate(med)) * 1e3)}
 
 

@@ -13,9 +13,12 @@ rigid motions to the mode's line changes over a grid of pixels (lateral offsets 
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
-__all__ = ["Modes", "line_changes", "rigid_point_changes"]
+import numpy as np
+from numba import njit
+
+__all__ = ["Modes", "line_changes", "rigid_point_changes", "mode_covariance"]
 
 _DEPTHS = np.array([450.0, 650.0])
 
@@ -83,3 +86,81 @@ def lateral(dL: np.ndarray) -> np.ndarray:
     """(..., n, 4) line changes -> lateral offsets (..., n * 4) at 450 and 650 mm (the metric of the rigid fit)."""
     o, s = dL[..., :2], dL[..., 2:]
     return np.concatenate([o + d * s for d in _DEPTHS], axis=-1).reshape(dL.shape[:-2] + (-1,))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _mode_covariance_kernel(P, var, mask, lines, cov_unit, dP, xi, out):
+    m, K, n = dP.shape[0], P.shape[0], P.shape[1]
+    dL = np.zeros((m, 4))
+    dR = np.zeros((6, 4))
+    dLc = np.empty((m, 4))
+    tang = np.empty(3)
+    for i in range(n):
+        for axis in range(2):
+            slope = lines[i, 2 + axis]
+            slope = slope if math.isfinite(slope) else 0.0
+            c00, c01 = cov_unit[i, axis, axis], cov_unit[i, axis, axis + 2]
+            c10, c11 = cov_unit[i, axis + 2, axis], cov_unit[i, axis + 2, axis + 2]
+            c00 = c00 if math.isfinite(c00) else 0.0
+            c01 = c01 if math.isfinite(c01) else 0.0
+            c10 = c10 if math.isfinite(c10) else 0.0
+            c11 = c11 if math.isfinite(c11) else 0.0
+            for j in range(m + 6):
+                s0 = 0.0
+                s1 = 0.0
+                for k in range(K):
+                    if not mask[k, i]:
+                        continue
+                    if j < m:
+                        t_a, t_z = dP[j, k, i, axis], dP[j, k, i, 2]
+                    else:  # the rigid motions: rotations about x, y, z, then translations
+                        r = j - m
+                        if r < 3:
+                            tang[0], tang[1], tang[2] = 0.0, 0.0, 0.0
+                            p0, p1, p2 = P[k, i, 0], P[k, i, 1], P[k, i, 2]
+                            if r == 0:
+                                tang[1], tang[2] = -p2, p1
+                            elif r == 1:
+                                tang[0], tang[2] = p2, -p0
+                            else:
+                                tang[0], tang[1] = -p1, p0
+                        else:
+                            tang[0], tang[1], tang[2] = 0.0, 0.0, 0.0
+                            tang[r - 3] = 1.0
+                        t_a, t_z = tang[axis], tang[2]
+                    w = 1.0 / var[k, i, axis]
+                    d = t_a - slope * t_z
+                    s0 += w * d
+                    s1 += w * P[k, i, 2] * d
+                if j < m:
+                    dL[j, axis] = c00 * s0 + c01 * s1
+                    dL[j, axis + 2] = c10 * s0 + c11 * s1
+                else:
+                    dR[j - m, axis] = c00 * s0 + c01 * s1
+                    dR[j - m, axis + 2] = c10 * s0 + c11 * s1
+        for j in range(m):
+            for q in range(4):
+                rigid = 0.0
+                for r in range(6):
+                    rigid += xi[r, j] * dR[r, q]
+                dLc[j, q] = dL[j, q] - rigid
+        p = 0
+        for a in range(4):
+            for b in range(a, 4):
+                s = 0.0
+                for j in range(m):
+                    s += dLc[j, a] * dLc[j, b]
+                out[i, p] = s
+                p += 1
+
+
+def mode_covariance(P, var, mask, lines, cov_unit, dP, xi) -> np.ndarray:
+    """(n, 10) packed covariances the modes add to n lines, their rigid part removed: the sum
+    over modes j of ``(dL_j - xi_j . dR)(dL_j - xi_j . dR)^T``, with dL = :func:`line_changes`
+    along dP (m, K, n, 3), dR along :func:`rigid_point_changes` and xi (6, m) the modes' rigid
+    parts; P, var, mask, lines, cov_unit as :func:`line_changes`. One compiled loop per pixel."""
+    out = np.empty((P.shape[1], 10))
+    _mode_covariance_kernel(np.asarray(P, dtype=float), np.asarray(var, dtype=float), np.asarray(mask, dtype=bool),
+                            np.asarray(lines, dtype=float), np.asarray(cov_unit, dtype=float), np.asarray(dP, dtype=float),
+                            np.ascontiguousarray(xi, dtype=float), out)
+    return out

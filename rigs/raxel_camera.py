@@ -82,7 +82,8 @@ class RaxelCamera(CameraModel):
         if valid.shape != (h, w):
             raise ValueError(f"valid must be {(h, w)}, got shape {valid.shape}")
         valid = valid & np.isfinite(lines).all(axis=2)
-        lines = np.where(valid[..., None], lines, np.nan)
+        if not np.isnan(lines[~valid]).all():  # NaN where invalid (a copy only when they are not yet)
+            lines = np.where(valid[..., None], lines, np.nan)
         rms = np.full((h, w), np.nan, np.float32) if self.rms_mm is None else np.asarray(self.rms_mm, np.float32)
         if rms.shape != (h, w):
             raise ValueError(f"rms_mm must be {(h, w)}, got shape {rms.shape}")

@@ -11,12 +11,15 @@ Steps (``calibrate_generic``):
    could be estimated from the rays (a tilt of the true axis against the given one shears the
    whole ray field by that angle).
 3. The camera frame (gauge) from the rays (:mod:`.gauge`).
-4. Every pixel's line in closed form (:mod:`.lines`), in chunks, with outlier observations
-   (> ``outlier_sigma`` robust sigmas) and outlier pixels rejected; covariance per line scaled by
-   the overall reduced chi-square.
+4. Every pixel's line in closed form (:mod:`.lines`), in chunks (one compiled call each,
+   :mod:`.field`), with outlier observations (> ``outlier_sigma`` robust sigmas) and outlier
+   pixels rejected; covariance per line scaled by the overall reduced chi-square, plus the
+   poses' and screen's part (:mod:`.pose_uncertainty`).
 5. Variants: central (all rays through one point; poses re-solved) and a smooth field (a cubic
-   B-spline per line parameter, :mod:`.smooth`), each with its fit RMS against the decoder's
-   noise, and the recommendation of the simplest one the data supports.
+   B-spline per line parameter, :mod:`.smooth`), fitted and scored in one more pass over the
+   image, each with its fit RMS against the decoder's noise, and the recommendation of the
+   simplest one the data supports. The central poses need the per-pixel lines and the spline
+   all of them, so the per-pixel pass cannot be the same as theirs.
 """
 
 from __future__ import annotations

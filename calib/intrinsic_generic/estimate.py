@@ -485,7 +485,7 @@ def _add_pose_covariance(fld: Field, obs, R, t, screen, modes: Modes, chunk: int
     xi = np.linalg.lstsq(X, lateral(dL).T, rcond=None)[0]  # (6, m)
     fld.cov_pose = np.zeros_like(fld.cov)
     med = []
-    step = max(1000, int(chunk * 6 / max(modes.count * obs.n_poses, 1)))  # (m, K, n, 3) stays ~ chunk * 18 floats
+    step = max(1000, int(chunk * 12 / max(modes.count * obs.n_poses, 1)))  # (m, K, n, 3) stays ~ chunk * 36 floats
 
     def work(idx):  # chunks of one size (the point tangents compile once), invalid pixels dropped after
         keep = np.isfinite(fld.lines[idx]).all(axis=1)

@@ -372,22 +372,34 @@ def _marker_map(quad: np.ndarray, model, bits: int):
     import cv2
 
     grid = np.array([[0, 0], [bits, 0], [bits, bits], [0, bits]], np.float64)
-    corners = _ideal(model, quad) if model is not None else quad
-    H = cv2.getPerspectiveTransform(grid.astype(np.float32), corners.astype(np.float32))
-    H = cv2.findHomography(grid, corners)[0] if not np.isfinite(H).all() else H
 
+    def homography(corners):
+        H = cv2.getPerspectiveTransform(grid.astype(np.float32), corners.astype(np.float32))
+        return cv2.findHomography(grid, corners)[0] if not np.isfinite(H).all() else H
+
+    def apply(H, uv):
+        p = np.column_stack([uv, np.ones(len(uv))]) @ H.T
+        return p[:, :2] / p[:, 2:3]
+
+    H_image = homography(np.asarray(quad, np.float64))
+    corners = _ideal(model, quad) if model is not None else None
     # the round trip pixel -> ideal -> pixel of a non-central model is off by a smooth few
     # hundredths of a pixel: its error at the corners, interpolated, is removed
-    slip = np.zeros((4, 2)) if model is None else quad - _from_ideal(model, corners)
+    slip = None if model is None else quad - _from_ideal(model, corners)
+    if slip is not None and not np.isfinite(slip).all():  # a corner on an invalid pixel of the model
+        model = None
+    H = homography(corners) if model is not None else H_image
 
     def to_image(uv):
         uv = np.asarray(uv, float)
-        p = np.column_stack([uv, np.ones(len(uv))]) @ H.T
-        p = p[:, :2] / p[:, 2:3]
         if model is None:
-            return p
+            return apply(H_image, uv)
         a, b = uv[:, 0:1] / bits, uv[:, 1:2] / bits
-        return _from_ideal(model, p) + (1 - a) * (1 - b) * slip[0] + a * (1 - b) * slip[1] + a * b * slip[2] + (1 - a) * b * slip[3]
+        out = (_from_ideal(model, apply(H, uv)) + (1 - a) * (1 - b) * slip[0] + a * (1 - b) * slip[1]
+               + a * b * slip[2] + (1 - a) * b * slip[3])
+        if not (ok := np.isfinite(out).all(axis=1)).all():  # where the model has no ray: the image's homography
+            out[~ok] = apply(H_image, uv[~ok])
+        return out
 
     return to_image
 
@@ -492,7 +504,10 @@ def _refine_quad(image: np.ndarray, quad: np.ndarray, iterations: int = 3, model
         if new is None:
             return None, "parallel sides"
         if model is not None:  # sides straight in space: intersect them in the ideal pinhole image
-            ideal = _intersect([_fit_line(e) for e in straight])
+            # (where the model has a ray for every edge point: an invalid pixel of a per-pixel model
+            # leaves this side to the image fit)
+            ok = all(np.isfinite(e).all() for e in straight)
+            ideal = _intersect([_fit_line(e) for e in straight]) if ok else None
             # mapped back, with the round trip's own error at these corners (a non-central model) removed
             back = None if ideal is None else _from_ideal(model, ideal) + new - _from_ideal(model, _ideal(model, new))
             # the model is only used where it is consistent with the image fit (central models)

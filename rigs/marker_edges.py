@@ -86,6 +86,8 @@ def fit_edge(image: np.ndarray, a: np.ndarray, b: np.ndarray, bright_side: np.nd
     from scipy.special import erf
 
     a, b = np.asarray(a, float), np.asarray(b, float)
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        return None
     along = b - a
     length = float(np.hypot(*along))
     if length < 1e-6:
@@ -113,6 +115,10 @@ def fit_edge(image: np.ndarray, a: np.ndarray, b: np.ndarray, bright_side: np.nd
         return None
     s, tau = s[sel], tau[sel]
     v = image[yy.ravel()[sel], xx.ravel()[sel]].astype(float)
+    if not (finite := np.isfinite(v)).all():  # pixels without a value (NaN where a model has no ray)
+        s, tau, v = s[finite], tau[finite], v[finite]
+        if len(v) < 12:
+            return None
     tc = tau - 0.5
     m2 = float(np.mean(tc * tc))
     q = tc * tc - m2

@@ -120,3 +120,27 @@ def test_heldout_corners_without_the_model(heldout_shots):
     e, _, _, _ = _heldout_errors(heldout_shots, False)
     print("without the model", len(e), np.median(e), np.percentile(e, 99), e.max())
     assert np.median(e) < 1.3 * 0.042 and np.percentile(e, 99) < 1.3 * 0.115 and e.max() < 1.3 * 0.137
+
+
+def test_invalid_pixels_of_a_per_pixel_model_do_not_break_the_side_fits(rng):
+    """A per-pixel model with invalid pixels (NaN rays) where marker sides pass once made calib
+    extrinsic fail with 'SVD did not converge': those sides are fitted in the image alone."""
+    from rigs import RaxelCamera
+
+    w, h = CAMERA.image_size
+    uu, vv = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    _, d = CAMERA.pixel_to_ray(np.column_stack([uu.ravel(), vv.ravel()]))
+    lines = np.zeros((h, w, 4))
+    lines[..., 2:] = (d[:, :2] / d[:, 2:3]).reshape(h, w, 2)
+    valid = np.ones((h, w), bool)
+    valid[h // 2 - 40:h // 2 + 40, w // 2] = False     # a column through the centre: it crosses marker sides
+    valid[h // 2, w // 2 - 40:w // 2 + 40] = False
+    lines[~valid] = np.nan
+    model = RaxelCamera(lines, valid)
+    target = parse_target("aruco:4x3:40mm:10mm:DICT_4X4_50")
+    T = _facing(target)
+    image = _shot(target, T, rng)
+    det = detect_target(image, target, model)
+    assert len(det) >= 0.9 * len(target.features()[0])
+    truth = CAMERA.project(transform_points(T, det.object_points(target)))
+    assert np.linalg.norm(det.uv - truth, axis=1).max() < 0.15

@@ -291,7 +291,12 @@ def read_robot_poses(path, ee_from_target=None, *, require_mount: bool = True) -
             given = ee_from_target is not None
             mount = _matrix(ee_from_target, f"{path}: ee_from_target") if given else np.eye(4)
             return RobotPoses(indices, poses, mount, path, "rotation vector", given)
-    if path.suffix.lower() in (".csv", ".txt"):
+        try:
+            return _read_csv(path, ee_from_target, require_mount)
+        except ValueError as err:
+            raise ValueError(f"{path}: not a known robot-poses text file: not the UR text export ('N:' / 'Rotation:' "
+                             f"/ 'Translation:') and not a CSV of poses ({str(err).removeprefix(f'{path}: ')})") from None
+    if path.suffix.lower() == ".csv":
         return _read_csv(path, ee_from_target, require_mount)
     data = read_json(path, "robot-poses file")
     check_format(data, path, FORMAT, (1,))

@@ -54,7 +54,10 @@ def test_calib_pinhole_reproduces_opencv_left_camera(tmp_path, capsys):
     assert cli.main(["calib", "pinhole", "--board", "chessboard:9x6:30mm", "--no-plots", str(folder / "left*.jpg"), "-o", str(out)]) == 0
     text = capsys.readouterr().out
     rms = float(text.split("RMS ")[1].split(" px")[0])
-    assert rms == pytest.approx(0.196334638, abs=0.01) and "found in 13 of 13 images" in text
+    # OpenCV's corners (cornerSubPix, win 5, stop at 0.1 px) give 0.196; raxel's saddle fits
+    # (rigs/saddle.py, to 0.001 px) give 0.165 (issue 19): at least as good, and K and the
+    # distortion still within OpenCV's test tolerances of its values
+    assert 0.12 < rms <= 0.196334638 + 0.01 and "found in 13 of 13 images" in text
     cam = load_pinhole(out)
     K_ref = np.array([[532.80992189, 0, 342.4952186], [0, 532.93346422, 233.8879292], [0, 0, 1]])
     d_ref = np.array([-0.281325576, 0.0291130406, 0.0012123433, -0.000140825372, 0.154865844])

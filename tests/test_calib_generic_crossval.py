@@ -50,6 +50,7 @@ def glassy(tmp_path_factory):
             (f := calibrate_generic(obs, fitted)), cross_validate(obs, f, fitted, folds=FOLDS))
 
 
+@pytest.mark.slow  # the module's ideal-screen calibration with its folds (~200-500 s; make test-slow)
 def test_ideal_screen_is_noise_limited(ideal):
     summary, text, _ = ideal
     cv = summary["cross_validation"]
@@ -91,6 +92,7 @@ def test_the_same_screen_with_glass_and_bow_estimated_is_noise_limited(glassy):
     assert 0.7 <= cv.diff_normalised <= 1.3
 
 
+@pytest.mark.slow  # shares the ideal-screen calibration above
 def test_cli_writes_the_summary_fields_and_maps(ideal):
     summary, text, report = ideal
     cv = summary["cross_validation"]

@@ -36,6 +36,7 @@ def test_scene_parameters():
         ChainScene(image_size=(640, 400))
 
 
+@pytest.mark.slow  # renders, decodes and calibrates the whole chain (~70-170 s; make test-slow)
 def test_ideal_screen_from_images_to_rays(tmp_path):
     """Ideal screen, 160x120, 6 poses x 64 frames: the decoder's sigma is honest against the truth,
     the line fit agrees with it, and the calibrated rays at 450-650 mm scatter about the truth as

@@ -13,6 +13,7 @@ their numpy expressions exactly.
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -49,6 +50,7 @@ def _reference_fit(design, frames, clip_noise):
     return theta, factor, np.sqrt(b2), rss, A, top, np.where(single, top, second), clear, I
 
 
+@pytest.mark.slow  # compiles every fit-kernel specialisation (~100-250 s; make test-slow)
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), n=st.sampled_from([3, 4, 5, 6, 8, 9, 12, 16]),
        uneven=st.booleans(), dtype=st.sampled_from(["uint16", "float32"]),

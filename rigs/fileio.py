@@ -125,6 +125,13 @@ def _owned_files(path: Path) -> set[Path] | None:
     return None
 
 
+def _file_parent(path: Path) -> Path | None:
+    """The nearest existing parent of ``path`` when it is a file (nothing can be created below
+    it), else None."""
+    parent = next((p for p in path.parents if p.exists()), None)
+    return parent if parent is not None and not parent.is_dir() else None
+
+
 def check_output_dir(path, overwrite: bool = False) -> None:
     """Raise ``ValueError`` naming ``path`` unless raxel may write the output folder ``path``: it does
     not exist, is empty, or raxel wrote it (its manifest or truth file is in it) - or ``overwrite``.
@@ -132,11 +139,8 @@ def check_output_dir(path, overwrite: bool = False) -> None:
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ValueError(f"{path}: output folder exists and is a file")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise ValueError(f"{path}: cannot create the output folder, {parent} is a file")
-            break
+    if (blocking := _file_parent(path)) is not None:
+        raise ValueError(f"{path}: cannot create the output folder, {blocking} is a file")
     if overwrite or not path.is_dir() or not any(path.iterdir()):
         return
     if _owned_files(path) is None:
@@ -152,11 +156,8 @@ def check_output_file(path, overwrite: bool = False, *, option: str = "-o/--outp
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"{option}: {path} is a folder, expected a file name")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise ValueError(f"{option}: cannot create {path}, {parent} is a file")
-            break
+    if (blocking := _file_parent(path)) is not None:
+        raise ValueError(f"{option}: cannot create {path}, {blocking} is a file")
     if path.exists() and not overwrite:
         raise ValueError(f"{option}: {path} exists; pass --overwrite to replace it, or choose another name")
 

@@ -128,25 +128,17 @@ def _cmd_calib_extrinsic(args, cli) -> int:
         return run_eye_in_hand(args, cli)
     import numpy as np
 
-    from calib import check_outputs
     from rigs import load_rig, load_target
     from rigs.robot_poses import read_robot_poses
 
     from .calibrate import ExtrinsicOptions, calibrate_extrinsics, icp_fit
     from .robot_checks import diagnose
     from .detect import detect_captures
-    from .report import write_outputs
+    from .report import checked_outputs, write_outputs
 
-    out = Path(args.output)
-    if out.suffix.lower() != ".toml":
-        raise ValueError(f"{out}: the calibrated rig is a TOML file: give -o NAME.toml")
-    report = Path(args.plots) if args.plots else out.with_name(out.stem + "-report")
-    check_outputs((out, "-o", "file"), (report, "--plots" if args.plots else "-o (its report folder)", "folder"))
+    out, report = checked_outputs(args)
     rig = load_rig(args.rig)
     target = load_target(args.target)
-    if not (args.robot_sigma_mm > 0 and args.robot_sigma_deg > 0):
-        raise ValueError(f"--robot-sigma-mm and --robot-sigma-deg must be > 0, got {args.robot_sigma_mm:g} and "
-                         f"{args.robot_sigma_deg:g}")
     poses = read_robot_poses(args.robot_poses, _mount(args), require_mount=not args.estimate_mount)
     options = ExtrinsicOptions(estimate_mount=args.estimate_mount, loss=args.loss, refine=not args.icp_only,
                                robot_sigma_mm=args.robot_sigma_mm, robot_sigma_deg=args.robot_sigma_deg,

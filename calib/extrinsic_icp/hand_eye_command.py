@@ -15,12 +15,11 @@ __all__ = ["run_eye_in_hand"]
 
 def run_eye_in_hand(args, cli) -> int:
     """The body of ``calib extrinsic --eye-in-hand`` (``args`` of ``commands.register``)."""
-    from calib import check_outputs
     from rigs import load_rig, parse_target
     from rigs.robot_poses import read_robot_poses
 
     from .calibrate import ExtrinsicOptions
-    from .report import write_outputs
+    from .report import checked_outputs, write_outputs
     from .detect import detect_captures
     from .hand_eye import calibrate_eye_in_hand, leave_one_out
 
@@ -28,15 +27,8 @@ def run_eye_in_hand(args, cli) -> int:
         if given:
             raise ValueError(f"{flag} is for a robot-held target; with --eye-in-hand the target is static and "
                              "base_from_target is estimated")
-    sigma = (args.robot_sigma_mm, args.robot_sigma_deg)
-    if not (sigma[0] > 0 and sigma[1] > 0):
-        raise ValueError(f"--robot-sigma-mm and --robot-sigma-deg must be > 0, got {sigma[0]} and {sigma[1]}")
-    robot_sigma = sigma if args.correct_robot_poses else None
-    out = Path(args.output)
-    if out.suffix.lower() != ".toml":
-        raise ValueError(f"{out}: the calibrated rig is a TOML file: give -o NAME.toml")
-    report = Path(args.plots) if args.plots else out.with_name(out.stem + "-report")
-    check_outputs((out, "-o", "file"), (report, "--plots" if args.plots else "-o (its report folder)", "folder"))
+    out, report = checked_outputs(args)
+    robot_sigma = (args.robot_sigma_mm, args.robot_sigma_deg) if args.correct_robot_poses else None
     rig = load_rig(args.rig)
     target = parse_target(args.target)
     poses = read_robot_poses(args.robot_poses)

@@ -8,6 +8,22 @@ from pathlib import Path
 __all__ = ["write_outputs"]
 
 
+def checked_outputs(args) -> tuple[Path, Path]:
+    """(rig TOML, report folder) of ``calib extrinsic``'s ``-o`` / ``--plots``, checked before any
+    work (both modes), and the robot accuracy options' range."""
+    from calib import check_outputs
+
+    out = Path(args.output)
+    if out.suffix.lower() != ".toml":
+        raise ValueError(f"{out}: the calibrated rig is a TOML file: give -o NAME.toml")
+    report = Path(args.plots) if args.plots else out.with_name(out.stem + "-report")
+    check_outputs((out, "-o", "file"), (report, "--plots" if args.plots else "-o (its report folder)", "folder"))
+    if not (args.robot_sigma_mm > 0 and args.robot_sigma_deg > 0):
+        raise ValueError(f"--robot-sigma-mm and --robot-sigma-deg must be > 0, got {args.robot_sigma_mm:g} and "
+                         f"{args.robot_sigma_deg:g}")
+    return out, report
+
+
 def write_outputs(out: Path, report: Path, summary: dict, calibrated, result) -> None:
     """Render the report (summary.json, view_residuals.png of ``result``) into a temporary folder,
     write the rig atomically, then move the report into place."""

@@ -28,6 +28,11 @@ import numpy as np
 __all__ = ["EdgeFit", "fit_edge", "band_half_width", "edge_growth", "growth_summary", "growth_line"]
 
 _SQRT2 = np.sqrt(2.0)
+# The narrowest profile a camera can record: a perfectly sharp step integrated over a square
+# pixel of full fill factor has, along any normal, the spread of the pixel's footprint projected
+# on it, whose standard deviation is sqrt((nx^2 + ny^2) / 12) = 1/sqrt(12) px. A fitted blur
+# below that is the fit chasing the sampling (too few pixels on the slope to hold the position).
+_PIXEL_BLUR_PX = 1.0 / np.sqrt(12.0)
 
 
 @dataclass(frozen=True)
@@ -153,7 +158,7 @@ def fit_edge(image: np.ndarray, a: np.ndarray, b: np.ndarray, bright_side: np.nd
         step = np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), J.T @ r)
         p_old = p.copy()
         p[cols] += step
-        p[5] = float(np.clip(p[5], 0.15, 2.0 * half_width))
+        p[5] = float(np.clip(p[5], _PIXEL_BLUR_PX, 2.0 * half_width))
         if abs(step[0]) < 1e-5 and abs(step[-1]) < 1e-5:
             break
     c = p[0] + p[1] * tc + p[2] * q
@@ -164,6 +169,8 @@ def fit_edge(image: np.ndarray, a: np.ndarray, b: np.ndarray, bright_side: np.nd
     if not (p[4] - p[3] > 0.05 * max(abs(p[4]), 1e-6)) or abs(p[0]) > half_width or not np.isfinite(p).all():
         return None
     dc = -(p[4] - p[3]) * phi / p[5]
+    if p[5] <= _PIXEL_BLUR_PX * (1 + 1e-9):  # the blur at its bound is held there, not estimated
+        cols = cols[:-1]
     J = np.column_stack([dc, dc * tc, dc * q, 1 - Phi, Phi, dc * z])[:, cols]
     dof = max(len(v) - len(cols), 1)
     try:

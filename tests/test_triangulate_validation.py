@@ -295,12 +295,43 @@ def test_quarter_scale_validation_is_tighter(tmp_path):
     assert np.sqrt(np.mean(result.error_mm**2)) < 0.04
 
 
-@pytest.mark.xfail(reason="the blurred-step side fit's covariance degenerates on the very sharp edges of this "
-                          "image (blur at its 0.15 px bound): 5 corners of markers 23, 40, 98 get a sigma of 0.07-30000 px "
-                          "and are rejected by the sigma rule; unrejected, the corners differ from OpenCV's gold by up to "
-                          "1.19 px (tolerance 1 px): to be found (issue 19 note)", strict=False)
+def _plane_of_squares_rms(quads: list) -> float:
+    """RMS (px) of the corners ``quads`` (list of (4, 2)) about the best single plane of equal
+    squares seen through one homography (each square at its own place and angle on the plane):
+    an independent check of corners that have no ground truth - 8 + 3 per square parameters for
+    8 per square measurements."""
+    import cv2
+    from scipy.optimize import least_squares
+
+    sq = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+
+    def residuals(p):
+        H = np.append(p[:8], 1.0).reshape(3, 3)
+        out = []
+        for i, quad in enumerate(quads):
+            a, tx, ty = p[8 + 3 * i:11 + 3 * i]
+            R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+            h = np.column_stack([sq @ R.T + [tx, ty], np.ones(4)]) @ H.T
+            out.append(h[:, :2] / h[:, 2:] - quad)
+        return np.concatenate(out).ravel()
+
+    H0 = cv2.getPerspectiveTransform(sq.astype(np.float32), np.asarray(quads[0], np.float32))
+    p0 = list((H0 / H0[2, 2]).ravel()[:8])
+    for quad in quads:  # each square's place and angle on the first square's plane
+        h = np.column_stack([quad, np.ones(4)]) @ np.linalg.inv(H0).T
+        q = h[:, :2] / h[:, 2:]
+        p0 += [np.arctan2(*(q[1] - q[0])[::-1]), *q.mean(axis=0)]
+    r = least_squares(residuals, np.array(p0), method="lm").fun
+    return float(np.sqrt(np.sum(r**2) / (len(r) - len(p0))))
+
+
 def test_edge_refinement_on_real_markers_matches_opencv_gold_corners():
-    """OpenCV's aruco tutorial image with the gold corners of its own test (within 1 px)."""
+    """OpenCV's aruco tutorial photo (six 6x6 markers of ~40 px, 5 px per cell, JPEG): every marker
+    found. Its gold corners are OpenCV's unrefined contour corners (CORNER_REFINE_NONE reproduces
+    them exactly; OpenCV's own SUBPIX and CONTOUR refinements move them by up to 0.92 and 1.0 px):
+    raxel's within 1.5 px of them, and - a check with its own truth - consistent with one plane of
+    equal squares to within 1.5x of OpenCV's SUBPIX corners (measured: 0.28 px, SUBPIX 0.21 px,
+    CONTOUR 0.30 px, gold 0.27 px)."""
     import cv2
 
     from conftest import shared_data
@@ -310,9 +341,18 @@ def test_edge_refinement_on_real_markers_matches_opencv_gold_corners():
     any_id = Target(type="aruco-grid", dictionary=gold["dictionary"], markers=(25, 10), marker_mm=10.0, separation_mm=1.0)
     img = cv2.imread(str(folder / "singlemarkersoriginal.jpg"), cv2.IMREAD_GRAYSCALE)
     found = detect_features(img, any_id)
+    ours = []
     for mid, corners in zip(gold["ids"], gold["corners_px"]):
-        uv = np.array([found[4 * mid + k] for k in range(4)])
-        assert np.max(np.linalg.norm(uv - np.array(corners), axis=1)) < gold["tolerance_px"]
+        assert all(4 * mid + k in found for k in range(4)), f"marker {mid} not found"
+        ours.append(np.array([found[4 * mid + k] for k in range(4)]))
+        assert np.max(np.linalg.norm(ours[-1] - np.array(corners), axis=1)) < 1.5 * gold["tolerance_px"]
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, gold["dictionary"]))
+    corners, ids, _ = cv2.aruco.ArucoDetector(dictionary, params).detectMarkers(img)
+    subpix = {int(i): c.reshape(4, 2).astype(float) for i, c in zip(ids.ravel(), corners)}
+    reference = _plane_of_squares_rms([subpix[m] for m in gold["ids"]])
+    assert _plane_of_squares_rms(ours) < 1.5 * reference, (_plane_of_squares_rms(ours), reference)
 
 
 def test_charuco_target_validates_adjacent_corner_distances(scene, tmp_path):

@@ -1,0 +1,162 @@
+"""The camera backends behind capture.cameras: picamera2 (against a fake that follows its documented
+API, tests/fakes/picamera2), opencv (a video file written here), remote (a real ``raxel camera-agent``
+subprocess on loopback) and sim (the simulated rig looking at the player's current frame)."""
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from capture.cameras import CameraError, open_camera, parse_spec
+from conftest import ROOT
+
+FAKES = ROOT / "tests" / "fakes"
+TESTS = ROOT / "tests"
+
+
+@pytest.fixture
+def fake_picamera2(monkeypatch, tmp_path):
+    """The fake picamera2 importable in this process, its control log in tmp_path."""
+    monkeypatch.syspath_prepend(str(FAKES))
+    monkeypatch.setenv("FAKE_PICAMERA2_SIZE", "160x120")
+    monkeypatch.setenv("FAKE_PICAMERA2_LOG", str(tmp_path / "controls.jsonl"))
+    sys.modules.pop("picamera2", None)
+    yield tmp_path / "controls.jsonl"
+    sys.modules.pop("picamera2", None)
+
+
+def test_spec_parsing_and_errors():
+    assert parse_spec("picamera2:0") == ("picamera2", "0", {})
+    assert parse_spec("sim:cam1?scale=0.0625&pose=2") == ("sim", "cam1", {"scale": "0.0625", "pose": "2"})
+    assert parse_spec("remote:http://pi1:8766") == ("remote", "http://pi1:8766", {})
+    assert parse_spec("opencv:rtsp://cam/stream?x=1") == ("opencv", "rtsp://cam/stream?x=1", {})
+    with pytest.raises(ValueError, match="BACKEND:TARGET"):
+        parse_spec("usb:0")
+    with pytest.raises(ValueError, match="unknown option 'colour'"):
+        open_camera("sim:cam0?colour=1")
+    with pytest.raises(ValueError, match="scale='2' is out of range"):
+        open_camera("sim:cam0?scale=2")
+    with pytest.raises(ValueError, match="remote:http://HOST:PORT"):
+        open_camera("remote:pi1:8766")
+
+
+def test_picamera2_raw_full_resolution_manual_exposure(fake_picamera2):
+    with open_camera("picamera2:0") as cam:
+        applied = cam.configure(exposure_us=15000, gain=2.0)
+        t_before = time.time()
+        image, meta = cam.capture()
+    # the largest mode, unpacked, the padded stride removed; 12-bit values left-aligned in 16 bits
+    assert image.shape == (120, 160) and image.dtype == np.uint16
+    assert applied["sensor_mode"] == {"format": "SRGGB12", "size": [160, 120], "bit_depth": 12}
+    assert np.all(image % 16 == 0) and image.max() <= 4095 << 4
+    assert meta["exposure_us"] == 15000 and meta["gain"] == 2.0 and meta["bit_depth"] == 12
+    assert meta["max_value"] == 4095 << 4 and meta["black_levels"] == [4096] * 4
+    # a frame exposed after the trigger: its sensor timestamp (boot clock) is after the call
+    assert meta["trigger_time"] >= t_before
+    boot_now = time.clock_gettime_ns(getattr(time, "CLOCK_BOOTTIME", time.CLOCK_MONOTONIC))
+    assert boot_now - 200_000_000 < meta["sensor_timestamp_ns"] <= boot_now
+    # AE/AWB off, no denoise, no sharpening, the exposure and gain asked
+    controls = [json.loads(line) for line in fake_picamera2.read_text().splitlines()]
+    assert controls[-1]["AeEnable"] is False and controls[-1]["AwbEnable"] is False
+    assert controls[-1]["NoiseReductionMode"] == 0 and controls[-1]["Sharpness"] == 0
+    assert controls[-1]["ExposureTime"] == 15000 and controls[-1]["AnalogueGain"] == 2.0
+
+
+def test_picamera2_level_follows_exposure_and_dng(fake_picamera2, tmp_path):
+    from patterns import read_frame
+
+    with open_camera("picamera2:0?format=dng") as cam:
+        cam.configure(exposure_us=10000, gain=1.0)
+        low = cam.capture_encoded()
+        cam.configure(exposure_us=20000, gain=1.0)
+        high = cam.capture_encoded()
+    assert low.ext == high.ext == "dng" and cam.extension == "dng"
+    # the fake's scene: level above black proportional to exposure x gain (shot noise: 1 % of the mean)
+    ratio = (high.image.mean() - 256) / (low.image.mean() - 256)
+    assert abs(ratio - 2) < 0.05, ratio
+    path = tmp_path / "0000.dng"
+    path.write_bytes(high.data)
+    raw = read_frame(path)   # what raxel decode reads: the mosaic minus black
+    ok = np.isfinite(raw)
+    np.testing.assert_allclose(raw[ok], high.image[ok].astype(np.float32) - 256)
+
+
+def test_picamera2_refuses_bad_settings_and_missing_module(fake_picamera2, monkeypatch):
+    with open_camera("picamera2:0") as cam:
+        with pytest.raises(ValueError, match="exposure must be > 0"):
+            cam.configure(exposure_us=0, gain=1.0)
+        with pytest.raises(ValueError, match="gain must be >= 1"):
+            cam.configure(exposure_us=1000, gain=0.5)
+    monkeypatch.setitem(sys.modules, "picamera2", None)   # not installed
+    with pytest.raises(CameraError, match="picamera2 module is not installed"):
+        open_camera("picamera2:0").open()
+
+
+def _write_video(path, frames):
+    import cv2
+
+    h, w = frames[0].shape
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 25.0, (w, h), isColor=False)
+    assert out.isOpened()
+    for f in frames:
+        out.write(f)
+    out.release()
+
+
+def test_opencv_reads_a_video_frame_by_frame(tmp_path):
+    frames = [np.full((48, 64), 20 * k + 10, np.uint8) for k in range(5)]
+    for k, f in enumerate(frames):
+        f[:, k * 8:(k + 1) * 8] = 250   # a bar that moves: each frame is itself
+    path = tmp_path / "video.avi"
+    _write_video(path, frames)
+    with open_camera(f"opencv:{path}") as cam:
+        settings = cam.configure(exposure_us=8000, gain=1.0)
+        assert settings["exposure_us"] == 8000 and settings["locked"] is False   # a file has no exposure to lock
+        got = [cam.capture() for _ in frames]
+        with pytest.raises(CameraError, match="no more frames"):
+            cam.capture()
+    for k, (image, meta) in enumerate(got):
+        grey = image if image.ndim == 2 else image[:, :, 0]
+        np.testing.assert_array_equal(grey, frames[k])   # FFV1: lossless
+        assert meta["backend"] == "opencv" and meta["max_value"] == 255 and meta["bit_depth"] == 8
+    with pytest.raises(ValueError, match="a device index, a URL or a video file"):
+        open_camera(f"opencv:{tmp_path / 'missing.avi'}")
+
+
+def _agent(backend: str, env_extra: dict):
+    """A ``raxel camera-agent`` subprocess on a free loopback port: (process, URL)."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(FAKES), str(TESTS), str(ROOT)]), **env_extra}
+    proc = subprocess.Popen([sys.executable, "-m", "cli", "camera-agent", "--backend", backend, "--host", "127.0.0.1",
+                             "--port", "0"], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    if " at http://" not in line:
+        proc.kill()
+        raise AssertionError(f"camera-agent did not start: {line!r} {proc.stderr.read()}")
+    return proc, line.strip().split(" at ")[-1]
+
+
+def test_remote_camera_through_a_camera_agent_process(tmp_path):
+    proc, url = _agent("picamera2:0", {"FAKE_PICAMERA2_SIZE": "96x64", "FAKE_PICAMERA2_LOG": str(tmp_path / "log")})
+    try:
+        with open_camera(f"remote:{url}") as cam:
+            assert cam.health["backend"] == "picamera2" and cam.extension == "png"
+            settings = cam.configure(exposure_us=12000, gain=1.5)
+            assert settings["exposure_us"] == 12000 and settings["gain"] == 1.5
+            frame = cam.capture_encoded()
+            with pytest.raises(ValueError, match="gain must be >= 1"):
+                cam.configure(exposure_us=12000, gain=0.1)
+        # the agent's PNG bytes are stored as sent; image and metadata as the camera gave them
+        assert frame.ext == "png" and frame.data[:4] == b"\x89PNG"
+        assert frame.image.shape == (64, 96) and frame.image.dtype == np.uint16
+        assert frame.metadata["exposure_us"] == 12000 and frame.metadata["backend"] == "picamera2"
+        assert frame.metadata["requested_time"] <= frame.metadata["trigger_time"] + 0.05
+        assert "AeEnable" in (tmp_path / "log").read_text()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    with pytest.raises(CameraError, match="GET /health failed"):
+        open_camera(f"remote:{url}").open()   # the agent is gone: one line naming it

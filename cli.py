@@ -117,8 +117,8 @@ def build_parser() -> tuple[argparse.ArgumentParser, CommandLine]:
     cli = CommandLine(sub, calib.add_subparsers(dest="calib_command", required=True, metavar="METHOD"))
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(cli)
-    importlib.import_module("capture.capture_commands").add_capture_commands(cli)  # capture patterns/latency/status/target, camera-agent
     _add_demo(sub)
+    importlib.import_module("capture.capture_commands").add_capture_commands(cli)  # capture patterns/latency/status/target, camera-agent
     _show_defaults(p)
     return p, cli
 

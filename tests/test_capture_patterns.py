@@ -1,0 +1,204 @@
+"""``raxel capture patterns`` / ``capture latency`` end to end on loopback: the player (server + headless
+page, its own process), sim cameras (two through ``raxel camera-agent`` processes) -> ``raxel decode``
+-> ``raxel calib generic``; resume after a kill; the latency against what the sim was given; the
+checks that stop a capture (black, frozen / not settled, clipped, changed exposure)."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from capture_rig import agent_process, need_player, player_process
+from conftest import ROOT, ray_error_over_sigma, run_cli
+from patterns import make_sequence
+from patterns.generate import write_sequence
+from rigs import load_rig, load_screen
+
+SCALE = 0.0625                      # 1/16 of the Pi HQ: 253 x 190
+SCREEN = load_screen("monitor-27in-4k").scaled(0.125)   # the player's frames: 480 x 270, the monitor's size
+FAST = f"scale={SCALE}&display_latency_ms=10&capture_ms=5"
+
+
+def sim(camera: str, options: str = FAST) -> str:
+    return f"sim:{camera}?{options}"
+
+
+@pytest.fixture(scope="module")
+def frames(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("frames")
+    seq = make_sequence(SCREEN.resolution, periods=(1, 4, 16), shifts=6, gamma=2.2, white_black=True)
+    write_sequence(seq, folder)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def player(frames):
+    with player_process(frames) as url:
+        yield url
+
+
+def capture(player, frames, capdir, pose, cameras: dict, *extra):
+    argv = ["capture", "patterns", "--sequence", str(frames / "sequence.json"), "--player", player, "--pose", pose,
+            "-o", str(capdir)]
+    for name, spec in cameras.items():
+        argv += ["--camera", f"{name}={spec}"]
+    return run_cli(argv + list(extra))
+
+
+def test_capture_decode_calibrate_end_to_end(frames, player, tmp_path):
+    """Six monitor poses, three cameras (cam1, cam2 through camera-agent processes), then raxel decode
+    and raxel calib generic of cam0 and cam1: rays within the error their covariance predicts."""
+    capdir = tmp_path / "cap"
+    with agent_process(sim("cam1")) as url1, agent_process(sim("cam2")) as url2:
+        cameras = {"cam0": sim("cam0"), "cam1": f"remote:{url1}", "cam2": f"remote:{url2}"}
+        for k in range(6):
+            code, out, err = capture(player, frames, capdir, f"pose_{k:02d}", cameras, "--settle-ms", "25")
+            assert code == 0, err
+            assert f"pose pose_{k:02d}: 38 frames x 3 camera(s)" in out
+    meta = json.loads((capdir / "cam1" / "pose_03.capture.json").read_text())
+    assert meta["format"] == "raxel.capture-pose" and meta["complete"] and len(meta["frames"]) == 38
+    assert meta["settings"] == {"exposure_us": 20000.0, "gain": 1.0, "settle_ms": 25.0}
+    assert meta["applied"]["pose_index"] == 3 and meta["frames"]["0005"]["backend"] == "sim"
+    truth = load_rig()
+    for name in ("cam0", "cam1"):
+        reg = tmp_path / f"{name}.h5"
+        code, out, err = run_cli(["decode", str(capdir / name), "--sequence", str(frames / "sequence.json"), "-o", str(reg)])
+        assert code == 0, err
+        model = tmp_path / f"{name}-model.h5"
+        code, out, err = run_cli(["calib", "generic", str(reg), "--pitch-mm", str(SCREEN.pitch_mm), "--cross-validate", "0",
+                                  "-o", str(model)])
+        assert code == 0, err
+        from rigs import load_camera
+
+        rms, ratio = ray_error_over_sigma(load_camera(model), truth[name].model.scaled(SCALE), 500.0)
+        # the calibration from captured files is as good as its covariance says (1 = honest), and the
+        # rays are within 0.5 mm at 500 mm (~0.4 px of this 1/16-scale camera)
+        assert ratio < 2.5 and rms < 0.5, (name, rms, ratio)
+
+
+def _files(capdir):
+    return sorted(str(p.relative_to(capdir)) for p in capdir.rglob("*") if p.is_file())
+
+
+def test_killed_mid_pose_resumes_to_the_same_files(frames, player, tmp_path):
+    from patterns import frame_files, load_sequence
+
+    capdir, ref = tmp_path / "cap", tmp_path / "ref"
+
+    def args(out):
+        return ["capture", "patterns", "--sequence", str(frames / "sequence.json"), "--player", player, "--pose", "pose_00",
+                "-o", str(out), "--settle-ms", "25", "--camera", f"cam0={sim('cam0')}", "--camera", f"cam1={sim('cam1')}"]
+
+    proc = subprocess.Popen([sys.executable, "-m", "cli"] + args(capdir), cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    deadline = time.time() + 60
+    while len(list((capdir / "cam1" / "pose_00").glob("*.png"))) < 12 and time.time() < deadline:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)   # no cleanup at all: the worst case
+    proc.wait()
+    done = len(list((capdir / "cam0" / "pose_00").glob("*.png")))
+    assert 12 <= done < 38
+    code, out, err = run_cli(args(capdir))
+    assert code == 0, err
+    assert "resumed at frame" in out
+    # the files an uninterrupted capture writes, nothing else (no temporaries), read by raxel decode
+    code, out, err = run_cli(args(ref))
+    assert code == 0, err
+    assert _files(capdir) == _files(ref)
+    assert len(frame_files(capdir / "cam0" / "pose_00", load_sequence(frames / "sequence.json"))) == 38
+    # once complete, a rerun does nothing; another exposure is refused (never two in one pose)
+    code, out, err = run_cli(args(capdir))
+    assert code == 0 and "already captured" in out
+    code, out, err = run_cli(args(capdir) + ["--exposure-us", "10000"])
+    assert code == 2 and "pose_00.capture.json: pose pose_00 was captured with exposure_us 20000.0 (now 10000.0)" in err
+
+
+@pytest.mark.parametrize("case, options, settle, message", [
+    ("black", FAST, "25", "camera cam0, pose pose_00, frame 0000: black frame"),
+    ("clipped", FAST, "25", "% of the pixels clipped"),
+    ("not settled", f"scale={SCALE}&display_latency_ms=200&capture_ms=5", "100",
+     "camera cam0, pose pose_00, frame 0001: no change from frame 0000 although the pattern changed"),
+])
+def test_bad_captures_stop_naming_camera_and_frame(frames, player, tmp_path, case, options, settle, message):
+    exposure = {"black": "100", "clipped": "200000"}.get(case, "20000")
+    code, out, err = capture(player, frames, tmp_path / "cap", "pose_00", {"cam0": sim("cam0", options)},
+                             "--settle-ms", settle, "--exposure-us", exposure)
+    assert code == 2 and message in err, err
+    assert err.count("\n") == 1   # one line
+    # the refused frame is not written; the ones before it are, and resume from there
+    written = sorted(p.name for p in (tmp_path / "cap" / "cam0" / "pose_00").glob("*.png")) \
+        if (tmp_path / "cap" / "cam0" / "pose_00").is_dir() else []
+    assert written == [f"{i:04d}.png" for i in range(len(written))] and len(written) <= 1
+
+
+def test_changed_exposure_stops_the_pose(frames, player, tmp_path, monkeypatch):
+    """An automatic exposure that kicks in mid-pose (the fake picamera2's controls changed under the
+    capture) stops it at the first frame with the other exposure."""
+    from capture.cameras import open_camera
+    from capture.pattern_capture import CaptureChecks, CaptureRefused, capture_pose
+    from capture.player_client import PlayerClient
+    from patterns import load_sequence
+
+    from capture_rig import FAKES
+
+    monkeypatch.syspath_prepend(str(FAKES))
+    monkeypatch.setenv("FAKE_PICAMERA2_SIZE", "64x48")
+    sys.modules.pop("picamera2", None)
+    seq = load_sequence(frames / "sequence.json")
+    with open_camera("picamera2:0") as cam:
+        def progress(n, seen=[0]):
+            seen[0] += n
+            if seen[0] == 3:
+                cam.cam.set_controls({"ExposureTime": 10000})
+        with pytest.raises(CaptureRefused, match=r"camera pi, pose pose_00, frame 00\d\d: exposure_us changed to 10000 us "
+                                                 r"from 20000 us"):
+            # the fake sees no monitor: its frames do not follow the pattern, so that check is off here
+            capture_pose(PlayerClient(player), {"pi": cam}, {"pi": "picamera2:0"}, seq, frames / "sequence.json",
+                         tmp_path, "pose_00", settle_s=0.0, exposure_us=20000, gain=1.0,
+                         checks=CaptureChecks(frozen=False), progress=progress)
+    sys.modules.pop("picamera2", None)
+
+
+def test_latency_within_10_percent_of_the_simulated(frames, player, tmp_path):
+    with agent_process(sim("cam1", f"scale={SCALE}&display_latency_ms=60&capture_ms=20")) as url:
+        cameras = ["--camera", f"cam0={sim('cam0', f'scale={SCALE}&display_latency_ms=40&capture_ms=20')}",
+                   "--camera", f"cam1=remote:{url}"]
+        code, out, err = run_cli(["capture", "latency", "--player", player, "-o", str(tmp_path)] + cameras)
+        assert code == 0, err
+        data = json.loads((tmp_path / "latency.json").read_text())
+        assert data["format"] == "raxel.capture-latency"
+        for name, given in (("cam0", 40.0), ("cam1", 60.0)):
+            got = data["cameras"][name]["latency_ms"]
+            assert abs(got - given) < 0.1 * given, (name, got, data["cameras"][name])
+        # capture patterns takes its default settle time from it: the slowest camera + 25 % - and says so
+        code, out, err = capture(player, frames, tmp_path, "pose_00", {"cam0": sim("cam0", f"scale={SCALE}&display_latency_ms=40&capture_ms=20"),
+                                                                       "cam1": f"remote:{url}"})
+        assert code == 0, err
+        worst = max(data["cameras"][n]["latency_ms"] for n in ("cam0", "cam1"))
+        assert f"settle {1.25 * worst:.1f} ms from latency.json" in out and "spread" in out
+
+
+def test_unsettled_captures_fail_the_decoders_frequency_checks(frames, player, tmp_path):
+    """Frames captured before they settled (settle 0 against a 40 ms display latency: every capture
+    sees the previous frame) pass the per-capture checks only with the frozen test off - and then the
+    decoder's inter-frequency agreement shows them; the settled pose agrees."""
+    from capture.cameras import open_camera
+    from capture.pattern_capture import CaptureChecks, capture_pose
+    from capture.player_client import PlayerClient
+    from patterns import decode_pose_folder, load_sequence
+
+    seq = load_sequence(frames / "sequence.json")
+    client = PlayerClient(player)
+    results = {}
+    for pose, settle in (("pose_00", 0.06), ("pose_01", 0.0)):
+        with open_camera(sim("cam0", f"scale={SCALE}&display_latency_ms=40&capture_ms=5&pose=0")) as cam:
+            capture_pose(client, {"cam0": cam}, {"cam0": "sim"}, seq, frames / "sequence.json", tmp_path, pose,
+                         settle_s=settle, exposure_us=20000, gain=1.0, checks=CaptureChecks(frozen=False))
+        results[pose] = decode_pose_folder(tmp_path / "cam0" / pose, seq)
+    good, bad = results["pose_00"], results["pose_01"]
+    assert good.agreement > 0.9 and good.valid.mean() > 0.3
+    assert bad.agreement < 0.5 or bad.valid.mean() < 0.2 * good.valid.mean(), (bad.agreement, bad.valid.mean())

@@ -69,6 +69,26 @@ def add_capture_commands(cli) -> None:
     t.add_argument("-o", "--output", required=True, help="capture folder CAPDIR (or a .json file)")
     t.set_defaults(func=_cmd_latency)
 
+    t = actions.add_parser("target", help="the robot-held target at every robot pose: CAPDIR/<camera>/NNNN.png + "
+                                          "CAPDIR/poses.json, what raxel calib extrinsic reads")
+    cameras_and_exposure(t)
+    src = t.add_mutually_exclusive_group(required=True)
+    src.add_argument("--robot", metavar="MODULE:FUNCTION",
+                     help="FUNCTION(index) moves the robot to pose index and returns base_from_ee (4x4 mm), None when "
+                          "done (MODULE importable, or FILE.py)")
+    src.add_argument("--robot-poses", metavar="POSES", help="poses file (raxel.robot-poses JSON, CSV, UR text): before "
+                                                            "each pose, move the robot there and press Enter")
+    src.add_argument("--manual", action="store_true",
+                     help="move the robot, press Enter and type its pose (x y z mm rx ry rz rad, or 16 numbers)")
+    t.add_argument("--count", type=int, help="--robot: at most this many poses")
+    t.add_argument("--target", help="target TOML or spec (e.g. aruco:4x3:40mm:10mm:DICT_4X4_50): show its detection per "
+                                    "camera after each pose")
+    t.add_argument("--rig", help="rig TOML with the cameras' models: the detection also gives the view angle")
+    t.add_argument("--ee-from-target", metavar="JSON", help="the mount (a JSON with 'ee_from_target'), stored in "
+                                                            "poses.json (default: none, calib extrinsic --estimate-mount)")
+    t.add_argument("-o", "--output", required=True, help="capture folder CAPDIR")
+    t.set_defaults(func=_cmd_target)
+
     t = cli.commands.add_parser("camera-agent", help="serve one camera over HTTP for raxel capture (run it on each Pi)")
     t.add_argument("--backend", default="picamera2:0", help="the camera's spec: picamera2:0, opencv:0, sim:cam0?...")
     t.add_argument("--host", default="0.0.0.0", help="address to listen on (0.0.0.0: every interface)")
@@ -163,6 +183,58 @@ def _cmd_latency(args, cli) -> int:
         print(f"{name:8s} {row['latency_ms']:10.1f}   {lo:6.1f} - {hi:6.1f}   {row['capture_ms']:10.1f}")
     settle, how = settle_from_latency({"cameras": result}, specs, path)
     print(f"{path}: written; capture patterns will use {how.split(' from ')[0]}")
+    return 0
+
+
+def _cmd_target(args, cli) -> int:
+    import contextlib
+
+    from .target_capture import RobotSource, capture_target, robot_function
+
+    specs = _cameras(args.camera)
+    capdir = Path(args.output)
+    if capdir.exists() and not capdir.is_dir():
+        raise ValueError(f"-o/--output: {capdir} exists and is not a folder")
+    if args.count is not None and args.count < 1:
+        raise ValueError(f"--count: expected at least 1, got {args.count}")
+    target = models = mount = None
+    if args.target:
+        from rigs.target import parse_target
+
+        target = parse_target(args.target)
+    if args.rig:
+        from rigs import load_rig
+
+        rig = load_rig(args.rig)
+        models = {n: rig[n].model for n in specs if n in rig.cameras}
+    if args.ee_from_target:
+        import numpy as np
+
+        from rigs.fileio import read_json
+
+        mount = np.asarray(read_json(args.ee_from_target, "mount file").get("ee_from_target"), dtype=float)
+        if mount.shape != (4, 4):
+            raise ValueError(f"{args.ee_from_target}: 'ee_from_target' must be a 4x4 matrix (mm)")
+    if args.robot:
+        source = RobotSource(function=robot_function(args.robot), count=args.count)
+    elif args.robot_poses:
+        from rigs.robot_poses import read_robot_poses
+
+        poses = read_robot_poses(args.robot_poses, require_mount=False)
+        source = RobotSource(poses=poses)
+        if mount is None and poses.mount_given:
+            mount = poses.ee_from_target
+    else:
+        source = RobotSource(manual=True)
+    with contextlib.ExitStack() as stack:
+        cams = _open_all(specs, stack)
+        for cam in cams.values():
+            cam.configure(args.exposure_us, args.gain, pose="target")
+        done = capture_target(cams, capdir, source, target=target, models=models, ee_from_target=mount,
+                              report=lambda text: print(text, flush=True))
+    print(f"{len(done)} robot poses x {len(specs)} camera(s) in {capdir}/ (poses.json); next: raxel calib extrinsic "
+          f"{capdir} --robot-poses {capdir / 'poses.json'} --rig RIG --target TARGET"
+          + (" --estimate-mount" if mount is None else "") + " -o rig.toml")
     return 0
 
 

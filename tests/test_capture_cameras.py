@@ -160,3 +160,81 @@ def test_remote_camera_through_a_camera_agent_process(tmp_path):
         proc.wait(10)
     with pytest.raises(CameraError, match="GET /health failed"):
         open_camera(f"remote:{url}").open()   # the agent is gone: one line naming it
+
+
+# -- capture target: robot poses + every camera -> what calib extrinsic reads -----------------------------
+
+
+def _target_video(path, target, model, camera_from_target):
+    """Images of ``target`` at the poses (rigs.simulate, noise-free) as a lossless video."""
+    from rigs import invert, render_target
+    from rigs.simulate import Sensor, render, view_plane
+
+    printed = render_target(target, dpi=150)
+    frames = []
+    for T in camera_from_target:
+        view = view_plane(model, T @ invert(printed.plane_from_target), printed.plane, supersample=2)
+        dn = render(view, printed.texture, Sensor(exposure=0.7, noise=False, vignetting=0.0), background=0.3)
+        frames.append((dn >> 4).astype(np.uint8))
+    _write_video(path, frames)
+
+
+def test_capture_target_writes_what_calib_extrinsic_reads(tmp_path):
+    from calib.extrinsic_icp.detect import capture_paths
+    from rigs import load_rig, make_transform, rotvec_to_matrix, save_rig
+    from rigs.robot_poses import read_robot_poses
+    from rigs.target import parse_target
+
+    spec = "aruco:4x3:40mm:10mm:DICT_4X4_50"
+    target = parse_target(spec)
+    rig = load_rig().scaled(0.125)
+    model = rig["cam0"].model
+    tilts = (0.0, 25.0, 40.0)   # degrees about the target's x axis: the view angles to find
+    centre = target.features()[1].mean(axis=0)
+    poses = []
+    for tilt in tilts:
+        R = rotvec_to_matrix(np.radians([tilt, 0.0, 0.0]))
+        poses.append(make_transform(R, np.array([0.0, 0.0, 400.0]) - R @ centre))
+    _target_video(tmp_path / "cam0.avi", target, model, poses)
+    base_from_ee = [make_transform(rotvec_to_matrix(np.array([0.1 * k, 0.0, 0.2])), np.array([400.0, 10.0 * k, 300.0]))
+                    for k in range(3)]
+    np.save(tmp_path / "poses.npy", np.array(base_from_ee))
+    (tmp_path / "robot.py").write_text(
+        "import numpy as np\n"
+        f"POSES = np.load({str(tmp_path / 'poses.npy')!r})\n"
+        "def move(index):\n"
+        "    return POSES[index] if index < len(POSES) else None\n")
+    save_rig(rig, tmp_path / "rig.toml")
+    capdir = tmp_path / "cap"
+    from conftest import run_cli
+
+    code, out, err = run_cli(["capture", "target", "--camera", f"cam0=opencv:{tmp_path / 'cam0.avi'}", "--robot",
+                              f"{tmp_path / 'robot.py'}:move", "--target", spec, "--rig", str(tmp_path / "rig.toml"),
+                              "-o", str(capdir)])
+    assert code == 0, err
+    # the folder calib extrinsic reads: CAPDIR/<camera>/NNNN.png at the robot pose indices, poses.json
+    read = read_robot_poses(capdir / "poses.json", require_mount=False)
+    assert not read.mount_given and list(read.indices) == [0, 1, 2]
+    np.testing.assert_allclose(read.base_from_ee, np.array(base_from_ee), atol=1e-12)
+    assert sorted(capture_paths(capdir, ["cam0"], read.indices)["cam0"]) == [0, 1, 2]
+    assert "--estimate-mount" in out
+    # the detection after each pose: every marker, the corners the detector trusts (its sigma cut
+    # keeps 19-22 of the 48 of these renders), and the view angle of the truth within 1.5 deg
+    for k, tilt in enumerate(tilts):
+        line = next(ln for ln in out.splitlines() if ln.startswith(f"pose {k:04d}:"))
+        assert "(12 markers)" in line and int(line.split("cam0 ")[1].split(" corners")[0]) >= 12, line
+        angle = float(line.split("view ")[1].split(" deg")[0])
+        truth = np.degrees(np.arccos(abs(poses[k][:3, 2] @ (poses[k][:3, :3] @ centre + poses[k][:3, 3]))
+                                     / np.linalg.norm(poses[k][:3, :3] @ centre + poses[k][:3, 3])))
+        assert abs(angle - truth) <= 1.5, (angle, truth)
+
+
+def test_manual_robot_poses_parse_and_refuse():
+    from capture.target_capture import parse_manual_pose
+
+    T = parse_manual_pose("100 200 300 0 0 1.5707963267948966")
+    np.testing.assert_allclose(T[:3, 3], [100, 200, 300])
+    np.testing.assert_allclose(T[:3, :3] @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+    np.testing.assert_array_equal(parse_manual_pose(" ".join(map(str, np.eye(4).ravel()))), np.eye(4))
+    with pytest.raises(ValueError, match="expected 6 numbers"):
+        parse_manual_pose("1 2 3")

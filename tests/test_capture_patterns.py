@@ -49,6 +49,7 @@ def capture(player, frames, capdir, pose, cameras: dict, *extra):
     return run_cli(argv + list(extra))
 
 
+@pytest.mark.slow   # 6 poses x 3 cameras, two decodes and calibrations: ~60 s on an idle machine
 def test_capture_decode_calibrate_end_to_end(frames, player, tmp_path):
     """Six monitor poses, three cameras (cam1, cam2 through camera-agent processes), then raxel decode
     and raxel calib generic of cam0 and cam1: rays within the error their covariance predicts."""
@@ -75,6 +76,7 @@ def test_capture_decode_calibrate_end_to_end(frames, player, tmp_path):
         from rigs import load_camera
 
         rms, ratio = ray_error_over_sigma(load_camera(model), truth[name].model.scaled(SCALE), 500.0)
+        print(f"{name}: rays at 500 mm: RMS {rms:.4f} mm, {ratio:.2f} x the covariance's prediction")
         # the calibration from captured files is as good as its covariance says (1 = honest), and the
         # rays are within 0.5 mm at 500 mm (~0.4 px of this 1/16-scale camera)
         assert ratio < 2.5 and rms < 0.5, (name, rms, ratio)

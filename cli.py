@@ -117,6 +117,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, CommandLine]:
     cli = CommandLine(sub, calib.add_subparsers(dest="calib_command", required=True, metavar="METHOD"))
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(cli)
+    importlib.import_module("capture.commands").add_show_command(cli)
     _add_demo(sub)
     _show_defaults(p)
     return p, cli

@@ -18,8 +18,9 @@ ALLOWED = {
     "calib.extrinsic_icp": {"rigs"},
     "triangulate": {"rigs"},
     "examples": {"triangulate", "rigs"},
+    "capture": {"rigs", "patterns"},
 }
-TOP = {"rigs", "patterns", "calib", "triangulate", "examples", "cli", "raxel_demo"}
+TOP = {"rigs", "patterns", "calib", "triangulate", "examples", "capture", "cli", "raxel_demo"}
 
 
 def _package_of(path) -> str:
@@ -64,6 +65,17 @@ def test_nothing_but_cli_imports_examples():
             continue
         bad += [f"{rel}:{line}" for line, pkg in _raxel_imports(path) if pkg == "examples"]
     assert not bad, "only cli imports examples (docs/ARCHITECTURE.md):\n" + "\n".join(bad)
+
+
+def test_nothing_below_imports_capture():
+    bad = []
+    for path in sorted(ROOT.rglob("*.py")):
+        rel = path.relative_to(ROOT)
+        if rel.parts[0] in ("capture", "tests", ".venv", "bench") or rel.name in ("cli.py", "raxel_demo.py") \
+                or rel.parts[0].startswith("."):
+            continue
+        bad += [f"{rel}:{line}" for line, pkg in _raxel_imports(path) if pkg == "capture"]
+    assert not bad, "only cli and raxel_demo import capture (docs/ARCHITECTURE.md):\n" + "\n".join(bad)
 
 
 def module_names(root) -> dict:
@@ -149,10 +161,16 @@ def test_cycle_checker_finds_function_level_and_relative_cycles(tmp_path):
     assert import_cycles(import_graph(tmp_path)) == []
 
 
+#: heavy and hardware libraries that ``raxel --help`` must not load (capture: cameras, browsers, HTTP clients)
+HEAVY = ("cv2", "scipy", "h5py", "matplotlib", "jax", "open3d", "rawpy", "numba",
+         "picamera2", "libcamera", "playwright", "requests", "websockets")
+
+
 def test_help_imports_no_heavy_library():
     code = ("import sys, cli\n"
             "try:\n    cli.main(['--help'])\nexcept SystemExit:\n    pass\n"
-            "heavy = [m for m in ('cv2', 'scipy', 'h5py', 'matplotlib', 'jax', 'open3d', 'rawpy') if m in sys.modules]\n"
+            f"heavy = [m for m in {HEAVY!r} if m in sys.modules]\n"
             "print('HEAVY:' + ','.join(heavy))\n")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True).stdout
     assert out.strip().splitlines()[-1] == "HEAVY:", f"--help imported {out.strip().splitlines()[-1]}"
+

@@ -58,6 +58,8 @@ def add_capture_commands(cli) -> None:
                                                    "(default: the measured latency + 25 %%, at least + 10 ms)")
     t.add_argument("--latency", help="latency file of raxel capture latency (default: CAPDIR/latency.json)")
     t.add_argument("-o", "--output", required=True, help="capture folder CAPDIR")
+    t.add_argument("--status", action="store_true", help="after the pose, print raxel capture status (coverage, "
+                                                         "distance and tilt of every pose, what is missing)")
     t.set_defaults(func=_cmd_patterns)
 
     t = actions.add_parser("latency", help="measure each camera's display + capture latency with flat levels; "
@@ -68,6 +70,18 @@ def add_capture_commands(cli) -> None:
     t.add_argument("--max-latency-ms", type=float, default=250.0, help="longest latency expected (each level is held this long)")
     t.add_argument("-o", "--output", required=True, help="capture folder CAPDIR (or a .json file)")
     t.set_defaults(func=_cmd_latency)
+
+    t = actions.add_parser("status", help="per camera: coverage of the captured monitor poses, their distance and tilt, "
+                                          "what calib generic still needs (text + status.png)")
+    t.add_argument("capdir", metavar="CAPDIR", help="capture folder of raxel capture patterns")
+    t.add_argument("--camera", action="append", metavar="NAME", help="only this camera (repeatable; default: every one)")
+    t.add_argument("--sequence", help="sequence.json (default: the one the poses' .capture.json name)")
+    t.add_argument("--screen", default="monitor-27in-4k", help="the monitor (shipped screen or screens TOML; its pitch "
+                                                               "at the sequence's size gives the distances in mm)")
+    t.add_argument("--pitch-mm", type=float, help="screen pixel pitch of the sequence's frames, mm (instead of --screen)")
+    t.add_argument("--scale", type=float, default=0.25, help="resolution factor of the fast decode")
+    t.add_argument("-o", "--output", help="coverage PNG (default CAPDIR/status.png)")
+    t.set_defaults(func=_cmd_status)
 
     t = actions.add_parser("target", help="the robot-held target at every robot pose: CAPDIR/<camera>/NNNN.png + "
                                           "CAPDIR/poses.json, what raxel calib extrinsic reads")
@@ -141,6 +155,8 @@ def _cmd_patterns(args, cli) -> int:
                               exposure_us=args.exposure_us, gain=args.gain, progress=bar.update,
                               on_resume=lambda k: bar.update(k))
     print(how)
+    if args.status:
+        _print_status(capdir, list(specs), None, None, "monitor-27in-4k", 0.25, capdir / "status.png", cli)
     if result.captured == 0:
         print(f"pose {args.pose}: all {result.total} frames already captured in {capdir} (nothing to do)")
         return 0
@@ -183,6 +199,53 @@ def _cmd_latency(args, cli) -> int:
         print(f"{name:8s} {row['latency_ms']:10.1f}   {lo:6.1f} - {hi:6.1f}   {row['capture_ms']:10.1f}")
     settle, how = settle_from_latency({"cameras": result}, specs, path)
     print(f"{path}: written; capture patterns will use {how.split(' from ')[0]}")
+    return 0
+
+
+def _print_status(capdir: Path, cameras, sequence_path, pitch_mm, screen, scale, png, cli) -> None:
+    from patterns import load_sequence
+
+    from .coverage import camera_status, status_text, write_status_png
+    from .pattern_capture import read_pose_metadata
+
+    statuses = []
+    for name in cameras:
+        metas = sorted((capdir / name).glob("*.capture.json"))
+        if not metas:
+            raise ValueError(f"{capdir / name}: no <pose>.capture.json (not captured by raxel capture patterns)")
+        seq_path = Path(sequence_path) if sequence_path else Path(read_pose_metadata(metas[0])["sequence"]["path"])
+        seq = load_sequence(seq_path)
+        if pitch_mm is not None:
+            pitch = (pitch_mm, pitch_mm)
+        else:
+            from rigs import load_screen
+
+            base = load_screen(screen)
+            w_mm, h_mm = base.size_mm
+            pitch = (w_mm / seq.screen_size[0], h_mm / seq.screen_size[1])
+        with cli.progress(total=len(metas), desc=f"status {name}", unit="pose") as bar:
+            st = camera_status(capdir, name, seq, pitch, scale=scale, progress=bar.update)
+        statuses.append(st)
+        print(status_text(st))
+    write_status_png(statuses, png)
+    print(f"coverage maps: {png}")
+
+
+def _cmd_status(args, cli) -> int:
+    import math
+
+    capdir = Path(args.capdir)
+    if not capdir.is_dir():
+        raise FileNotFoundError(f"{capdir}: no such capture folder")
+    if not (math.isfinite(args.scale) and 0.02 <= args.scale <= 1):
+        raise ValueError(f"--scale: expected a resolution factor in [0.02, 1], got {args.scale}")
+    if args.pitch_mm is not None and not (math.isfinite(args.pitch_mm) and args.pitch_mm > 0):
+        raise ValueError(f"--pitch-mm: expected a pitch > 0 mm, got {args.pitch_mm}")
+    cameras = args.camera or sorted(p.name for p in capdir.iterdir() if p.is_dir() and any(p.glob("*.capture.json")))
+    if not cameras:
+        raise ValueError(f"{capdir}: no camera folder with captured poses (<camera>/<pose>.capture.json)")
+    _print_status(capdir, cameras, args.sequence, args.pitch_mm, args.screen, args.scale,
+                  Path(args.output) if args.output else capdir / "status.png", cli)
     return 0
 
 

@@ -204,3 +204,30 @@ def test_unsettled_captures_fail_the_decoders_frequency_checks(frames, player, t
     good, bad = results["pose_00"], results["pose_01"]
     assert good.agreement > 0.9 and good.valid.mean() > 0.3
     assert bad.agreement < 0.5 or bad.valid.mean() < 0.2 * good.valid.mean(), (bad.agreement, bad.valid.mean())
+
+
+def test_status_distances_tilts_and_whats_missing(frames, player, tmp_path):
+    """Three poses: capture status's seed PnP gives the simulated poses' distances and tilts, the
+    coverage map counts the poses per cell, and what calib generic still needs is listed."""
+    from rigs.chain_scene import tilted_poses
+
+    capdir = tmp_path / "cap"
+    for k in range(3):
+        code, out, err = capture(player, frames, capdir, f"pose_{k:02d}", {"cam0": sim("cam0")}, "--settle-ms", "25",
+                                 *(["--status"] if k == 2 else []))
+        assert code == 0, err
+    assert "cam0: 3 pose(s)" in out and (capdir / "status.png").read_bytes()[:4] == b"\x89PNG"
+    truth = tilted_poses(SCREEN, 8, distances_mm=(220.0, 420.0), seed=0)[:3]   # the sim's monitor poses
+    rows = [ln.split() for ln in out.splitlines() if ln.strip().startswith("pose_0")]
+    centre = np.array([*SCREEN.centre_mm, 0.0])
+    for k, row in enumerate(rows):
+        T = truth[k]
+        n = T[:3, 2]
+        dist, tx, ty = float(row[1]), float(row[2]), float(row[3])
+        # a 253 x 190 decode at 1/4 scale: distances within 3 %, tilts within 2 deg
+        assert abs(dist / np.linalg.norm(T[:3, :3] @ centre + T[:3, 3]) - 1) < 0.03, (k, row)
+        assert abs(tx - np.degrees(np.arctan2(n[1], n[2]))) < 2 and abs(ty - np.degrees(np.arctan2(n[0], n[2]))) < 2, (k, row)
+    assert "missing: 3 more pose(s)" in out
+    # the cached decodes make a second status instant, and it says the same
+    code, again, err = run_cli(["capture", "status", str(capdir)])
+    assert code == 0 and again.split("coverage maps")[0] in out

@@ -145,7 +145,7 @@ def parse_spec(spec: str) -> tuple[str, str, dict[str, str]]:
     if not sep or backend not in BACKENDS:
         raise ValueError(f"camera spec {spec!r}: expected BACKEND:TARGET with BACKEND one of {', '.join(BACKENDS)} "
                          f"(e.g. picamera2:0, opencv:0, sim:cam0?scale=0.125, remote:http://pi1:8766)")
-    if "://" in rest:
+    if backend in ("remote", "opencv") and "://" in rest:
         return backend, rest, {}
     target, _, query = rest.partition("?")
     try:

@@ -238,3 +238,72 @@ def test_manual_robot_poses_parse_and_refuse():
     np.testing.assert_array_equal(parse_manual_pose(" ".join(map(str, np.eye(4).ravel()))), np.eye(4))
     with pytest.raises(ValueError, match="expected 6 numbers"):
         parse_manual_pose("1 2 3")
+
+
+# -- sim: what the simulated rig's camera sees of the player's monitor ------------------------------------
+
+
+@pytest.fixture(scope="module")
+def small_player(tmp_path_factory):
+    from capture_rig import player_process
+    from patterns import make_sequence
+    from patterns.generate import write_sequence
+    from rigs import load_screen
+
+    folder = tmp_path_factory.mktemp("frames")
+    write_sequence(make_sequence(load_screen("monitor-27in-4k").scaled(0.125).resolution, periods=(1, 4), shifts=4), folder)
+    with player_process(folder) as url:
+        yield url
+
+
+def test_sim_sees_the_previous_frame_until_the_display_latency_passed(small_player):
+    from capture.player_client import PlayerClient
+
+    player = PlayerClient(small_player)
+    with open_camera(f"sim:cam1?scale=0.0625&display_latency_ms=150&capture_ms=0&player={small_player}") as cam:
+        applied = cam.configure(exposure_us=20000, gain=1.0, pose="pose_03")
+        assert applied["pose_index"] == 3   # the monitor pose follows the capture's pose name
+        player.show_level(255)
+        time.sleep(0.2)
+        bright = cam.capture()[0].astype(float).mean()
+        player.show_level(0)
+        early = cam.capture()[0].astype(float).mean()        # within 150 ms: still the bright level
+        time.sleep(0.2)
+        dark, meta = cam.capture()
+    assert meta["shown"] == "level 0" and meta["bit_depth"] == 12 and meta["max_value"] == 4095 << 4
+    assert abs(early - bright) < 0.02 * bright and dark.astype(float).mean() < 0.2 * bright
+    with pytest.raises(ValueError, match="monitor pose 9 but the simulation has poses 0-7"):
+        open_camera("sim:cam0?scale=0.0625").configure(20000, 1.0, pose="pose_09")
+
+
+def test_sim_image_is_the_monitor_where_the_true_model_projects_it(small_player):
+    """Independent of the simulator's ray tracing: project the screen corners through the true
+    model (the camera's ``project``) and check the lit region of a white capture is inside them."""
+    from capture.player_client import PlayerClient
+    from rigs import load_rig, load_screen, transform_points
+    from rigs.chain_scene import tilted_poses
+
+    player = PlayerClient(small_player)
+    with open_camera(f"sim:cam0?scale=0.0625&display_latency_ms=0&capture_ms=0&noise=0&pose=5&player={small_player}") as cam:
+        cam.configure(exposure_us=20000, gain=1.0)
+        player.show_level(255)
+        time.sleep(0.05)
+        image = cam.capture()[0].astype(float)
+    plane = load_screen("monitor-27in-4k").scaled(0.125)
+    T = tilted_poses(plane, 8, distances_mm=(220.0, 420.0), seed=0)[5]
+    model = load_rig()["cam0"].model.scaled(0.0625)
+    w, h = plane.size_mm
+    # points 3 % inside the screen's edges are lit, points 3 % outside are dark (the background)
+    import cv2
+
+    for inset, lit in ((0.03, True), (-0.03, False)):
+        pts = np.array([[w * inset, h * inset], [w * (1 - inset), h * inset], [w * (1 - inset), h * (1 - inset)],
+                        [w * inset, h * (1 - inset)]])
+        uv = model.project(transform_points(T, np.column_stack([pts, np.zeros(4)])))
+        mask = np.zeros(image.shape, np.uint8)
+        cv2.fillConvexPoly(mask, np.round(uv).astype(np.int32), 1)
+        inside = image[mask > 0]
+        if lit:
+            assert inside.min() > 0.3 * image.max()
+        else:
+            assert (image[mask == 0] < 0.1 * image.max()).mean() > 0.99

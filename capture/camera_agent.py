@@ -67,6 +67,13 @@ class _Handler(BaseHTTPRequestHandler):
     def log_message(self, *args):  # quiet: the coordinator reports
         pass
 
+    def setup(self):
+        super().setup()
+        import socket
+
+        # headers and body are two writes: without this, Nagle + the client's delayed ACK hold the body ~40 ms
+        self.request.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
     def _json(self, code: int, data: dict) -> None:
         body = json.dumps(data).encode()
         self.send_response(code)

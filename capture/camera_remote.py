@@ -2,7 +2,9 @@
 ``remote:http://HOST:PORT``); the protocol is in :mod:`capture.camera_agent`.
 
 One keep-alive HTTP connection per camera (stdlib ``http.client``), 30 s timeout per request
-(a lost agent is a :class:`~capture.cameras.CameraError` naming it). The frame's bytes are stored as the agent sent them (PNG
+(a lost agent is a :class:`~capture.cameras.CameraError` naming it). At open the agent's clock
+offset is measured from the ``/health`` round trips (NTP's midpoint rule, the shortest of 5), so
+that its capture's ``trigger_time`` is also given in this host's clock (``trigger_time_local``). The frame's bytes are stored as the agent sent them (PNG
 or DNG, no re-encoding); the image is decoded only for the coordinator's checks.
 """
 
@@ -10,6 +12,7 @@ from __future__ import annotations
 
 import http.client
 import json
+import socket
 import time
 from urllib.parse import urlsplit
 
@@ -45,6 +48,9 @@ class RemoteCamera(Camera):
             if self._conn is None:
                 self._conn = http.client.HTTPConnection(self.host, self.port, timeout=self.timeout_s)
             try:
+                if self._conn.sock is None:
+                    self._conn.connect()
+                    self._conn.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
                 self._conn.request(method, path, body=data, headers=headers)
                 resp = self._conn.getresponse()
                 payload = resp.read()
@@ -72,7 +78,24 @@ class RemoteCamera(Camera):
             raise CameraError(f"{self.target}: not a raxel camera-agent v1 (GET /health answered {resp.status})")
         self.health = health
         self.extension = health.get("extension", "png")
+        self.clock_offset_s = self._clock_offset()
         return self
+
+    def _clock_offset(self, probes: int = 5) -> float:
+        """The agent's clock minus this host's (s), from the /health answer of the shortest round trip
+        (its time is taken half way, as NTP does); 0 when the agent does not say its time."""
+        best = None
+        for _ in range(probes):
+            t0 = time.time()
+            resp, payload = self._request("GET", "/health")
+            t1 = time.time()
+            try:
+                agent = float(json.loads(payload)["time"])
+            except (ValueError, KeyError, TypeError):
+                return 0.0
+            if best is None or t1 - t0 < best[0]:
+                best = (t1 - t0, agent - (t0 + t1) / 2)
+        return best[1]
 
     def configure(self, exposure_us: float, gain: float, **extra) -> dict:
         if self.health is None:
@@ -95,6 +118,8 @@ class RemoteCamera(Camera):
             raise CameraError(f"camera agent {self.target}: capture without X-Raxel-Metadata JSON") from None
         ext = resp.getheader("X-Raxel-Extension") or self.extension
         meta["requested_time"] = asked
+        if "trigger_time" in meta:   # the agent's trigger in this host's clock (latency measurement)
+            meta["trigger_time_local"] = float(meta["trigger_time"]) - getattr(self, "clock_offset_s", 0.0)
         return EncodedFrame(payload, ext, decode_image(payload, ext), meta)
 
     def capture(self) -> tuple[np.ndarray, dict]:

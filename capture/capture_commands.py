@@ -162,10 +162,10 @@ def _cmd_patterns(args, cli) -> int:
         return 0
     resumed = f", resumed at frame {result.resumed_from}" if result.resumed_from else ""
     cams_s = max(result.camera_seconds.values(), default=0.0)
-    over = result.seconds_per_frame - settle - cams_s
+    over = result.seconds_per_frame - settle - cams_s - result.show_seconds
     print(f"pose {args.pose}: {result.captured} frames x {len(specs)} camera(s){resumed}; "
-          f"{1000 * result.seconds_per_frame:.1f} ms per frame = settle {1000 * settle:.1f} + cameras {1000 * cams_s:.1f} "
-          f"+ coordinator {1000 * over:.1f} ms")
+          f"{1000 * result.seconds_per_frame:.1f} ms per frame = player {1000 * result.show_seconds:.1f} + settle "
+          f"{1000 * settle:.1f} + cameras {1000 * cams_s:.1f} + coordinator {1000 * over:.1f} ms")
     for name in specs:
         print(f"  {name}: {capdir / name / args.pose}/ (+ {args.pose}.capture.json)")
     return 0

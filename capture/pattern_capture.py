@@ -1,7 +1,7 @@
 """``raxel capture patterns``: one monitor pose, every frame of the sequence, every camera together.
 
-For each frame (display order): the player shows it (the answer comes once it is presented), the
-settle time passes, every camera is triggered at once (one thread each), and each capture is
+For each frame (display order): the player shows it (the answer comes once it is presented, with
+its presentation time), the settle time passes from that presentation, every camera is triggered at once (one thread each), and each capture is
 checked and written ``CAPDIR/<camera>/<pose>/<name>`` atomically (temporary ``.NAME.*.part``, then
 renamed), with ``<name>`` the sequence's file name of the frame (``NNNN.png`` by default) - what
 ``raxel decode CAPDIR/<camera>`` reads. Checks and writes run on one thread per camera while the next
@@ -68,7 +68,9 @@ class CaptureChecks:
 @dataclass
 class PoseCapture:
     """What one run of :func:`capture_pose` did: frames captured now, frames found from an earlier
-    run, seconds per frame (wall time of the loop), the settle time used."""
+    run, seconds per frame (wall time of the loop), the settle time used, per camera the mean time of
+    triggering all cameras together (the slowest sets it) and the mean time of the player's show
+    answer (the display's presentation: the page fetches the frame and draws it)."""
 
     pose: str
     captured: int
@@ -77,6 +79,7 @@ class PoseCapture:
     seconds_per_frame: float
     settle_s: float
     camera_seconds: dict
+    show_seconds: float = 0.0
 
 
 def pose_metadata_path(capdir, camera: str, pose: str) -> Path:
@@ -236,7 +239,8 @@ def capture_pose(player, cameras: dict[str, Camera], specs: dict[str, str], sequ
     """Capture every frame of ``sequence`` shown by ``player`` (a ``PlayerClient``) with every camera.
 
     cameras : {name: opened Camera}; specs : {name: spec string} (stored in the metadata)
-    settle_s : seconds from the player's "presented" answer to the trigger
+    settle_s : seconds from the frame's presentation (the player's ``presented_at`` in this host's
+        clock, :class:`capture.latency.PlayerClock`) to the trigger
     extra : passed to every camera's ``configure`` besides ``pose`` and ``player``
     progress : called with 1 after each frame; on_resume : called with the first frame's position
 
@@ -263,9 +267,13 @@ def capture_pose(player, cameras: dict[str, Camera], specs: dict[str, str], sequ
         metas[name]["settings"]["settle_ms"] = settings["settle_ms"]
     frames = sequence.frames
     cam_seconds = {name: 0.0 for name in cameras}
+    show_seconds = 0.0
+    from .latency import PlayerClock, show_timed
+
+    clock = PlayerClock()
     with ThreadPoolExecutor(len(cameras), thread_name_prefix="trigger") as pool:
         # the noise of each camera: two captures of the first frame, long settled
-        player.show(frames[start].index, timeout_s=10)
+        show_timed(player, clock, index=frames[start].index)
         time.sleep(2 * settle_s + 0.05)
         a = trigger_all(cameras, pool)
         b = trigger_all(cameras, pool)
@@ -280,9 +288,10 @@ def capture_pose(player, cameras: dict[str, Camera], specs: dict[str, str], sequ
                 frame = frames[k]
                 changed = k == start or _pattern(frames[k - 1]) != _pattern(frame)
                 if k > start:
-                    player.show(frame.index, timeout_s=10)
-                    t_shown = time.perf_counter()
-                    _sleep_until(t_shown + settle_s)
+                    t_show = time.time()
+                    presented = show_timed(player, clock, index=frame.index)
+                    show_seconds += time.time() - t_show
+                    _sleep_until(presented + settle_s)
                 t_trigger = time.perf_counter()
                 got = a if k == start else trigger_all(cameras, pool)
                 if k > start:
@@ -302,7 +311,7 @@ def capture_pose(player, cameras: dict[str, Camera], specs: dict[str, str], sequ
                 p.shutdown(wait=True)
     n = total - start
     return PoseCapture(pose, n, start, total, elapsed / n, settle_s,
-                       {name: s / max(1, n - 1) for name, s in cam_seconds.items()})
+                       {name: s / max(1, n - 1) for name, s in cam_seconds.items()}, show_seconds / max(1, n - 1))
 
 
 def _pattern(frame) -> tuple:
@@ -312,8 +321,9 @@ def _pattern(frame) -> tuple:
 
 
 def _sleep_until(t: float) -> None:
+    """Sleep until ``time.time()`` reaches ``t``."""
     while True:
-        left = t - time.perf_counter()
+        left = t - time.time()
         if left <= 0:
             return
         time.sleep(left if left > 0.002 else 0)

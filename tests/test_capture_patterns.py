@@ -175,6 +175,7 @@ def test_latency_within_10_percent_of_the_simulated(frames, player, tmp_path):
         assert data["format"] == "raxel.capture-latency"
         for name, given in (("cam0", 40.0), ("cam1", 60.0)):
             got = data["cameras"][name]["latency_ms"]
+            print(f"{name}: given {given} ms, measured {got:.1f} ms, bracket {data['cameras'][name]['bracket_ms']}")
             assert abs(got - given) < 0.1 * given, (name, got, data["cameras"][name])
         # capture patterns takes its default settle time from it: the slowest camera + 25 % - and says so
         code, out, err = capture(player, frames, tmp_path, "pose_00", {"cam0": sim("cam0", f"scale={SCALE}&display_latency_ms=40&capture_ms=20"),
@@ -202,6 +203,8 @@ def test_unsettled_captures_fail_the_decoders_frequency_checks(frames, player, t
                          settle_s=settle, exposure_us=20000, gain=1.0, checks=CaptureChecks(frozen=False))
         results[pose] = decode_pose_folder(tmp_path / "cam0" / pose, seq)
     good, bad = results["pose_00"], results["pose_01"]
+    print(f"settled: agreement {good.agreement:.3f}, valid {good.valid.mean():.3f}; not settled: agreement "
+          f"{bad.agreement:.3f}, valid {bad.valid.mean():.3f}")
     assert good.agreement > 0.9 and good.valid.mean() > 0.3
     assert bad.agreement < 0.5 or bad.valid.mean() < 0.2 * good.valid.mean(), (bad.agreement, bad.valid.mean())
 
@@ -219,12 +222,15 @@ def test_status_distances_tilts_and_whats_missing(frames, player, tmp_path):
     assert "cam0: 3 pose(s)" in out and (capdir / "status.png").read_bytes()[:4] == b"\x89PNG"
     truth = tilted_poses(SCREEN, 8, distances_mm=(220.0, 420.0), seed=0)[:3]   # the sim's monitor poses
     rows = [ln.split() for ln in out.splitlines() if ln.strip().startswith("pose_0")]
+    print(out)
     centre = np.array([*SCREEN.centre_mm, 0.0])
     for k, row in enumerate(rows):
         T = truth[k]
         n = T[:3, 2]
         dist, tx, ty = float(row[1]), float(row[2]), float(row[3])
         # a 253 x 190 decode at 1/4 scale: distances within 3 %, tilts within 2 deg
+        print(k, dist, np.linalg.norm(T[:3, :3] @ centre + T[:3, 3]), tx, np.degrees(np.arctan2(n[1], n[2])), ty,
+              np.degrees(np.arctan2(n[0], n[2])))
         assert abs(dist / np.linalg.norm(T[:3, :3] @ centre + T[:3, 3]) - 1) < 0.03, (k, row)
         assert abs(tx - np.degrees(np.arctan2(n[1], n[2]))) < 2 and abs(ty - np.degrees(np.arctan2(n[0], n[2]))) < 2, (k, row)
     assert "missing: 3 more pose(s)" in out

@@ -69,8 +69,9 @@ class CaptureChecks:
 class PoseCapture:
     """What one run of :func:`capture_pose` did: frames captured now, frames found from an earlier
     run, seconds per frame (wall time of the loop), the settle time used, per camera the mean time of
-    triggering all cameras together (the slowest sets it) and the mean time of the player's show
-    answer (the display's presentation: the page fetches the frame and draws it)."""
+    triggering all cameras together (the slowest sets it) and the mean time from asking the player
+    for a frame to its presentation (the page fetches the frame and draws it). Per frame: player +
+    settle + cameras + what the coordinator adds."""
 
     pose: str
     captured: int
@@ -290,7 +291,7 @@ def capture_pose(player, cameras: dict[str, Camera], specs: dict[str, str], sequ
                 if k > start:
                     t_show = time.time()
                     presented = show_timed(player, clock, index=frame.index)
-                    show_seconds += time.time() - t_show
+                    show_seconds += max(0.0, presented - t_show)
                     _sleep_until(presented + settle_s)
                 t_trigger = time.perf_counter()
                 got = a if k == start else trigger_all(cameras, pool)

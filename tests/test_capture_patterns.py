@@ -77,9 +77,10 @@ def test_capture_decode_calibrate_end_to_end(frames, player, tmp_path):
 
         rms, ratio = ray_error_over_sigma(load_camera(model), truth[name].model.scaled(SCALE), 500.0)
         print(f"{name}: rays at 500 mm: RMS {rms:.4f} mm, {ratio:.2f} x the covariance's prediction")
-        # the calibration from captured files is as good as its covariance says (1 = honest), and the
-        # rays are within 0.5 mm at 500 mm (~0.4 px of this 1/16-scale camera)
-        assert ratio < 2.5 and rms < 0.5, (name, rms, ratio)
+        # the calibration from captured files is as good as its covariance says (measured 0.97 for
+        # both; 1 = honest), and the rays' RMS at 500 mm is what was measured (0.095 mm, ~0.08 px of
+        # this 1/16-scale camera) within 3x
+        assert 0.7 < ratio < 1.5 and rms < 0.3, (name, rms, ratio)
 
 
 def _files(capdir):
@@ -176,7 +177,7 @@ def test_latency_within_10_percent_of_the_simulated(frames, player, tmp_path):
         for name, given in (("cam0", 40.0), ("cam1", 60.0)):
             got = data["cameras"][name]["latency_ms"]
             print(f"{name}: given {given} ms, measured {got:.1f} ms, bracket {data['cameras'][name]['bracket_ms']}")
-            assert abs(got - given) < 0.1 * given, (name, got, data["cameras"][name])
+            assert abs(got - given) < 0.1 * given, (name, got, data["cameras"][name])   # measured: 40.7, 60.6 ms
         # capture patterns takes its default settle time from it: the slowest camera + 25 % - and says so
         code, out, err = capture(player, frames, tmp_path, "pose_00", {"cam0": sim("cam0", f"scale={SCALE}&display_latency_ms=40&capture_ms=20"),
                                                                        "cam1": f"remote:{url}"})
@@ -205,8 +206,9 @@ def test_unsettled_captures_fail_the_decoders_frequency_checks(frames, player, t
     good, bad = results["pose_00"], results["pose_01"]
     print(f"settled: agreement {good.agreement:.3f}, valid {good.valid.mean():.3f}; not settled: agreement "
           f"{bad.agreement:.3f}, valid {bad.valid.mean():.3f}")
-    assert good.agreement > 0.9 and good.valid.mean() > 0.3
-    assert bad.agreement < 0.5 or bad.valid.mean() < 0.2 * good.valid.mean(), (bad.agreement, bad.valid.mean())
+    # measured: settled 0.991 agreement, 100 % decoded; not settled 0.22 and 2 %
+    assert good.agreement > 0.95 and good.valid.mean() > 0.9
+    assert bad.agreement < 0.5 and bad.valid.mean() < 0.1 * good.valid.mean(), (bad.agreement, bad.valid.mean())
 
 
 def test_status_distances_tilts_and_whats_missing(frames, player, tmp_path):
@@ -222,17 +224,15 @@ def test_status_distances_tilts_and_whats_missing(frames, player, tmp_path):
     assert "cam0: 3 pose(s)" in out and (capdir / "status.png").read_bytes()[:4] == b"\x89PNG"
     truth = tilted_poses(SCREEN, 8, distances_mm=(220.0, 420.0), seed=0)[:3]   # the sim's monitor poses
     rows = [ln.split() for ln in out.splitlines() if ln.strip().startswith("pose_0")]
-    print(out)
     centre = np.array([*SCREEN.centre_mm, 0.0])
     for k, row in enumerate(rows):
         T = truth[k]
         n = T[:3, 2]
         dist, tx, ty = float(row[1]), float(row[2]), float(row[3])
-        # a 253 x 190 decode at 1/4 scale: distances within 3 %, tilts within 2 deg
-        print(k, dist, np.linalg.norm(T[:3, :3] @ centre + T[:3, 3]), tx, np.degrees(np.arctan2(n[1], n[2])), ty,
-              np.degrees(np.arctan2(n[0], n[2])))
-        assert abs(dist / np.linalg.norm(T[:3, :3] @ centre + T[:3, 3]) - 1) < 0.03, (k, row)
-        assert abs(tx - np.degrees(np.arctan2(n[1], n[2]))) < 2 and abs(ty - np.degrees(np.arctan2(n[0], n[2]))) < 2, (k, row)
+        # a 63 x 48 decode (1/4 of the 1/16-scale camera): measured within 0.2 % and 0.05 deg of the
+        # truth (the printed 1 mm / 0.1 deg rounding included); asserted within 1 % and 0.5 deg
+        assert abs(dist / np.linalg.norm(T[:3, :3] @ centre + T[:3, 3]) - 1) < 0.01, (k, row)
+        assert abs(tx - np.degrees(np.arctan2(n[1], n[2]))) < 0.5 and abs(ty - np.degrees(np.arctan2(n[0], n[2]))) < 0.5, (k, row)
     assert "missing: 3 more pose(s)" in out
     # the cached decodes make a second status instant, and it says the same
     code, again, err = run_cli(["capture", "status", str(capdir)])

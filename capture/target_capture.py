@@ -125,11 +125,12 @@ class RobotSource:
 
 
 def describe_detection(image: np.ndarray, target, model=None) -> dict:
-    """``{"corners", "markers", "view_angle_deg" (None without a model), "distance_mm"}`` of one image."""
+    """``{"corners", "markers", "view_angle_deg" (None without a model), "distance_mm"}`` of one image:
+    the detector without the model (fast; calib extrinsic detects again with it), PnP with it."""
     from rigs.detection import detect_target
 
     grey = image if image.ndim == 2 else image.mean(axis=2).astype(image.dtype)
-    det = detect_target(grey, target, model)
+    det = detect_target(grey, target)   # sides in the image: fast (a check between poses, not the calibration's corners)
     out = {"corners": int(len(det.ids)), "markers": int(len(det.marker_ids)), "view_angle_deg": None, "distance_mm": None}
     if model is not None and len(det.ids) >= 6:
         from rigs.pnp import solve_pnp

@@ -28,13 +28,20 @@ system-deps:
 		$$SUDO apt-get update -qq && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0; \
 	fi
 
-# mrcal for the system python (tests/test_calib_pinhole_interchange.py runs it in /usr/bin/python3)
+# mrcal for the system python (tests/test_calib_pinhole_interchange.py runs it in /usr/bin/python3);
+# chromium for the pattern player's browser tests (tests/test_capture_player.py)
 test-deps:
 	@if ! /usr/bin/python3 -c 'import mrcal' >/dev/null 2>&1; then \
 		echo "installing python3-mrcal (the mrcal interchange tests run it in /usr/bin/python3)"; \
 		SUDO=$$( [ "$$(id -u)" -eq 0 ] || echo sudo ); \
 		{ $$SUDO apt-get update -qq && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-mrcal; } \
 			|| echo "WARNING: could not install python3-mrcal: the 5 mrcal interchange tests will skip" >&2; \
+	fi
+	@if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/null 2>&1; then \
+		echo "installing chromium (the pattern player's tests run it headless, tests/test_capture_player.py)"; \
+		SUDO=$$( [ "$$(id -u)" -eq 0 ] || echo sudo ); \
+		{ $$SUDO apt-get update -qq && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; } \
+			|| echo "WARNING: could not install chromium: the 6 browser tests of the pattern player will skip" >&2; \
 	fi
 
 $(STAMP): pyproject.toml | system-deps

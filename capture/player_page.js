@@ -130,13 +130,13 @@
   }
 
   async function preload() {
-    // the compressed frames all, then the first decoded ones, with progress on the idle screen
+    // the compressed frames all, then the first ones decoded, with progress on the idle screen
     const todo = order.slice();
     const worker = async () => {
       while (todo.length) { const i = todo.shift(); await blob(i); loaded += 1; if (!problem && !lastId) idle(); }
     };
     await Promise.all([worker(), worker(), worker(), worker()]);
-    await Promise.all(order.slice(0, cacheFrames).map(bitmap));
+    await Promise.all(order.slice(0, PREFETCH + 1).map(bitmap));
     ready = true;
     if (!lastId) idle();
   }

@@ -95,9 +95,15 @@ class PlayerFrames:
     def load(cls, folder) -> "PlayerFrames":
         """Read and check a frames folder; ValueError / OSError naming the file and what is wrong."""
         folder = Path(folder)
-        if not folder.is_dir():
+        if folder.is_file() and folder.suffix == ".json":    # the folder's sequence.json named instead
+            folder, file = folder.parent, folder
+        elif folder.is_file():
+            raise ValueError(f"{folder}: a file, not a frames folder (the folder raxel patterns generate wrote)")
+        elif not folder.is_dir():
             raise FileNotFoundError(f"{folder}: no such frames folder (write one with raxel patterns generate)")
-        sequence = load_sequence(folder / "sequence.json")
+        else:
+            file = folder / "sequence.json"
+        sequence = load_sequence(file)
         paths = {}
         for frame in sequence.frames:
             path = folder / f"{frame.index:04d}.png"

@@ -328,6 +328,15 @@ def build(command, data, f, out_dir: Path):
         valid = ["cam.json", "rig.toml", "rig_small.toml", "reg.h5", "target.toml", "kp.json", "points.json", "sequence.json"]
         bad = [k for k in f if k not in valid and k not in ("cap", "frames", "screencap")]
         return ["info", R(P(valid, bad, "file"))], None
+    if command == "show":   # a server that serves until stopped: every example has a bad input or option
+        if data.draw(st.booleans(), label="bad frames"):
+            frames = P(["emptydir", "missing", "cap", "screencap", "image.png", "wrong.json"],
+                       _variants(f, "sequence.json"), "frames")
+            return ["show", R(frames)] + _opts(data, f, [("--port", (["0"], ["-1", "70000", "abc"]))]), None
+        bad = P([["--port=-1"], ["--port=65536"], ["--port=abc"], ["--present-delay-s=0.5"]],
+                [["--headless", "--present-delay-s=nan"], ["--headless", "--present-delay-s=-1"],
+                 ["--headless", "--present-delay-s=1e308"]], "bad option")
+        return ["show", R("frames")] + bad, None
     if command == "show-geometry":
         argv = ["show-geometry", _input(data, f, "rig.toml", label="rig", extra=WRONG + ("rig_small.toml", "rig_unposed.toml"))]
         argv += P([[], ["--points", R("points.json")], ["--target", R("target.toml"), "--robot-poses", R("poses.json")]],
@@ -348,7 +357,7 @@ def build(command, data, f, out_dir: Path):
 
 COMMANDS = ["calib generic", "calib extrinsic", "calib pinhole", "calib rig", "calib datasheet", "convert", "decode",
             "patterns generate", "simulate", "target render", "triangulate", "validate aruco", "info", "show-geometry",
-            "example"]
+            "example", "show"]
 
 
 def test_every_command_is_fuzzed():

@@ -27,7 +27,7 @@ def add_show_command(cli) -> None:
 
 def _cmd_show(args, cli) -> int:
     import math
-    import threading
+    import time
 
     from .player_server import serve
 
@@ -48,7 +48,8 @@ def _cmd_show(args, cli) -> int:
             from .headless_page import HeadlessPage
 
             page = HeadlessPage(handle.url, present_delay_s=args.present_delay_s).start()
-        threading.Event().wait()    # until Ctrl-C / SIGTERM
+        while True:     # until Ctrl-C / SIGTERM: a signal may land in a server thread, so the main thread
+            time.sleep(0.2)     # wakes up regularly to run its Python handler
     finally:
         if page is not None:
             page.close()

@@ -41,7 +41,7 @@ test-deps:
 		echo "installing chromium (the pattern player's tests run it headless, tests/test_capture_player.py)"; \
 		SUDO=$$( [ "$$(id -u)" -eq 0 ] || echo sudo ); \
 		{ $$SUDO apt-get update -qq && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; } \
-			|| echo "WARNING: could not install chromium: the 6 browser tests of the pattern player will skip" >&2; \
+			|| echo "WARNING: could not install chromium: the 7 browser tests of the pattern player will skip" >&2; \
 	fi
 
 $(STAMP): pyproject.toml | system-deps

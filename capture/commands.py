@@ -27,6 +27,7 @@ def add_show_command(cli) -> None:
 
 def _cmd_show(args, cli) -> int:
     import math
+    import sys
     import time
 
     from .player_server import serve
@@ -44,6 +45,10 @@ def _cmd_show(args, cli) -> int:
         print(f"raxel show: {len(handle.player.frames.paths)} frames {w}x{h} from {args.frames} at {handle.url}\n"
               f"  open it in a browser on the monitor's computer and click it (or press a key) for full screen;"
               f" drivers: raxel capture ... --player {handle.url}; Ctrl-C stops", flush=True)
+        if handle.player.frames.sequence.bit_depth != 8:
+            print(f"raxel show: warning: the frames are {handle.player.frames.sequence.bit_depth}-bit; a browser's canvas "
+                  f"shows 8 bits (chromium: the high byte), so generate the monitor's frames with --bit-depth 8",
+                  file=sys.stderr)
         if args.headless:
             from .headless_page import HeadlessPage
 

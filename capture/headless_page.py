@@ -129,7 +129,8 @@ class HeadlessPage:
                     if json.loads(raw).get("superseded"):
                         self.error = "another page took over the player"
                         return
-                    self._hello()      # the server restarted
+                    self._hello()      # the server restarted: a new session, its own command ids
+                    last = 0
                     continue
                 if status != 200:
                     time.sleep(0.2)

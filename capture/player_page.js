@@ -79,12 +79,16 @@
     for (;;) {
       try {
         const seq = await (await fetch("sequence.json", { cache: "no-store" })).json();
+        blobs.clear();   // a restarted server may serve other frames
+        for (const p of bitmaps.values()) p.then((b) => b.close(), () => {});
+        bitmaps.clear();
         W = seq.screen_size[0]; H = seq.screen_size[1];
         order = seq.frames.map((f) => f.index);
         cacheFrames = Math.max(PREFETCH + 2, Math.floor(CACHE_BYTES / (4 * W * H)));
         layout();
         const r = await post("page/hello", measure());
         session = r.json.session;
+        lastId = 0;   // command ids are the session's
         verdict(r.json);
         return;
       } catch (e) {

@@ -194,6 +194,25 @@ def test_browser_pinch_zoom_is_refused(open_page, player):
         client.show(0)
 
 
+def test_browser_page_reconnects_to_a_restarted_server(browser, frames_dir):
+    handle = serve(frames_dir, "127.0.0.1", 0)
+    port = int(handle.url.rsplit(":", 1)[1].strip("/"))
+    ctx = browser.new_context(viewport={"width": W, "height": H}, screen={"width": W, "height": H})
+    try:
+        page = ctx.new_page()
+        page.goto(handle.url)
+        client = PlayerClient(handle.url)
+        assert page_checked(client)["display_ok"] and client.show(8)["index"] == 8
+        handle.close()
+        handle = serve(frames_dir, "127.0.0.1", port)
+        wait_for(lambda: client.state()["display_ok"], what="the page to reconnect")
+        assert client.show(3)["index"] == 3
+        assert np.array_equal(screenshot(page), png(frames_dir, 3))
+    finally:
+        ctx.close()
+        handle.close()
+
+
 def test_browser_answers_after_two_animation_frames_following_the_draw(open_page, player, frames_dir):
     page = open_page(observe=True)
     client = PlayerClient(player.url)
@@ -334,6 +353,25 @@ def test_a_new_page_takes_over_and_a_closed_page_disconnects(headless, player):
     assert not state["page_connected"] and state["index"] is None and not state["display_ok"]
     with pytest.raises(PlayerError, match="no page connected"):
         client.show(5)
+
+
+def test_headless_page_reconnects_to_a_restarted_server(frames_dir):
+    handle = serve(frames_dir, "127.0.0.1", 0)
+    port = int(handle.url.rsplit(":", 1)[1].strip("/"))
+    page = HeadlessPage(handle.url, quiet=True).start()
+    try:
+        client = PlayerClient(handle.url)
+        assert client.show(6)["index"] == 6
+        handle.close()
+        with pytest.raises(PlayerError) as err:
+            client.state()
+        assert err.value.status is None
+        handle = serve(frames_dir, "127.0.0.1", port)
+        wait_for(lambda: client.state()["display_ok"], what="the page to reconnect")
+        assert client.show(2)["index"] == 2 and page.shown == {"index": 2}
+    finally:
+        page.close()
+        handle.close()
 
 
 def test_served_files_are_the_generators_bytes(player, frames_dir):

@@ -194,10 +194,20 @@
   }
 
   function fullScreen() {
+    keepAwake();
     if (!document.fullscreenElement && document.documentElement.requestFullscreen) {
       document.documentElement.requestFullscreen().catch(() => {});
     }
   }
+
+  // keep the monitor from dimming or blanking during a capture (Screen Wake Lock API, where available:
+  // a secure context such as http://127.0.0.1; otherwise the OS's screen blanking must be off)
+  async function keepAwake() {
+    try { if (navigator.wakeLock && document.visibilityState === "visible") await navigator.wakeLock.request("screen"); }
+    catch (e) { /* not allowed here */ }
+  }
+  document.addEventListener("visibilitychange", keepAwake);
+  keepAwake();
 
   window.addEventListener("resize", report);
   document.addEventListener("fullscreenchange", report);

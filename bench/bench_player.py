@@ -6,7 +6,7 @@ The answer comes two animation frames after the draw, so at 60 Hz it cannot be u
 the rest is the page fetching and decoding the frame (prefetched in display order) and HTTP.
 Headless chromium composites in software, so a browser on a real GPU is not slower.
 
-    .venv/bin/python bench/bench_player.py [--screen 3840x2160] [--frames 24]
+    .venv/bin/python bench/bench_player.py [--screen 3840x2160] [--frames 24] [--gap-s 0.3]
 """
 
 from __future__ import annotations
@@ -28,12 +28,13 @@ from capture.player_server import serve  # noqa: E402
 from patterns import make_sequence, write_sequence  # noqa: E402
 
 
-def timings(client, indices) -> np.ndarray:
+def timings(client, indices, gap_s) -> np.ndarray:
     out = []
     for i in indices:
         t0 = time.perf_counter()
         client.show(i, timeout_s=30)
         out.append(time.perf_counter() - t0)
+        time.sleep(gap_s)     # the cameras' settle and capture time
     return np.array(out) * 1000
 
 
@@ -46,6 +47,8 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--screen", default="3840x2160")
     p.add_argument("--frames", type=int, default=24, help="frames shown (of 2 axes x 4 periods x 12 shifts)")
+    p.add_argument("--gap-s", type=float, default=0.0,
+                   help="seconds between an answer and the next request (the cameras' settle + capture time)")
     args = p.parse_args()
     w, h = (int(v) for v in args.screen.split("x"))
     with tempfile.TemporaryDirectory() as tmp:
@@ -57,7 +60,7 @@ def main() -> int:
         with serve(tmp, "127.0.0.1", 0) as player:
             client = PlayerClient(player.url)
             with HeadlessPage(player.url, quiet=True):
-                report("headless page", timings(client, indices))
+                report("headless page", timings(client, indices, args.gap_s))
             exe = shutil.which("chromium")
             if exe is None:
                 print("chromium is not installed: no browser figures")
@@ -72,7 +75,7 @@ def main() -> int:
                 while not client.state()["display_ok"] and time.monotonic() < deadline:
                     time.sleep(0.05)
                 time.sleep(2.0)   # let the page fetch the frames, as a user opening it before the capture does
-                report(f"headless chromium {chromium_version(exe)}", timings(client, indices))
+                report(f"headless chromium {chromium_version(exe)}", timings(client, indices, args.gap_s))
                 browser.close()
     return 0
 

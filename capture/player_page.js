@@ -15,7 +15,7 @@
   const message = document.getElementById("message");
   const ctx = canvas.getContext("2d", { alpha: false });
   const CACHE_BYTES = 600e6;   // decoded bitmaps kept (4 bytes per pixel)
-  const PREFETCH = 3;          // frames after the one shown, decoded ahead in display order
+  const PREFETCH = 6;          // frames after the one shown, decoded ahead in display order (at most the cache less 2)
   let W = 0, H = 0, order = [], session = null, lastId = 0, problem = "not checked yet", ready = false;
   let loaded = 0;
   const blobs = new Map(), bitmaps = new Map();   // index -> Promise<Blob>, index -> Promise<ImageBitmap> (LRU)
@@ -84,7 +84,7 @@
         bitmaps.clear();
         W = seq.screen_size[0]; H = seq.screen_size[1];
         order = seq.frames.map((f) => f.index);
-        cacheFrames = Math.max(PREFETCH + 2, Math.floor(CACHE_BYTES / (4 * W * H)));
+        cacheFrames = Math.max(PREFETCH + 2, Math.floor(CACHE_BYTES / (4 * W * H)));   // 18 at 3840x2160
         layout();
         const r = await post("page/hello", measure());
         session = r.json.session;

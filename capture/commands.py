@@ -27,7 +27,8 @@ def add_show_command(cli) -> None:
 
 def _cmd_show(args, cli) -> int:
     import math
-    import threading
+    import sys
+    import time
 
     from .player_server import serve
 
@@ -44,11 +45,16 @@ def _cmd_show(args, cli) -> int:
         print(f"raxel show: {len(handle.player.frames.paths)} frames {w}x{h} from {args.frames} at {handle.url}\n"
               f"  open it in a browser on the monitor's computer and click it (or press a key) for full screen;"
               f" drivers: raxel capture ... --player {handle.url}; Ctrl-C stops", flush=True)
+        if handle.player.frames.sequence.bit_depth != 8:
+            print(f"raxel show: warning: the frames are {handle.player.frames.sequence.bit_depth}-bit; a browser's canvas "
+                  f"shows 8 bits (chromium: the high byte), so generate the monitor's frames with --bit-depth 8",
+                  file=sys.stderr)
         if args.headless:
             from .headless_page import HeadlessPage
 
             page = HeadlessPage(handle.url, present_delay_s=args.present_delay_s).start()
-        threading.Event().wait()    # until Ctrl-C / SIGTERM
+        while True:     # until Ctrl-C / SIGTERM: a signal may land in a server thread, so the main thread
+            time.sleep(0.2)     # wakes up regularly to run its Python handler
     finally:
         if page is not None:
             page.close()

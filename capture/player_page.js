@@ -15,7 +15,7 @@
   const message = document.getElementById("message");
   const ctx = canvas.getContext("2d", { alpha: false });
   const CACHE_BYTES = 600e6;   // decoded bitmaps kept (4 bytes per pixel)
-  const PREFETCH = 3;          // frames after the one shown, decoded ahead in display order
+  const PREFETCH = 6;          // frames after the one shown, decoded ahead in display order (at most the cache less 2)
   let W = 0, H = 0, order = [], session = null, lastId = 0, problem = "not checked yet", ready = false;
   let loaded = 0;
   const blobs = new Map(), bitmaps = new Map();   // index -> Promise<Blob>, index -> Promise<ImageBitmap> (LRU)
@@ -79,12 +79,16 @@
     for (;;) {
       try {
         const seq = await (await fetch("sequence.json", { cache: "no-store" })).json();
+        blobs.clear();   // a restarted server may serve other frames
+        for (const p of bitmaps.values()) p.then((b) => b.close(), () => {});
+        bitmaps.clear();
         W = seq.screen_size[0]; H = seq.screen_size[1];
         order = seq.frames.map((f) => f.index);
-        cacheFrames = Math.max(PREFETCH + 2, Math.floor(CACHE_BYTES / (4 * W * H)));
+        cacheFrames = Math.max(PREFETCH + 2, Math.floor(CACHE_BYTES / (4 * W * H)));   // 18 at 3840x2160
         layout();
         const r = await post("page/hello", measure());
         session = r.json.session;
+        lastId = 0;   // command ids are the session's
         verdict(r.json);
         return;
       } catch (e) {
@@ -130,13 +134,13 @@
   }
 
   async function preload() {
-    // the compressed frames all, then the first decoded ones, with progress on the idle screen
+    // the compressed frames all, then the first ones decoded, with progress on the idle screen
     const todo = order.slice();
     const worker = async () => {
       while (todo.length) { const i = todo.shift(); await blob(i); loaded += 1; if (!problem && !lastId) idle(); }
     };
     await Promise.all([worker(), worker(), worker(), worker()]);
-    await Promise.all(order.slice(0, cacheFrames).map(bitmap));
+    await Promise.all(order.slice(0, PREFETCH + 1).map(bitmap));
     ready = true;
     if (!lastId) idle();
   }
@@ -190,10 +194,20 @@
   }
 
   function fullScreen() {
+    keepAwake();
     if (!document.fullscreenElement && document.documentElement.requestFullscreen) {
       document.documentElement.requestFullscreen().catch(() => {});
     }
   }
+
+  // keep the monitor from dimming or blanking during a capture (Screen Wake Lock API, where available:
+  // a secure context such as http://127.0.0.1; otherwise the OS's screen blanking must be off)
+  async function keepAwake() {
+    try { if (navigator.wakeLock && document.visibilityState === "visible") await navigator.wakeLock.request("screen"); }
+    catch (e) { /* not allowed here */ }
+  }
+  document.addEventListener("visibilitychange", keepAwake);
+  keepAwake();
 
   window.addEventListener("resize", report);
   document.addEventListener("fullscreenchange", report);

@@ -188,10 +188,13 @@ class _CameraWriter:
         self.previous = (frame, enc.image)
 
 
-def _first_missing(sequence, cameras, capdir: Path, pose: str, names: dict[int, str]) -> int:
-    """Position (display order) of the first frame missing in any camera's pose folder."""
+def _first_missing(sequence, cameras, capdir: Path, pose: str, names: dict[int, str], metas: dict) -> int:
+    """Position (display order) of the first frame missing in any camera's pose folder or metadata
+    (a run killed between a frame's file and its metadata entry redoes that frame)."""
     for k, frame in enumerate(sequence.frames):
         for cam in cameras:
+            if f"{frame.index:04d}" not in metas[cam]["frames"]:
+                return k
             folder = capdir / cam / pose
             name = names[frame.index]
             if Path(name).suffix.lower().lstrip(".") in IMAGE_EXTENSIONS:
@@ -258,7 +261,10 @@ def capture_pose(player, cameras: dict[str, Camera], specs: dict[str, str], sequ
     metas = {name: _pose_meta(capdir, name, cam, specs[name], pose, sequence, sequence_path,
                               {"exposure_us": settings["exposure_us"], "gain": settings["gain"]}, applied[name])
              for name, cam in cameras.items()}
-    start = _first_missing(sequence, cameras, capdir, pose, names)
+    start = _first_missing(sequence, cameras, capdir, pose, names, metas)
+    for name in cameras:   # entries from the first missing frame on are redone
+        metas[name]["frames"] = {key: v for key, v in metas[name]["frames"].items()
+                                 if key in {f"{f.index:04d}" for f in sequence.frames[:start]}}
     total = len(sequence.frames)
     if on_resume is not None:
         on_resume(start)

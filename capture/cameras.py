@@ -45,8 +45,9 @@ METADATA_KEYS = ("exposure_us", "gain", "sensor_timestamp_ns", "trigger_time", "
                  "max_value")
 
 
-class CameraError(RuntimeError):
-    """A camera failed (lost, not triggered, refused a setting); the message names the camera."""
+class CameraError(OSError):
+    """A camera failed (lost, not triggered, refused a setting, its library missing); the message
+    names the camera. An OSError: the command line reports it in one line, like a missing file."""
 
 
 @dataclass(frozen=True)

@@ -85,7 +85,15 @@ class RobotSource:
                  count: int | None = None):
         if sum(x is not None and x is not False for x in (function, poses, manual or None)) != 1:
             raise ValueError("give exactly one of --robot, --robot-poses, --manual")
-        self.function, self.poses, self.manual, self.ask, self.count = function, poses, manual, ask, count
+        self.function, self.poses, self.manual, self.count = function, poses, manual, count
+
+        def ask_or_stop(prompt: str) -> str:   # the end of the input (Ctrl-D, no terminal) ends the run
+            try:
+                return ask(prompt)
+            except EOFError:
+                return "q"
+
+        self.ask = ask_or_stop
 
     def __iter__(self) -> Iterator[tuple[int, np.ndarray]]:
         last = None
@@ -110,6 +118,10 @@ class RobotSource:
                 T = self.function(index)
                 if T is None:
                     return
+                T = np.asarray(T, dtype=float)
+                if T.shape != (4, 4) or not np.isfinite(T).all():
+                    raise ValueError(f"--robot: the function returned {T.shape} for pose {index}, expected base_from_ee "
+                                     f"as a finite 4x4 matrix (mm) or None when done")
             else:
                 line = self.ask(f"pose {index}: move the robot, type its pose (x y z mm rx ry rz rad, or 16 numbers; "
                                 f"r: retake the last; empty: stop) ").strip()

@@ -337,6 +337,8 @@ def build(command, data, f, out_dir: Path):
                 [["--headless", "--present-delay-s=nan"], ["--headless", "--present-delay-s=-1"],
                  ["--headless", "--present-delay-s=1e308"]], "bad option")
         return ["show", R("frames")] + bad, None
+    if command.startswith("capture ") or command == "camera-agent":
+        return _capture_case(command, data, f, o, P, R, cap)
     if command == "show-geometry":
         argv = ["show-geometry", _input(data, f, "rig.toml", label="rig", extra=WRONG + ("rig_small.toml", "rig_unposed.toml"))]
         argv += P([[], ["--points", R("points.json")], ["--target", R("target.toml"), "--robot-poses", R("poses.json")]],
@@ -357,7 +359,54 @@ def build(command, data, f, out_dir: Path):
 
 COMMANDS = ["calib generic", "calib extrinsic", "calib pinhole", "calib rig", "calib datasheet", "convert", "decode",
             "patterns generate", "simulate", "target render", "triangulate", "validate aruco", "info", "show-geometry",
-            "example", "show"]
+            "example", "show", "capture patterns", "capture latency", "capture status", "capture target", "camera-agent"]
+
+#: a loopback port nothing listens on (the discard port): the player / agent there refuses at once
+NO_PLAYER = "http://127.0.0.1:9/"
+
+
+def _capture_case(command, data, f, o, P, R, cap):
+    """Cases of the capture commands. No player or camera hardware runs here: a good camera with the
+    unreachable player, or a bad camera, spec or option - each example ends in a one-line exit 2.
+    camera-agent serves until stopped: every example has a bad backend or port."""
+    sim = "sim:cam0?scale=0.02"
+    cams = P([["--camera", f"cam0={sim}"], ["--camera", f"cam0={sim}", "--camera", "cam1=sim:cam1?scale=0.02"]],
+             [[], ["--camera", "cam0"], ["--camera", "=sim:cam0"], ["--camera", "cam0=usb:0"],
+              ["--camera", f"cam0={sim}", "--camera", f"cam0={sim}"], ["--camera", "cam0=sim:cam7"],
+              ["--camera", "cam0=sim:cam0?scale=3"], ["--camera", "cam0=sim:cam0?bogus=1"],
+              ["--camera", "cam0=opencv:missing.avi"], ["--camera", "cam0=remote:" + NO_PLAYER],
+              ["--camera", "cam0=remote:pi1:8766"], ["--camera", "cam0=picamera2:0?format=raw"]], "cameras")
+    expo = _opts(data, f, [("--exposure-us", number(["20000"])), ("--gain", number(["1"]))])
+    if command == "capture patterns":
+        argv = ["capture", "patterns", "--sequence", _input(data, f, "sequence.json", label="sequence"),
+                "--player", P([NO_PLAYER], ["", "nope", "http://[::1"], "player"), "--pose",
+                P(["pose_00"], ["", "../up", "a b"], "pose")] + cams + expo
+        argv += P([["--settle-ms", "50"]], [[], ["--settle-ms=-1"], ["--settle-ms=nan"], ["--latency", R("wrong.json")],
+                                            ["--latency", R("sequence.json")]], "settle")
+        return argv + ["-o", o], Path(o)
+    if command == "capture latency":
+        argv = ["capture", "latency", "--player", P([NO_PLAYER], ["nope"], "player")] + cams + expo
+        argv += _opts(data, f, [("--trials", (["2"], ["0", "-1", "abc"])), ("--max-latency-ms", number(["100"]))])
+        return argv + ["-o", o], Path(o)
+    if command == "capture status":
+        argv = ["capture", "status", cap("capdir", ("cap", "frames"))]
+        argv += _opts(data, f, [("--scale", number(["0.25"])), ("--pitch-mm", number(["0.5"])),
+                                ("--screen", (["monitor-27in-4k"], ["nope", "64x36"])),
+                                ("--sequence", ([R("sequence.json")], [R("wrong.json"), "missing"]))])
+        return argv + ["-o", o + ".png"], Path(o + ".png")
+    if command == "capture target":
+        argv = ["capture", "target"] + cams + expo
+        argv += P([["--robot", R("wrong.json") + ":move"], ["--robot", "no_such_module:move"], ["--robot", "json:nothing"]],
+                  [["--robot", "nocolon"], ["--robot-poses", R("wrong.json")], ["--robot-poses", "missing.json"],
+                   ["--robot", "json:dumps", "--count=0"]], "robot")
+        argv += _opts(data, f, [("--target", ([], ["aruco:0x0:1mm:1mm:DICT_4X4_50", "nope", R("wrong.toml")])),
+                                ("--rig", ([], [R("wrong.toml"), "missing.toml"])),
+                                ("--ee-from-target", ([], [R("wrong.json"), "missing.json"]))])
+        return argv + ["-o", o], Path(o)
+    bad = P([["--backend", "usb:0"], ["--backend", "remote:" + NO_PLAYER], ["--backend", "sim:cam7"],
+             ["--backend", "sim:cam0?scale=0"], ["--backend", "opencv:missing.avi"], ["--port=-1"], ["--port=70000"]],
+            [["--port=abc"], ["--backend", ""], ["--backend", "picamera2:x"]], "bad option")
+    return ["camera-agent", "--host", "127.0.0.1"] + bad, None
 
 
 def test_every_command_is_fuzzed():

@@ -83,6 +83,32 @@ def test_capture_decode_calibrate_end_to_end(frames, player, tmp_path):
         assert 0.7 < ratio < 1.5 and rms < 0.3, (name, rms, ratio)
 
 
+def test_three_cameras_two_through_agents_decode_to_the_truth(frames, player, tmp_path):
+    """One pose with cam0 here and cam1, cam2 in camera-agent processes: each camera's folder decodes
+    (raxel decode's reader and decoder) to the screen points the sim's monitor pose puts in front of
+    it - frames, names and cameras not mixed up anywhere on the way."""
+    from patterns import decode_pose_folder, load_sequence
+    from rigs.chain_scene import tilted_poses
+    from rigs.simulate import view_plane
+
+    capdir = tmp_path / "cap"
+    with agent_process(sim("cam1")) as url1, agent_process(sim("cam2")) as url2:
+        code, out, err = capture(player, frames, capdir, "pose_04", {"cam0": sim("cam0"), "cam1": f"remote:{url1}",
+                                                                     "cam2": f"remote:{url2}"}, "--settle-ms", "25")
+    assert code == 0, err
+    seq = load_sequence(frames / "sequence.json")
+    pose = tilted_poses(SCREEN, 8, distances_mm=(220.0, 420.0), seed=0)[4]
+    rig = load_rig().scaled(SCALE)
+    for name in ("cam0", "cam1", "cam2"):
+        dec = decode_pose_folder(capdir / name / "pose_04", seq)
+        truth = view_plane(rig[name].model, pose, SCREEN).screen_xy
+        ok = dec.valid & np.isfinite(truth[..., 0])
+        err_px = np.linalg.norm(dec.screen_xy[ok] - truth[ok], axis=1)
+        # measured: 99 % decoded, median 0.041 screen px, 99th percentile 0.12 (the 16-period fringes are
+        # 30 px); asserted within ~3x
+        assert ok.mean() > 0.95 and np.median(err_px) < 0.12 and np.percentile(err_px, 99) < 0.4, (name, np.median(err_px))
+
+
 def _files(capdir):
     return sorted(str(p.relative_to(capdir)) for p in capdir.rglob("*") if p.is_file())
 

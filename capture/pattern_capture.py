@@ -46,7 +46,13 @@ __all__ = ["CaptureChecks", "CaptureRefused", "PoseCapture", "capture_pose", "po
            "POSE_FORMAT", "trigger_all"]
 
 POSE_FORMAT = "raxel.capture-pose"
-IMAGE_EXTENSIONS = ("png", "tif", "tiff", "dng", "npy", "pgm", "bmp", "jpg", "jpeg", "webp")
+
+
+def _has_extension(name: str) -> bool:
+    """Whether a sequence's file name already names its type (else the camera's extension is added)."""
+    from patterns.captures import EXTENSIONS
+
+    return Path(name).suffix.lower().lstrip(".") in EXTENSIONS
 
 
 class CaptureRefused(ValueError):
@@ -174,7 +180,7 @@ class _CameraWriter:
 
         self.check(frame, enc, changed)
         name = self.names[frame.index]
-        if Path(name).suffix.lower().lstrip(".") not in IMAGE_EXTENSIONS:
+        if not _has_extension(name):
             name = f"{name}.{enc.ext}"
         path = self.folder / name
         with atomic_path(path) as tmp:
@@ -197,10 +203,8 @@ def _first_missing(sequence, cameras, capdir: Path, pose: str, names: dict[int, 
                 return k
             folder = capdir / cam / pose
             name = names[frame.index]
-            if Path(name).suffix.lower().lstrip(".") in IMAGE_EXTENSIONS:
-                if not (folder / name).is_file():
-                    return k
-            elif not any((folder / f"{name}.{ext}").is_file() for ext in IMAGE_EXTENSIONS):
+            stored = metas[cam]["frames"][f"{frame.index:04d}"].get("file", name)
+            if not (folder / stored).is_file():
                 return k
     return len(sequence.frames)
 

@@ -309,3 +309,27 @@ def test_sim_image_is_the_monitor_where_the_true_model_projects_it(small_player)
             assert inside.min() > 0.3 * image.max()
         else:
             assert (image[mask == 0] < 0.1 * image.max()).mean() > 0.99
+
+
+# -- the player's clock from its show answers ---------------------------------------------------------------
+
+from hypothesis import given, strategies as st  # noqa: E402
+
+
+@given(offset=st.floats(-5.0, 5.0), delays=st.lists(st.tuples(st.floats(0.0, 0.05), st.floats(0.0, 0.05)),
+                                                     min_size=1, max_size=30))
+def test_player_clock_is_within_the_shortest_round_trip(offset, delays):
+    """Presentations at unknown points of each request's round trip (request delay a, answer delay b):
+    the estimated offset of the player's clock is within half the shortest round trip of the truth."""
+    from capture.latency import PlayerClock
+
+    clock = PlayerClock()
+    t = 1000.0
+    for a, b in delays:
+        sent = t
+        presented_local = sent + a
+        clock.add(sent, presented_local + b, presented_local + offset)
+        t += 0.2
+    shortest = min(a + b for a, b in delays)
+    assert abs(clock.offset - offset) <= shortest / 2 + 1e-9
+    assert abs(clock.local(1234.5 + offset) - 1234.5) <= shortest / 2 + 1e-9

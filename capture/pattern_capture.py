@@ -30,7 +30,6 @@ Checks of every capture (:class:`CaptureChecks`); the first failure stops the ru
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor

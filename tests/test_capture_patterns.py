@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from capture_rig import agent_process, need_player, player_process
+from capture_rig import agent_process, player_process
 from conftest import ROOT, ray_error_over_sigma, run_cli
 from patterns import make_sequence
 from patterns.generate import write_sequence

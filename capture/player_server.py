@@ -57,8 +57,10 @@ FORMAT = "raxel.player-state"
 VERSION = 1
 #: seconds a page's long poll is held before it is answered with no command
 POLL_HOLD_S = 5.0
-#: a page that has not polled for this long (and has no poll open) is no longer connected
+#: a page that has not polled for this long (and has no poll open) is no longer connected ...
 STALE_S = 3.0
+#: ... unless it is presenting a command it took this long ago at most (a first 4K decode takes seconds)
+BUSY_S = 30.0
 MAX_BODY = 65536
 PAGE_FILES = {"/": ("player_page.html", "text/html; charset=utf-8"),
               "/player_page.html": ("player_page.html", "text/html; charset=utf-8"),
@@ -214,6 +216,7 @@ class Player:
         self._last_id = 0
         self._command: dict | None = None
         self._presented: dict | None = None
+        self._delivered: tuple[int, float] | None = None    # (command id, monotonic time) the page took
         self._closed = False
 
     # -- the page's side ---------------------------------------------------------------------
@@ -246,6 +249,7 @@ class Player:
                 while True:
                     s = self._current(session)
                     if self._command is not None and self._command["id"] > after:
+                        self._delivered = (self._command["id"], time.monotonic())
                         return dict(self._command)
                     remaining = deadline - time.monotonic()
                     if remaining <= 0 or self._closed:
@@ -282,8 +286,13 @@ class Player:
     # -- the driver's side -------------------------------------------------------------------
 
     def _connected(self) -> bool:
-        s = self._session
-        return s is not None and (s.polls > 0 or time.monotonic() - s.last_seen < STALE_S)
+        s, now = self._session, time.monotonic()
+        if s is None:
+            return False
+        busy = (self._delivered is not None and self._command is not None and self._delivered[0] == self._command["id"]
+                and (self._presented is None or self._presented["id"] != self._delivered[0])
+                and now - self._delivered[1] < BUSY_S)
+        return s.polls > 0 or now - s.last_seen < STALE_S or busy
 
     def state(self) -> dict:
         """The state JSON (format ``raxel.player-state`` v1).

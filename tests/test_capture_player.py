@@ -319,6 +319,19 @@ def test_not_presented_in_time_is_504(headless, player):
     assert err.value.status == 504 and "within 0.3 s" in str(err.value)
 
 
+def test_a_page_busy_presenting_longer_than_the_poll_staleness_stays_connected(headless, player):
+    from capture.player_server import STALE_S
+
+    headless(present_delay_s=STALE_S + 1.0)       # e.g. the first decode of a 4K frame on a slow machine
+    client = PlayerClient(player.url)
+    busy = []
+    t = threading.Thread(target=lambda: (time.sleep(STALE_S + 0.5), busy.append(client.state()["page_connected"])))
+    t.start()
+    assert client.show(3)["index"] == 3
+    t.join()
+    assert busy == [True]
+
+
 def test_a_later_request_replaces_a_waiting_one(headless, player):
     headless(present_delay_s=0.4)
     client = PlayerClient(player.url)

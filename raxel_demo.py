@@ -172,7 +172,7 @@ def _demo_generic(ctx: DemoContext) -> None:
     shift = np.array([T[:3, 3] - poses[0][:3, 3] for T in poses])
     positions = np.linalg.norm(shift, axis=1)
     axis = poses[0][:3, :3].T @ (shift[-1] / positions[-1])
-    options = GenericOptions(stage_positions_mm=tuple(positions), stage_axis=tuple(axis))
+    options = GenericOptions(stage_positions_mm=tuple(positions), stage_axis=tuple(axis), variant="recommended")
     out = ctx.out / "generic"
     ctx.log(f"stage: {len(poses)} positions 0-{positions[-1]:.0f} mm along ({axis[0]:.4f}, {axis[1]:.4f}, {axis[2]:.4f}) "
             f"in the screen frame; rays vs truth: true points at 450-650 mm, after the best rigid alignment")
@@ -193,15 +193,16 @@ def _demo_generic(ctx: DemoContext) -> None:
             rows[label] = e | ({"fit_rms_um": fit.rms_um, "normalized_rms": fit.normalized_rms} if fit else {})
             fit_text = f"{fit.rms_um:12.2f}  {fit.normalized_rms:6.2f}" if fit else " " * 20
             ctx.log(f"  {name:6s}  {label:26s} {fit_text}   {e['median_um']:18.2f} {e['p95_um']:7.2f} {e['max_um']:8.1f}")
-            if label == "per-pixel":
+            if label == result.variant:  # the written model's frame (the central variant's is its own)
                 truth_from_est = err.truth_from_estimated
         per_pose = " ".join(f"{v:.2f}" for v in result.variants["per-pixel"].per_pose_rms_um)
         ctx.log(f"          per-pose RMS (um): {per_pose}; predicted from the decoder's sigma {result.predicted_rms_um:.2f}; "
-                f"the data supports: {result.recommended}")
+                f"the data supports: {result.recommended} (written: {out / f'{name}.h5'})")
         # extrinsics: the truth's until the ICP extrinsics land, composed with the model's own frame
         cameras[name] = RigCamera(name, result.camera, cam.rig_from_camera @ truth_from_est, out / f"{name}.h5")
         report[name] = {"models": rows, "per_pose_rms_um": result.variants["per-pixel"].per_pose_rms_um.tolist(),
                         "predicted_rms_um": result.predicted_rms_um, "recommended": result.recommended,
+                        "written": result.variant,
                         "model": str((out / f"{name}.h5").relative_to(ctx.out))}
     ctx.generic_rig = Rig(cameras, "The demo's Pi HQ rig with the raxel models of its generic stage (extrinsics: the simulator's "
                                "truth, expressed in each model's own camera frame)")

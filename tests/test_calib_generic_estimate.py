@@ -144,6 +144,26 @@ def test_the_recommended_variant_is_the_most_accurate(free):
     assert errors["central"]["median_um"] > 1.3 * errors["per-pixel"]["median_um"]  # measured 6.4 vs 3.5 um (1.8x)
 
 
+def test_smooth_variant_reports_its_own_uncertainty(free):
+    """The smooth field averages the per-pixel lines over its knot cells: its covariance is the
+    per-pixel one scaled by the spline's variance reduction plus the poses' part. Against the truth
+    (rigid part removed) its errors are what that covariance says - not the per-pixel sigma, which
+    is ~15x too large for it - and the per-pixel variant's remain honest too (ratios 0.7-1.5)."""
+    from conftest import ray_error_over_sigma
+
+    truth, _, result, *_ = free
+    smooth, per_pixel = result.variants["smooth"].camera, result.variants["per-pixel"].camera
+    assert smooth.covariance is not None
+    ratios = {}
+    for name, cam in (("smooth", smooth), ("per-pixel", per_pixel)):
+        rms, ratio = ray_error_over_sigma(cam, truth, 600.0)
+        ratios[name] = (rms * 1e3, ratio)
+    print(ratios)
+    for name, (_, ratio) in ratios.items():
+        assert 0.7 < ratio < 1.5, (name, ratios)
+    assert ratios["smooth"][0] < 0.5 * ratios["per-pixel"][0]
+
+
 def test_camera_frame_is_the_documented_gauge(free):
     truth, _, result, *_ = free
     cam = result.camera

@@ -263,3 +263,26 @@ def test_full_resolution_budget():
     assert np.abs(grid_values - values).max() < 0.01
     assert elapsed < 60
     assert traced_peak < 3e9 and rss_peak_extra < 3e9
+
+
+def test_surface_variance_matches_monte_carlo():
+    """The variance the spline reports at every pixel against the scatter of the fitted surface
+    over 300 draws of values with variances 1 / w (a hole of zero weight filled by the spline):
+    mean ratio within 5 % (the draws' own scatter, per pixel ~8 %, averages over 1230 pixels),
+    and no pixel beyond the draws' 5-sigma band."""
+    from calib.intrinsic_generic.smooth import fit_bspline_field_with_variance
+
+    rng = np.random.default_rng(0)
+    H, W = 30, 41
+    w = rng.uniform(0.5, 2.0, (H, W))
+    w[5:9, 10:20] = 0.0
+    truth = (np.sin(np.arange(W) / 9.0)[None, :] * np.cos(np.arange(H) / 7.0)[:, None])[..., None]
+    _, var = fit_bspline_field_with_variance(truth, w, knot_spacing_px=8)
+    noise = np.where(w > 0, 1.0 / np.sqrt(np.where(w > 0, w, 1.0)), 0.0)[..., None]
+    draws = np.array([fit_bspline_field(truth + rng.normal(size=(H, W, 1)) * noise, w, knot_spacing_px=8).evaluate_grid()[..., 0]
+                      for _ in range(300)])
+    ratio = draws.var(axis=0) / var
+    assert abs(ratio.mean() - 1) < 0.05, ratio.mean()
+    assert np.all(np.abs(ratio - 1) < 5 * np.sqrt(2 / 300)), (ratio.min(), ratio.max())
+    # fewer coefficients than the cap: the variance; more: None (the caller keeps a larger one)
+    assert fit_bspline_field_with_variance(truth, w, knot_spacing_px=8, max_coefficients=10)[1] is None

@@ -30,6 +30,8 @@ def register(cli) -> None:
                         "them, kept when they differ from the declared values), none, or a comma list of glass, bow, pitch, axis "
                         "(a stage's axis is estimated unless --stage-axis gives it)")
     variant = s.add_mutually_exclusive_group()
+    variant.add_argument("--per-pixel", action="store_true",
+                         help="write the per-pixel variant (default: the variant the data supports, see the report)")
     variant.add_argument("--central", action="store_true", help="write the central variant (all rays through one point)")
     variant.add_argument("--smooth", action="store_true", help="write the smooth (B-spline) variant")
     s.add_argument("--knot-spacing-px", type=float, metavar="N", help="B-spline knot spacing of the smooth variant (default image width / 40, >= 8)")
@@ -39,7 +41,8 @@ def register(cli) -> None:
                         "the noise: few shifts alias a display's harmonics into the phase)")
     s.add_argument("--max-bias-ratio", type=float, default=1.0, metavar="R",
                    help="leave out poses whose decoder's model error exceeds R x their noise (default 1)")
-    s.add_argument("--no-compare", action="store_true", help="fit only the written variant (no variant comparison)")
+    s.add_argument("--no-compare", action="store_true",
+                   help="fit only the written variant (no variant comparison; without a variant option: per-pixel)")
     s.add_argument("--cross-validate", type=int, metavar="K",
                    help="K folds over the poses (held-out poses predicted by the others, even vs odd halves compared; "
                         "default 5 with 6 or more poses, at most one per pose; 0 = off)")
@@ -95,12 +98,13 @@ def _options(args, source):
     if args.stage_axis is not None and positions is None:
         raise ValueError(f"{source}: --stage-axis needs --stage-positions-mm")
     axis = None if args.stage_axis is None else _numbers(args.stage_axis, "--stage-axis", source, 3)
-    variant = "central" if args.central else "smooth" if args.smooth else "per-pixel"
+    variant = ("central" if args.central else "smooth" if args.smooth else "per-pixel" if args.per_pixel or args.no_compare
+               else "recommended")
     compare = () if args.no_compare else tuple(v for v in VARIANTS if v not in ("per-pixel", variant))
     if args.knot_spacing_px is not None:
         if not args.knot_spacing_px > 0:
             raise ValueError(f"{source}: --knot-spacing-px {args.knot_spacing_px:g}: must be a positive number of pixels")
-        if "smooth" not in (variant, *compare):
+        if "smooth" not in (variant, *compare) and variant != "recommended":
             raise ValueError(f"{source}: --knot-spacing-px is for the smooth variant, which --no-compare leaves out "
                              "(add --smooth)")
     if not args.outlier_sigma > 0:
@@ -222,7 +226,8 @@ def _print_report(path, obs, result, depths, approx, approx_depths, variant: str
         mark = "  <- written" if n == variant else ""
         print(f"  {n:10s} {v.rms_um:10.3f} {v.normalized_rms:15.3f}  {100 * v.valid_fraction:5.1f} %{mark}")
     if len(result.variants) > 1:
-        print(f"the data supports: {result.recommended} (the simplest variant within 10 % of the per-pixel normalized RMS)")
+        print(f"the data supports: {result.recommended} (the simplest variant within 10 % of the per-pixel normalized RMS)"
+              + ("; written" if variant == result.recommended else f"; the {variant} variant is written, as asked"))
     where = ", ".join(f"{d:.0f}" for d in approx_depths)
     print(f"best OpenCV 12-coefficient pinhole of the {variant} model at {where} mm: {_pinhole_line(approx)}")
     if covering is not None:
@@ -384,7 +389,7 @@ def _cmd_calib_generic(args, cli) -> int:
         approx_depths = (float(good.min()), float(np.median(good)), float(good.max()))
     approx, covering = best_covering_fit(result.camera, ApproximationOptions(model="opencv12", depths_mm=approx_depths,
                                                                              fit_centre=len(approx_depths) > 1))
-    _print_report(source, obs, result, depths, approx, approx_depths, options.variant, covering)
+    _print_report(source, obs, result, depths, approx, approx_depths, result.variant, covering)
     cv = cv_error = None
     if folds:
         geometry = None
@@ -406,8 +411,8 @@ def _cmd_calib_generic(args, cli) -> int:
         if cv is not None:
             _print_cross_validation(cv)
 
-    verdict = generic_verdict(result, options.variant, cv)
-    summary = dict(result.summary(), registration=str(source), model=str(out), variant=options.variant,
+    verdict = generic_verdict(result, result.variant, cv)
+    summary = dict(result.summary(), registration=str(source), model=str(out), variant=result.variant,
                    image_size=list(obs.image_size), pitch_mm=obs.pitch_mm,
                    stage_positions_mm=None if options.stage_positions_mm is None else list(options.stage_positions_mm),
                    stage_axis=result.info.get("stage_axis"),
@@ -427,16 +432,16 @@ def _cmd_calib_generic(args, cli) -> int:
     try:
         write_json(tmp / "summary.json", summary)
         rms_um = result.camera.rms_mm.astype(float) * 1e3
-        plot_rms_map(rms_um, tmp / "rms.png", f"{options.variant} model: per-ray fit RMS (overall "
-                     f"{result.variants[options.variant].rms_um:.2f} um, predicted {result.predicted_rms_um:.2f} um)")
+        plot_rms_map(rms_um, tmp / "rms.png", f"{result.variant} model: per-ray fit RMS (overall "
+                     f"{result.variants[result.variant].rms_um:.2f} um, predicted {result.predicted_rms_um:.2f} um)")
         plot_pose_rms(result.pose_names, {n: v.per_pose_rms_um for n, v in result.variants.items()},
                       tmp / "pose_rms.png", result.predicted_rms_um)
-        plot_rms_histogram(rms_um, tmp / "rms_histogram.png", result.predicted_rms_um, f"{options.variant} model: per-ray fit RMS")
+        plot_rms_histogram(rms_um, tmp / "rms_histogram.png", result.predicted_rms_um, f"{result.variant} model: per-ray fit RMS")
         shown = covering if covering is not None else approx
         pin_text = (f"FAILED (covers {100 * approx.coverage:.1f} % of the field)" if shown.failed else
                    f"RMS {shown.rms_px:.3f} px, max {shown.max_px:.3f} px")
         plot_pinhole_difference(shown.uv, shown.error_px, result.camera.image_size, tmp / "pinhole_difference.png",
-                                f"best OpenCV {shown.camera.distortion_model} pinhole vs the {options.variant} field\nat "
+                                f"best OpenCV {shown.camera.distortion_model} pinhole vs the {result.variant} field\nat "
                                 + ", ".join(f"{d:.0f}" for d in approx_depths) + f" mm: {pin_text}")
         if cv is not None:
             write_cv_plots(cv, tmp)
@@ -447,7 +452,7 @@ def _cmd_calib_generic(args, cli) -> int:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     extra = "" if cv is None else ", " + ", ".join(CV_PLOTS)
-    print(f"raxel model ({options.variant}) -> {out}; report (summary.json, rms.png, pose_rms.png, "
+    print(f"raxel model ({result.variant}) -> {out}; report (summary.json, rms.png, pose_rms.png, "
           f"rms_histogram.png, pinhole_difference.png{extra}) in {report}/")
     print(f"verdict: {verdict['text']}")
     return 0

@@ -40,7 +40,7 @@ from .poses import refine_screen_poses
 from .screen_model import FITTABLE, ScreenParams
 from .pose_uncertainty import Modes, lateral, line_changes, mode_covariance, rigid_point_changes
 from .seed import PinholeSeed, axis_from_angles, fit_stage_axis, max_relative_tilt_deg, pinhole_seed, stage_offsets
-from .smooth import fit_bspline_field
+from .smooth import fit_bspline_field_with_variance
 
 __all__ = ["GenericOptions", "VariantFit", "GenericCalibration", "calibrate_generic", "VARIANTS", "OBSERVABLE"]
 
@@ -79,7 +79,8 @@ class GenericOptions:
         ``pitch``, or ``"auto"`` (default: glass and bow where the poses determine them, each
         kept only when it differs from the declared value by more than ``screen_significance``
         sigmas); ``()`` fits none. What each pose configuration determines: :data:`OBSERVABLE`
-    variant : the model returned as ``camera``: 'per-pixel', 'central' or 'smooth'
+    variant : the model returned as ``camera``: 'per-pixel', 'central', 'smooth', or 'recommended'
+        (every variant fitted, the one :func:`_recommend` picks returned)
     knot_spacing_px : B-spline knot spacing of the smooth variant (None: image width / 40, >= 8)
     outlier_sigma : observations beyond this many robust sigmas are rejected
     pose_pixels : pixels in the subsample that the poses are solved on
@@ -109,7 +110,9 @@ class GenericOptions:
     keep_biased_poses: bool = False
 
     def __post_init__(self):
-        for v in (self.variant, *self.compare):
+        if self.variant not in (*VARIANTS, "recommended"):
+            raise ValueError(f"unknown variant {self.variant!r} (known: {', '.join(VARIANTS)}, recommended)")
+        for v in self.compare:
             if v not in VARIANTS:
                 raise ValueError(f"unknown variant {v!r} (known: {', '.join(VARIANTS)})")
         if self.stage_axis is not None:
@@ -153,7 +156,8 @@ class VariantFit:
 class GenericCalibration:
     """Result of :func:`calibrate_generic`.
 
-    camera : the model of ``options.variant``
+    camera : the model of ``variant``
+    variant : the variant returned as ``camera`` (``options.variant``, or the recommended one)
     variants : every variant by name ('per-pixel', 'central', 'smooth')
     camera_from_screen : (K, 4, 4) mm, the screen poses in the camera frame
     predicted_rms_um : the per-pixel fit RMS that the decoder's sigma predicts
@@ -168,6 +172,7 @@ class GenericCalibration:
     predicted_rms_um: float
     seed: PinholeSeed
     recommended: str
+    variant: str
     info: dict = field(default_factory=dict)
     screen: ScreenParams = field(default_factory=ScreenParams)
 
@@ -186,6 +191,7 @@ class GenericCalibration:
             "poses": list(self.pose_names),
             "predicted_rms_um": self.predicted_rms_um,
             "recommended": self.recommended,
+            "variant": self.variant,
             "variants": {n: {"rms_um": v.rms_um, "normalized_rms": v.normalized_rms, "valid_fraction": v.valid_fraction,
                              "per_pose_rms_um": [float(x) for x in v.per_pose_rms_um]} for n, v in self.variants.items()},
             "opencv12_rms_px": self.seed.rms_px,
@@ -526,19 +532,53 @@ def _smooth_weights(per_pixel: Field, t) -> tuple[np.ndarray, np.ndarray]:
     return np.where(good, 1.0 / np.where(good, var, 1.0), 0.0), good
 
 
-def _smooth_lines(obs, per_pixel: Field, weights, knots: float) -> np.ndarray:
-    """(H*W, 4) lines of the smooth variant: a B-spline surface per line parameter through the
-    per-pixel lines (NaN where fewer than MIN_POSES poses see the pixel)."""
+class _SmoothFit(NamedTuple):
+    """The smooth variant before scoring: lines (H*W, 4), NaN where fewer than MIN_POSES poses see
+    the pixel; cov (H*W, 10) float32, the line fit's part of the covariance (unit weight, as the
+    per-pixel field's); cov_pose, the poses' part (the per-pixel field's: smoothing does not
+    average it out); good (H*W,) the pixels weighted; knot spacing px."""
+
+    lines: np.ndarray
+    cov: np.ndarray
+    cov_pose: np.ndarray | None
+    good: np.ndarray
+    knots: float
+
+
+def _smooth_fit(obs, per_pixel: Field, weights, good, knots: float) -> _SmoothFit:
+    """A B-spline surface per line parameter through the per-pixel lines, and its covariance.
+
+    The surface at a pixel averages the lines around it: its variance is the per-pixel line's
+    times ``r = w var`` (w the pixel's weight, var the surface's variance from
+    :func:`.smooth.fit_bspline_field_with_variance`; about 1e-3 at the default knots), so its
+    line-fit covariance is ``r`` times the per-pixel one (the same shape, assumed to vary slowly
+    over a knot cell). A pixel without a per-pixel line takes the nearest one's covariance shape.
+    With more coefficients than the variance can be formed for, ``r = 1`` (the per-pixel
+    covariance: larger than the surface's, never smaller)."""
+    from scipy.ndimage import distance_transform_edt
+
     w, h = obs.image_size
-    spline = fit_bspline_field(per_pixel.lines.reshape(h, w, 4), weights.reshape(h, w), knot_spacing_px=knots)
+    spline, var = fit_bspline_field_with_variance(per_pixel.lines.reshape(h, w, 4), weights.reshape(h, w),
+                                                  knot_spacing_px=knots)
     seen = (obs.valid.sum(axis=0) >= MIN_POSES).ravel()
     lines = spline.evaluate_grid().reshape(-1, 4)
     lines[~seen] = np.nan
-    return lines
+    ratio = np.ones(h * w, np.float32) if var is None else (var.ravel() * weights).astype(np.float32)
+    cov, cov_pose = per_pixel.cov, per_pixel.cov_pose
+    missing = seen & ~good
+    if missing.any() and good.any():  # the nearest weighted pixel's covariance, scaled by the surface's variance
+        _, (iy, ix) = distance_transform_edt(~good.reshape(h, w), return_indices=True)
+        near = (iy * w + ix).ravel()[missing]
+        ratio[missing] = 1.0 if var is None else var.ravel()[missing] * weights[near]
+        cov, cov_pose = cov.copy(), None if cov_pose is None else cov_pose.copy()
+        cov[missing] = cov[near]
+        if cov_pose is not None:
+            cov_pose[missing] = cov_pose[near]
+    return _SmoothFit(lines, cov * ratio[:, None], cov_pose, good, knots)
 
 
 def _central_and_smooth(obs, per_pixel: Field, sub, R, t, stage: bool, scale, opts, meta, progress, screen,
-                        wanted, smooth_weights) -> tuple[dict, dict]:
+                        wanted, smooth: _SmoothFit | None) -> tuple[dict, dict]:
     """The central variant (every pixel's direction through one centre, which becomes the
     camera-frame origin) and the smooth one (a B-spline field, scored against the per-pixel
     fit's inlier observations), in one pass over the image; returns the variants and info."""
@@ -549,21 +589,19 @@ def _central_and_smooth(obs, per_pixel: Field, sub, R, t, stage: bool, scale, op
         info["central_pose_steps"] = sol.steps
         fit = {"R": sol.R, "t": t_c, "screen": screen, "scale": scale, "outlier_sigma": opts.outlier_sigma,
                "centre": np.zeros(3), "with_used": False}
-    if "smooth" in wanted:
-        knots = opts.knot_spacing_px or max(8.0, obs.image_size[0] / 40.0)
-        weights, good = smooth_weights
-        score = {"R": R, "t": t, "screen": screen, "lines": _smooth_lines(obs, per_pixel, weights, knots),
-                 "masks": per_pixel.used, "good": good}
-        info["knot_spacing_px"] = knots
-    central, smooth = fit_and_score(obs, fit, score, chunk=opts.chunk_pixels, progress=progress)
+    if smooth is not None:
+        score = {"R": R, "t": t, "screen": screen, "lines": smooth.lines, "masks": per_pixel.used, "good": smooth.good}
+        info["knot_spacing_px"] = smooth.knots
+    central, scored = fit_and_score(obs, fit, score, chunk=opts.chunk_pixels, progress=progress)
     per_pixel.used = None
     if central is not None:
         poses = np.repeat(np.eye(4)[None], len(t_c), axis=0)
         poses[:, :3, :3], poses[:, :3, 3] = sol.R, t_c
         out["central"] = _variant("central", central, obs, dict(meta, centre_in_per_pixel_frame_mm=sol.centre.tolist(),
                                                                  camera_from_screen=poses.tolist()), True)
-    if smooth is not None:
-        out["smooth"] = _variant("smooth", smooth, obs, dict(meta, knot_spacing_px=info["knot_spacing_px"]), False)
+    if scored is not None:
+        scored.cov, scored.cov_pose = smooth.cov, smooth.cov_pose
+        out["smooth"] = _variant("smooth", scored, obs, dict(meta, knot_spacing_px=smooth.knots), True)
     return out, info
 
 
@@ -669,7 +707,7 @@ def calibrate_generic(obs: Observations, options: GenericOptions = GenericOption
     per_pixel = fit_field(obs, R, t, scale=scale, outlier_sigma=opts.outlier_sigma, chunk=opts.chunk_pixels,
                           progress=_progress_bar(progress, "per-pixel rays", w * h), screen=screen)
     R, t, G2 = _regauge(per_pixel, R, t, h, w, opts.chunk_pixels)
-    wanted = set(opts.compare) | {opts.variant}
+    wanted = set(VARIANTS) if opts.variant == "recommended" else set(opts.compare) | {opts.variant}
     smooth_weights = _smooth_weights(per_pixel, t) if "smooth" in wanted else None
     info["pose_uncertainty"] = _add_pose_covariance(per_pixel, obs, R, t, screen,
                                                     Modes(pose_sol, G2[:3, :3] @ G[:3, :3], axis_modes), opts.chunk_pixels, rng)
@@ -677,17 +715,23 @@ def calibrate_generic(obs: Observations, options: GenericOptions = GenericOption
     cam_from_screen[:, :3, :3], cam_from_screen[:, :3, 3] = R, t
     meta["camera_from_screen"] = cam_from_screen.tolist()
     pred, n_obs = per_pixel.pred, per_pixel.n
+    smooth = None
+    if "smooth" in wanted:  # before the per-pixel variant takes (and scales) the field's covariance
+        smooth = _smooth_fit(obs, per_pixel, *smooth_weights, opts.knot_spacing_px or max(8.0, w / 40.0))
+    del smooth_weights
     variants = {"per-pixel": _variant("per-pixel", per_pixel, obs, meta, True)}
     if wanted & {"central", "smooth"}:
         names = " and ".join(v for v in ("central", "smooth") if v in wanted)
         more, more_info = _central_and_smooth(obs, per_pixel, sub, R, t, stage is not None, scale, opts, meta,
                                               _progress_bar(progress, f"{names} rays", w * h), screen, wanted,
-                                              smooth_weights)
+                                              smooth)
         variants |= more
         info |= more_info
-    del per_pixel, smooth_weights
+    del per_pixel, smooth
 
     predicted = float(np.sqrt(pred / max(n_obs, 1)) * 1e3)
     info["screen"] = screen.to_summary(obs.pitch_mm)
-    return GenericCalibration(variants[opts.variant].camera, variants, cam_from_screen, obs.pose_names, predicted,
-                              start.seed, _recommend(variants), info, screen)
+    recommended = _recommend(variants)
+    variant = recommended if opts.variant == "recommended" else opts.variant
+    return GenericCalibration(variants[variant].camera, variants, cam_from_screen, obs.pose_names, predicted,
+                              start.seed, recommended, variant, info, screen)

@@ -19,7 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
-__all__ = ["BSplineField", "fit_bspline_field"]
+__all__ = ["BSplineField", "fit_bspline_field", "fit_bspline_field_with_variance"]
 
 
 def _cubic_basis(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -183,7 +183,8 @@ def _check_weights(w: np.ndarray, name: str):
         raise ValueError(f"the weighted pixels{name} lie on one line: the fit is undetermined")
 
 
-def fit_bspline_field(values, weights, knot_spacing_px: float = 32.0, smoothness: float = 1e-6) -> BSplineField:
+def fit_bspline_field(values, weights, knot_spacing_px: float = 32.0, smoothness: float = 1e-6, *,
+                      _systems: bool = False) -> BSplineField:
     """Weighted least-squares B-spline surface through a per-pixel field.
 
     Minimises ``sum w (f - s)^2 + lam * |D c|^2`` over the coefficients c of the spline s, where
@@ -229,6 +230,49 @@ def fit_bspline_field(values, weights, knot_spacing_px: float = 32.0, smoothness
     for sel, w, name in channels:
         _check_weights(w, name)
         normal, rhs = _normal_equations(values[..., sel], w, (cx, bu), (cy, bv), ny, nx)
-        lam = smoothness * normal.diagonal().mean()
-        coef[:, sel] = splu((normal + lam * penalty).tocsc()).solve(rhs)
-    return BSplineField((W, H), h, coef.reshape(ny, nx, C))
+        system = (normal + smoothness * normal.diagonal().mean() * penalty).tocsc()
+        coef[:, sel] = splu(system).solve(rhs)
+    field = BSplineField((W, H), h, coef.reshape(ny, nx, C))
+    return (field, normal, system) if _systems else field
+
+
+def fit_bspline_field_with_variance(values, weights, knot_spacing_px: float = 32.0, smoothness: float = 1e-6,
+                                    max_coefficients: int = 6000) -> tuple[BSplineField, np.ndarray | None]:
+    """:func:`fit_bspline_field` with shared (H, W) weights, and the variance of the fitted surface.
+
+    With the weights the inverse variances of independent values, the surface at pixel j,
+    ``s_j = b_j^T M^-1 A^T W f`` (``M = A^T W A + lam D^T D``), has the variance
+    ``b_j^T M^-1 (A^T W A) M^-1 b_j`` (values' units^2; the penalty's bias is not in it). Returns
+    the field and that variance (H, W); the variance is None when the spline has more than
+    ``max_coefficients`` coefficients (the dense M^-1 it needs would not fit: a caller then keeps
+    the unsmoothed variance, which is larger).
+    """
+    weights = np.asarray(weights, dtype=float)
+    if weights.ndim != 2:
+        raise ValueError(f"weights must have shape (H, W) for the variance, got {weights.shape}")
+    field, normal, system = fit_bspline_field(values, weights, knot_spacing_px, smoothness, _systems=True)
+    ny, nx = field.coefficients.shape[:2]
+    if ny * nx > max_coefficients:
+        return field, None
+    Minv = np.linalg.inv(system.toarray())
+    S = Minv @ (normal @ Minv)  # (n, n): the coefficients' covariance
+    return field, _surface_variance(field, S)
+
+
+def _surface_variance(field: BSplineField, S: np.ndarray, rows_per_chunk: int = 64) -> np.ndarray:
+    """(H, W) ``b_j^T S b_j`` at every pixel centre for the coefficients' covariance S (n, n)."""
+    W, H = field.image_size
+    ny, nx = field.coefficients.shape[:2]
+    cx, bu, _ = field._basis(np.arange(W), 0)
+    o = np.arange(4)
+    out = np.empty((H, W))
+    for j0 in range(0, H, rows_per_chunk):
+        cy, bv, _ = field._basis(np.arange(j0, min(H, j0 + rows_per_chunk)), 1)
+        for r in np.unique(cy):
+            sel = np.flatnonzero(cy == r)
+            # the 16 coefficients (r + b, c + a) of every cell c of this row, and their covariance blocks
+            idx = ((r + o)[None, :, None] * nx + np.arange(nx - 3)[:, None, None] + o[None, None, :]).reshape(-1, 16)
+            block = S[idx[:, :, None], idx[:, None, :]].reshape(nx - 3, 4, 4, 4, 4)  # c, b, a, d, e
+            Q = np.einsum("yb,yd,cbade->ycae", bv[sel], bv[sel], block, optimize=True)
+            out[j0 + sel] = np.einsum("xa,xe,yxae->yx", bu, bu, Q[:, cx], optimize=True)
+    return out

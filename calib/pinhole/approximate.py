@@ -209,8 +209,10 @@ def fit_pinhole(model: CameraModel, options: ApproximationOptions = Approximatio
     K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
     dist, centre = np.zeros(0), np.zeros(3)
     n = DISTORTION_MODELS[options.model]
-    # coarse to fine: radial k1, k2 (and the centre) first, then every coefficient of the variant
-    for stage in sorted({min(n, 4), n}):
+    # coarse to fine: radial k1, k2 (and the centre) first, then the 5- and 8-coefficient variants'
+    # coefficients, then every coefficient of the variant (a 12-coefficient fit started from the
+    # 4-coefficient one can fold over the field where the 8-coefficient start does not)
+    for stage in sorted({min(n, 4), min(n, 5), min(n, 8), n}):
         layout = _Parameters(stage, options.zero_tangent, options.fit_centre)
         K, dist, centre = layout.unpack(_fit(pts_ok, uv_ok, layout, layout.pack(K, dist, centre), directions))
     try:

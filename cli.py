@@ -68,6 +68,8 @@ class CommandLine:
     commands : the ``raxel COMMAND`` subparsers (``cli.commands.add_parser(name, help=...)``)
     calib : the shared ``raxel calib METHOD`` subparsers: every calibration package adds its
         methods here (``cli.calib.add_parser("generic", help=...)``)
+    simulate : the ``raxel simulate SCENE`` subparsers (set by ``rigs.commands``): a package adds
+        the simulated scene its commands consume (``cli.simulate.add_parser("target", ...)``)
     progress : :func:`progress`, the progress-bar factory for long loops
     parse_size : :func:`parse_size`, the argparse type of ``WIDTHxHEIGHT`` options
 
@@ -80,6 +82,7 @@ class CommandLine:
     def __init__(self, commands, calib):
         self.commands = commands
         self.calib = calib
+        self.simulate = None
 
 
 def _no_default(action) -> bool:

@@ -6,7 +6,8 @@ Layout written by :func:`simulate_stage_captures` (one camera)::
     OUT/pose_00/0000.png ... NNNN.png   16-bit PNG, sensor values left-aligned (value << (16 - bits))
     OUT/pose_01/...
     OUT/truth.h5    format "raxel.sim-truth" v1: per pose group screen_xy (H, W, 2) float32 and
-                    camera_from_screen (4, 4) mm; attrs: screen, pitch_mm, bit_depth
+                    camera_from_screen (4, 4) mm; attrs: screen, pitch_mm, bit_depth, poses ("stage"
+                    or "free"); a stage's stage_positions_mm and stage_axis (calib generic's options)
     OUT/camera.json the true camera model
 """
 
@@ -112,24 +113,34 @@ def simulate_stage_captures(
     rng: np.random.Generator,
     *,
     poses: Sequence[np.ndarray] | None = None,
+    pose_kind: str = "stage",
     progress: Callable[[int], object] | None = None,
     overwrite: bool = False,
 ) -> list[np.ndarray]:
-    """Render ``camera`` looking at ``screen`` on a linear stage, every frame at every pose.
+    """Render ``camera`` looking at ``screen``, every frame at every pose.
 
     ``poses`` (camera_from_screen, 4x4 mm each) default to :func:`rigs.simulate.stage_poses` at
-    ``distances_mm``. The folder appears complete or not at all; an existing ``out_dir`` must be
+    ``distances_mm`` (a linear stage); ``pose_kind`` ("stage" or "free", e.g. the tilted poses of
+    :func:`rigs.chain_scene.tilted_poses`) says which they are: a stage's positions and axis are
+    stored in the truth. The folder appears complete or not at all; an existing ``out_dir`` must be
     raxel's own unless ``overwrite``, and only raxel's files in it are replaced
     (:func:`rigs.fileio.atomic_dir`). Returns the poses used.
     """
     import h5py
 
+    from .simulate_runs import stage_geometry
+
+    if pose_kind not in ("stage", "free"):
+        raise ValueError(f"pose_kind must be 'stage' or 'free', got {pose_kind!r}")
     poses = list(poses) if poses is not None else stage_poses(screen, distances_mm)
     with atomic_dir(out_dir, overwrite) as tmp:
         with h5py.File(tmp / "truth.h5", "w") as h5:
             h5.attrs.update(format="raxel.sim-truth", version=1, screen=screen.name,
                             pitch_mm=screen.pitch_mm, bit_depth=sensor.bit_depth,
-                            screen_size=list(screen.resolution))
+                            screen_size=list(screen.resolution), poses=pose_kind)
+            if pose_kind == "stage":
+                positions, axis = stage_geometry(poses)
+                h5.attrs.update(stage_positions_mm=positions, stage_axis=axis)
             rays = pixel_rays(camera)
             for i, pose in enumerate(poses):
                 view = view_plane(rays, pose, screen)

@@ -38,6 +38,9 @@ def register(cli) -> None:
     v.add_argument("--refine", default="edges", choices=["edges", "subpix", "contour", "none"], help="corner refinement")
     v.add_argument("--max-rmse", type=float, help="robust: drop the worst ray while a point's RMSE exceeds this, mm")
     v.set_defaults(func=_cmd_validate_aruco)
+    from .simulate_command import register as register_simulate
+
+    register_simulate(cli)  # raxel simulate validation: the scene validate aruco reads
 
 
 def _cmd_triangulate(args, cli) -> int:

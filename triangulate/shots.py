@@ -24,7 +24,8 @@ from rigs.fileio import atomic_dir, check_format, read_json, write_json
 from rigs.simulate import Sensor, pixel_rays, texture_luminance, view_plane
 from rigs.target import RenderedTarget, Target
 
-__all__ = ["shot_paths", "read_truth_poses", "target_poses_in_bin", "simulate_validation_shots"]
+__all__ = ["shot_paths", "read_truth_poses", "target_poses_in_bin", "simulate_validation_shots", "render_shot_images",
+           "write_validation_truth"]
 
 _IMAGE = re.compile(r"^(.+)\.(png|tif|tiff)$", re.IGNORECASE)
 
@@ -109,19 +110,34 @@ def simulate_validation_shots(
     not aliased; render the texture finer than a camera pixel). The folder appears complete or not
     at all. Returns ``{shot: rig_from_target}``.
     """
+    shots = {f"shot_{i:02d}": np.asarray(T, dtype=float) for i, T in enumerate(rig_from_target)}
+    with atomic_dir(out_dir) as tmp:
+        render_shot_images(rig, rendered, shots, tmp, rng, sensor=sensor, supersample=supersample)
+        write_validation_truth(tmp, shots, target_text)
+    return shots
+
+
+def write_validation_truth(folder, shots: dict[str, np.ndarray], target_text: str) -> None:
+    """Write ``folder/truth.json`` (``raxel.validation-truth`` v1) of ``{shot: rig_from_target}``."""
+    write_json(Path(folder) / "truth.json", {"format": "raxel.validation-truth", "version": 1, "target": target_text,
+                                             "shots": {k: np.asarray(v).tolist() for k, v in shots.items()}})
+
+
+def render_shot_images(rig: Rig, rendered: RenderedTarget, shots: dict[str, np.ndarray], folder, rng: np.random.Generator,
+                       *, sensor: Sensor = Sensor(blur_sigma_px=0.5), supersample: int = 2, progress=None) -> None:
+    """Write ``folder/<camera>/<shot>.png`` for every camera of ``rig`` and ``{shot: rig_from_target}``
+    into an existing (temporary) folder; ``progress(1)`` after each image."""
     from rigs.capture import write_sensor_image
 
     target_from_plane = invert(rendered.plane_from_target)
     luminance = texture_luminance(rendered.texture, rendered.plane)  # once for every camera and shot
-    shots = {f"shot_{i:02d}": np.asarray(T, dtype=float) for i, T in enumerate(rig_from_target)}
-    with atomic_dir(out_dir) as tmp:
-        for name, cam in rig.cameras.items():
-            camera_from_rig = invert(rig.rig_from_camera(name))
-            rays = pixel_rays(cam.model, supersample)
-            for shot, T in shots.items():
-                view = view_plane(rays, camera_from_rig @ T @ target_from_plane, rendered.plane)
-                img = sensor.capture(view.sample(luminance, background=0.15), rng)
-                write_sensor_image(tmp / name / f"{shot}.png", img, sensor.bit_depth)
-        write_json(tmp / "truth.json", {"format": "raxel.validation-truth", "version": 1, "target": target_text,
-                                        "shots": {k: v.tolist() for k, v in shots.items()}})
-    return shots
+    folder = Path(folder)
+    for name, cam in rig.cameras.items():
+        camera_from_rig = invert(rig.rig_from_camera(name))
+        rays = pixel_rays(cam.model, supersample)
+        for shot, T in shots.items():
+            view = view_plane(rays, camera_from_rig @ T @ target_from_plane, rendered.plane)
+            img = sensor.capture(view.sample(luminance, background=0.15), rng)
+            write_sensor_image(folder / name / f"{shot}.png", img, sensor.bit_depth)
+            if progress:
+                progress(1)

@@ -57,6 +57,9 @@ def register(cli) -> None:
     s.add_argument("--plots", metavar="DIR", help="report folder: summary.json, view_residuals.png "
                                                   "(default OUTPUT_STEM-report beside the rig)")
     s.set_defaults(func=_cmd_calib_extrinsic)
+    from .simulate_command import register as register_simulate
+
+    register_simulate(cli)  # raxel simulate target: the scene this command reads
 
 
 def _mount(args):

@@ -18,7 +18,7 @@ from .observations import CornerObservation
 from rigs.robot_poses import RobotPoses
 
 __all__ = ["RobotCell", "robot_cell", "default_target", "project_corners", "perturb_poses", "render_captures",
-           "pose_errors"]
+           "render_capture_images", "pose_errors"]
 
 
 def default_target() -> Target:
@@ -45,12 +45,15 @@ class RobotCell:
 
 
 def robot_cell(scale: float = 0.25, n_poses: int = 14, seed: int = 0, *, rig: Rig | None = None,
-               target: Target | None = None, tilt_deg: float = 25.0, margin_px: float = 8.0) -> RobotCell:
+               target: Target | None = None, tilt_deg: float = 25.0, margin_px: float = 8.0,
+               max_draws: int = 20000) -> RobotCell:
     """Truth for a cell: ``rig`` (default the shipped 3-camera rig scaled by ``scale``), ``target``
     (default :func:`default_target`) at ``n_poses`` random robot poses over the bin.
 
     Each pose turns the board about the vertical by up to 180 degrees and tilts it by up to
-    ``tilt_deg``; poses are redrawn until every corner is inside every image by ``margin_px``.
+    ``tilt_deg``; poses are redrawn until every corner is inside every image by ``margin_px``
+    (``ValueError`` after ``max_draws`` draws: the cameras do not all see the bin, or the target
+    is too large for them).
     """
     rng = np.random.default_rng(seed)
     rig = (load_rig() if rig is None else rig)
@@ -62,7 +65,9 @@ def robot_cell(scale: float = 0.25, n_poses: int = 14, seed: int = 0, *, rig: Ri
     face_up = np.diag([1.0, -1.0, -1.0])
     ee_from_target = make_transform(rotvec_to_matrix([0.05, -0.03, 0.4]), [-w / 2 + 7.0, -h / 2 - 4.0, 85.0])
     poses = []
-    while len(poses) < n_poses:
+    for _ in range(max_draws):
+        if len(poses) == n_poses:
+            break
         yaw = rotvec_to_matrix([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
         axis = rng.normal(size=2)
         axis = np.array([*axis / np.linalg.norm(axis), 0.0])
@@ -75,6 +80,10 @@ def robot_cell(scale: float = 0.25, n_poses: int = 14, seed: int = 0, *, rig: Ri
             ok &= bool(np.isfinite(uv).all() and rig[name].model.in_image(uv, -margin_px).all())
         if ok:
             poses.append(base_from_target @ invert(ee_from_target))
+    if len(poses) < n_poses:
+        raise ValueError(f"only {len(poses)} of {n_poses} robot poses over the bin show the whole {w:g} x {h:g} mm target "
+                         f"to every camera ({', '.join(rig.names)}) after {max_draws} draws: the cameras do not all see "
+                         "the bin around (0, 0, 90) mm of the rig frame, or the target is too large for them")
     return RobotCell(rig, target, RobotPoses(np.arange(n_poses), np.array(poses), ee_from_target))
 
 
@@ -124,27 +133,38 @@ def render_captures(cell: RobotCell, out_dir, rng=None, *, sensor=None, supersam
     """Render ``CAPDIR/<camera>/NNNN.png`` (16-bit) for every camera and robot pose of ``cell``,
     and (unless ``poses_file`` is None) the robot poses beside them; returns ``out_dir``.
     The folder appears complete or not at all."""
-    from rigs.capture import write_sensor_image
     from rigs.fileio import atomic_dir
+    from rigs.robot_poses import write_robot_poses
+
+    out_dir = Path(out_dir)
+    with atomic_dir(out_dir) as tmp:
+        render_capture_images(cell, tmp, rng, sensor=sensor, supersample=supersample, dpi=dpi)
+        if poses_file:
+            write_robot_poses(tmp / poses_file, cell.poses)
+    return out_dir
+
+
+def render_capture_images(cell: RobotCell, folder, rng=None, *, sensor=None, supersample: int = 2, dpi: float = 300.0,
+                          progress=None) -> None:
+    """Write ``folder/<camera>/NNNN.png`` (16-bit, sensor values left-aligned) for every camera and
+    robot pose of ``cell`` into an existing (temporary) folder; ``progress(1)`` after each image.
+    Every pixel integrates ``supersample`` x ``supersample`` rays; the print is rendered at ``dpi``."""
+    from rigs.capture import write_sensor_image
     from rigs.simulate import Sensor, pixel_rays, texture_luminance, view_plane
     from rigs.target import render_target
-
-    from rigs.robot_poses import write_robot_poses
 
     rng = np.random.default_rng(rng)
     sensor = Sensor(blur_sigma_px=0.5) if sensor is None else sensor
     rendered = render_target(cell.target, dpi=dpi)
     target_from_plane = invert(rendered.plane_from_target)
     luminance = texture_luminance(rendered.texture, rendered.plane)
-    out_dir = Path(out_dir)
-    with atomic_dir(out_dir) as tmp:
-        for name, cam in cell.rig.cameras.items():
-            camera_from_base = invert(cell.rig.rig_from_camera(name))
-            rays = pixel_rays(cam.model, supersample)
-            for i in cell.poses.indices:
-                view = view_plane(rays, camera_from_base @ cell.base_from_target(int(i)) @ target_from_plane, rendered.plane)
-                img = sensor.capture(view.sample(luminance, background=0.15), rng)
-                write_sensor_image(tmp / name / f"{int(i):04d}.png", img, sensor.bit_depth)
-        if poses_file:
-            write_robot_poses(tmp / poses_file, cell.poses)
-    return out_dir
+    folder = Path(folder)
+    for name, cam in cell.rig.cameras.items():
+        camera_from_base = invert(cell.rig.rig_from_camera(name))
+        rays = pixel_rays(cam.model, supersample)
+        for i in cell.poses.indices:
+            view = view_plane(rays, camera_from_base @ cell.base_from_target(int(i)) @ target_from_plane, rendered.plane)
+            img = sensor.capture(view.sample(luminance, background=0.15), rng)
+            write_sensor_image(folder / name / f"{int(i):04d}.png", img, sensor.bit_depth)
+            if progress:
+                progress(1)

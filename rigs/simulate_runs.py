@@ -51,7 +51,7 @@ def parse_pose_spec(text: str, default_count: int = 10) -> tuple[str, int]:
         kind, count = text, ""
     else:
         kind, count = "stage", text
-    if kind not in ("stage", "free"):
+    if kind not in ("stage", "free") or not text:
         raise ValueError(f"--poses {text!r}: expected a count N (stage positions), 'stage', 'free', 'stage:N' or 'free:N'")
     try:
         n = int(count) if count else default_count

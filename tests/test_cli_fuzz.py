@@ -7,8 +7,10 @@ anywhere; no file outside the example's own output folder is created, changed or
 inputs live in a sandbox that is snapshotted before and compared after every example, and the
 working directory is an empty folder that must stay empty).
 
-Inputs are tiny (a 64x48 pinhole model, a 32x24 registration, a 1/8-scale robot cell with 4 poses)
-so that `make test` runs a few examples per command in about a minute; `make test-slow` runs
+Inputs are tiny (a 64x48 pinhole model, a 32x24 registration, a 1/8-scale robot cell with 4 poses,
+and the scenes of ``raxel simulate``: 1/16-scale robot-held target captures with their poses and
+rig, validation shots, free monitor poses; a raxel HDF5 model from ``calib generic`` and a rig of
+raxel models) so that `make test` runs a few examples per command in about a minute; `make test-slow` runs
 many more (``test_fuzz_slow``). Known tracebacks in code that is being fixed elsewhere are listed
 in ``KNOWN`` (command, exception, message) with the case that shows them: a matching example is
 accepted and counted, and ``test_known_case`` re-runs each listed case as a strict xfail so that
@@ -91,7 +93,7 @@ def world(tmp_path_factory):
     """(sandbox, {name: path}): every kind of input file, valid and corrupted."""
     from calib.extrinsic_icp.synthetic import render_captures, robot_cell
     from calib.intrinsic_generic.synthetic import tilted_poses, wavy_pupil_lens, write_registration
-    from rigs import Rig, RigCamera, load_screen, save_rig, save_target
+    from rigs import Rig, RigCamera, load_rig, load_screen, save_rig, save_target
 
     os.environ["RAXEL_PROGRESS"] = "0"
     box = tmp_path_factory.mktemp("sandbox")
@@ -141,10 +143,31 @@ def world(tmp_path_factory):
             _write(box / "screencap" / "pose_00" / frame.name, frame.read_bytes())
         f["screencap"] = box / "screencap"
         f["image.png"] = _write(box / "image.png", next((box / "cap" / "cam0").glob("*.png")).read_bytes())
+        # the simulator's scenes, as a user rehearses the chain with them
+        assert cli.main(["simulate", "target", "--scale", "0.0625", "--robot-poses", "3", "--supersample", "1",
+                         "-o", str(box / "simcell")]) == 0
+        f["simcell"] = box / "simcell"
+        for name in ("poses.json", "rig.toml", "target.toml", "truth.json"):
+            f[f"simcell/{name}"] = box / "simcell" / name
+        assert cli.main(["simulate", "validation", "--scale", "0.0625", "--shots", "2", "--supersample", "1",
+                         "-o", str(box / "simval")]) == 0
+        f["simval"] = box / "simval"
+        f["simval/rig.toml"] = box / "simval" / "rig.toml"
+        assert cli.main(["simulate", "--frames", str(box / "frames"), "--screen", str(f["screen.toml"]), "--rig",
+                         str(f["rig.toml"]), "--camera", "cam0", "--poses", "free:2", "--scale", "0.125",
+                         "-o", str(box / "simfree")]) == 0
+        f["simfree"] = box / "simfree" / "cam0"
+        # a raxel HDF5 model (calib generic of the registration) and a rig of raxel models of the cell's cameras
+        assert cli.main(["calib", "generic", str(f["reg.h5"]), "--screen", "monitor-27in-4k", "--no-compare",
+                         "--cross-validate", "0", "-o", str(box / "raxel.h5")]) == 0
+        f["raxel.h5"] = box / "raxel.h5"
+        shutil.rmtree(box / "raxel-report")
+        f["rig_raxel.toml"] = _raxel_rig(load_rig(f["simcell/rig.toml"]), box / "rig_raxel.toml")
         f["robot.csv"] = _write(box / "robot.csv", "index,x,y,z,qw,qx,qy,qz\n0,0,0,500,1,0,0,0\n1,10,0,500,1,0,0,0\n")
 
     for name in ["cam.json", "reg.h5", "poses.json", "target.toml", "rig.toml", "rig_small.toml", "kp.json",
-                 "points.json", "sequence.json", "screen.toml", "image.png", "robot.csv"]:
+                 "points.json", "sequence.json", "screen.toml", "image.png", "robot.csv", "raxel.h5", "rig_raxel.toml",
+                 "simcell/truth.json"]:
         for kind, path in _corrupt(f[name]).items():
             f[f"{name}:{kind}"] = path
     f["wrong.json"] = f["target.toml"].with_name("target_as.json")
@@ -156,6 +179,22 @@ def world(tmp_path_factory):
     f["emptydir"].mkdir()
     f["missing"] = box / "does_not_exist"
     return box, f
+
+
+def _raxel_rig(rig, path: Path) -> Path:
+    """Save ``rig`` with every model replaced by a raxel model of its exact rays (``CAMERA.h5`` beside it)."""
+    from rigs import RaxelCamera, Rig, RigCamera, save_rig
+    from rigs.raxel_camera import lines_from_rays
+
+    cams = {}
+    for n, c in rig.cameras.items():
+        w, h = c.model.image_size
+        o, d = c.model.pixel_to_ray(c.model.pixel_grid())
+        model = RaxelCamera(lines_from_rays(o, d).reshape(h, w, 4), np.ones((h, w), bool))
+        model.save(path.with_name(f"{path.stem}.{n}.h5"))
+        cams[n] = RigCamera(n, model, c.rig_from_camera, path.with_name(f"{path.stem}.{n}.h5"))
+    save_rig(Rig(cams), path)
+    return path
 
 
 def _snapshot(root: Path) -> dict[str, tuple[int, int]]:
@@ -231,9 +270,13 @@ def build(command, data, f, out_dir: Path):
         argv += P([["--plots", str(out_dir / "plots")]], [["--plots", R("cam.json")], ["--plots", R("cam.json") + "/x"]], "plots")
         return argv + ["-o", o + ".h5"], Path(o + ".h5")
     if command == "calib extrinsic":
-        argv = ["calib", "extrinsic", "--rig", _input(data, f, "rig_unposed.toml", label="rig", extra=WRONG + ("rig_small.toml",)),
+        scene = P([("rig_unposed.toml", "poses.json", "cap"), ("simcell/rig.toml", "simcell/poses.json", "simcell"),
+                   ("rig_raxel.toml", "simcell/poses.json", "simcell")],
+                  [("simcell/rig.toml", "poses.json", "simcell"), ("rig_unposed.toml", "simcell/poses.json", "cap")], "scene")
+        argv = ["calib", "extrinsic", "--rig", _input(data, f, scene[0], label="rig", extra=WRONG + ("rig_small.toml",)),
                 "--target", _input(data, f, "target.toml", label="target"),
-                "--robot-poses", _input(data, f, "poses.json", label="poses", extra=WRONG + ("robot.csv",)), cap("capdir")]
+                "--robot-poses", _input(data, f, scene[1], label="poses", extra=WRONG + ("robot.csv", "simcell/truth.json")),
+                cap("capdir", (scene[2],))]
         argv += P([[]], [["--ee-from-target", R("poses.json")], ["--ee-from-target", R("missing")],
                          ["--ee-from-target", R("cam.json")]], "ee")
         argv += P([[], ["--estimate-mount"], ["--icp-only"], ["--skip-empty"]], [["--icp-only", "--estimate-mount"]], "flags")
@@ -273,7 +316,7 @@ def build(command, data, f, out_dir: Path):
         ext = P([".json", ".yml", ".cameramodel"], [".txt", ""], "ext")
         return argv + ["-o", o + ext], Path(o + ext)
     if command == "convert":
-        src = _input(data, f, "cam.json", extra=WRONG + ("rig.toml", "reg.h5"))
+        src = _input(data, f, "cam.json", "raxel.h5", extra=WRONG + ("rig.toml", "reg.h5"))
         ext = P([".json", ".yml", ".xml", ".cameramodel"], [".h5", ".txt", ""], "ext")
         argv = ["convert", src, o + ext]
         argv += _opts(data, f, [("--model", (["opencv4", "opencv5", "opencv8", "opencv12"], ["pinhole", "x"])),
@@ -281,7 +324,7 @@ def build(command, data, f, out_dir: Path):
         argv += P([[], ["--error-map", str(out_dir / "err.png")]], [["--fit-centre"], ["--error-map", R("cam.json") + "/e.png"]], "flags")
         return argv, Path(o + ext)
     if command == "decode":
-        argv = ["decode", cap("capture", ("screencap",)), "--sequence", _input(data, f, "sequence.json", label="sequence")]
+        argv = ["decode", cap("capture", ("screencap", "simfree")), "--sequence", _input(data, f, "sequence.json", label="sequence")]
         argv += _opts(data, f, [("--method", (["probabilistic", "hierarchical"], ["x"])),
                                 ("--fuse", (["auto", "all", "finest"], ["x"])),
                                 ("--min-posterior", number(["0.99"])), ("--max-phase-sigma", number(["0.3"])),
@@ -303,10 +346,25 @@ def build(command, data, f, out_dir: Path):
                 "--screen", P([R("screen.toml")], [R(v) for v in _variants(f, "screen.toml")] + ["monitor-27in-4k", "nope", "64x36"], "screen"),
                 "--rig", _input(data, f, "rig.toml", label="rig", extra=WRONG + ("rig_small.toml",)), "--camera", "cam0"]
         argv += P([[]], [["--camera", "nope"], ["--camera", "cam1"], ["--camera", "cam0"]], "camera")
-        argv += _opts(data, f, [("--poses", number(["2"])), ("--near", number(["220"])), ("--far", number(["420"])),
+        argv += _opts(data, f, [("--poses", (["2", "free:2", "stage:1", "free"], NUMBERS + ["free:0", "tilted", "free:x", "stage:"])),
+                                ("--max-tilt", number(["30"])), ("--near", number(["220"])), ("--far", number(["420"])),
                                 ("--bit-depth", number(["8", "12", "16"])), ("--blur", number(["0.5"])),
                                 ("--seed", number(["0"]))])
         argv += ["--scale=" + P(["0.02", "0.03"], NUMBERS, "scale")]
+        argv += P([[], ["--no-noise"]], [], "noise")
+        return argv + ["-o", o], Path(o)
+    if command in ("simulate target", "simulate validation"):
+        argv = ["simulate", command.split()[1],
+                "--rig", _input(data, f, "rig.toml", "rig_raxel.toml", label="rig", extra=WRONG + ("rig_small.toml", "rig_unposed.toml")),
+                "--target", P([R("target.toml"), "aruco:3x2:40mm:10mm:DICT_4X4_50"],
+                              [R(v) for v in _variants(f, "target.toml")] + ["chessboard:9x6:30mm", "nonsense", R("cam.json")], "target"),
+                "--scale=" + P(["0.125", "0.25"], NUMBERS, "scale"), "--supersample=" + P(["1"], ["0", "5", "-1", "x"], "supersample")]
+        count = "--robot-poses" if command == "simulate target" else "--shots"
+        argv += [f"{count}=" + P(["3"], NUMBERS, "count")]
+        argv += _opts(data, f, [("--max-tilt", number(["20"])), ("--dpi", number(["50", "100"])),
+                                ("--bit-depth", number(["8", "12"])), ("--blur", number(["0.5"])), ("--seed", number(["0"]))]
+                      + ([("--robot-noise-mm", number(["0", "1"])), ("--robot-noise-deg", number(["0", "0.2"]))]
+                         if command == "simulate target" else []))
         argv += P([[], ["--no-noise"]], [], "noise")
         return argv + ["-o", o], Path(o)
     if command == "target render":
@@ -320,13 +378,16 @@ def build(command, data, f, out_dir: Path):
         argv += _opts(data, f, [("--max-rmse", number(["1"])), ("--pixel-sigma", number(["0.3"]))])
         return argv + ["-o", o + ".json"], Path(o + ".json")
     if command == "validate aruco":
-        argv = ["validate", "aruco", "--rig", _input(data, f, "rig.toml", label="rig", extra=WRONG + ("rig_small.toml", "rig_unposed.toml")),
-                "--target", _input(data, f, "target.toml", label="target"), cap("capdir")]
+        rig, capdir = P([("rig.toml", "cap"), ("simval/rig.toml", "simval"), ("rig_raxel.toml", "simval")],
+                        [("rig.toml", "simval"), ("simval/rig.toml", "cap")], "scene")
+        argv = ["validate", "aruco", "--rig", _input(data, f, rig, label="rig", extra=WRONG + ("rig_small.toml", "rig_unposed.toml")),
+                "--target", _input(data, f, "target.toml", label="target"), cap("capdir", (capdir,))]
         argv += _opts(data, f, [("--refine", (["edges", "subpix", "contour", "none"], ["x"])), ("--max-rmse", number(["1"]))])
         return argv + ["-o", o], Path(o)
     if command == "info":
-        valid = ["cam.json", "rig.toml", "rig_small.toml", "reg.h5", "target.toml", "kp.json", "points.json", "sequence.json"]
-        bad = [k for k in f if k not in valid and k not in ("cap", "frames", "screencap")]
+        valid = ["cam.json", "rig.toml", "rig_small.toml", "reg.h5", "target.toml", "kp.json", "points.json", "sequence.json",
+                 "raxel.h5", "rig_raxel.toml", "simcell/truth.json", "simcell/poses.json", "simfree", "simval"]
+        bad = [k for k in f if k not in valid and k not in ("cap", "frames", "screencap", "simcell")]
         return ["info", R(P(valid, bad, "file"))], None
     if command == "show-geometry":
         argv = ["show-geometry", _input(data, f, "rig.toml", label="rig", extra=WRONG + ("rig_small.toml", "rig_unposed.toml"))]
@@ -347,8 +408,8 @@ def build(command, data, f, out_dir: Path):
 
 
 COMMANDS = ["calib generic", "calib extrinsic", "calib pinhole", "calib rig", "calib datasheet", "convert", "decode",
-            "patterns generate", "simulate", "target render", "triangulate", "validate aruco", "info", "show-geometry",
-            "example"]
+            "patterns generate", "simulate", "simulate target", "simulate validation", "target render", "triangulate",
+            "validate aruco", "info", "show-geometry", "example"]
 
 
 def test_every_command_is_fuzzed():
@@ -359,6 +420,8 @@ def test_every_command_is_fuzzed():
         for name, sub in action.choices.items():
             inner = [a for a in sub._actions if a.__class__.__name__ == "_SubParsersAction"]
             names |= {f"{name} {m}" for a in inner for m in a.choices} if inner else {name}
+            if inner and not all(a.required for a in inner):  # a command of its own with optional scenes (simulate)
+                names.add(name)
     assert names - {"demo"} == set(COMMANDS)
 
 
@@ -426,7 +489,7 @@ def tmp_root(tmp_path_factory):
 
 
 #: examples per command in `make test` (the costly ones fewer: each success compiles and solves)
-FAST_EXAMPLES = {"calib generic": 2, "calib extrinsic": 4}
+FAST_EXAMPLES = {"calib generic": 2, "calib extrinsic": 4, "simulate target": 4, "simulate validation": 4}
 N_FAST = int(os.environ.get("RAXEL_FUZZ_EXAMPLES", "6"))
 N_SLOW = int(os.environ.get("RAXEL_FUZZ_EXAMPLES_SLOW", "80"))
 

@@ -46,14 +46,14 @@ class RobotCell:
 
 def robot_cell(scale: float = 0.25, n_poses: int = 14, seed: int = 0, *, rig: Rig | None = None,
                target: Target | None = None, tilt_deg: float = 25.0, margin_px: float = 8.0,
-               max_draws: int = 20000) -> RobotCell:
+               max_draws: int | None = None) -> RobotCell:
     """Truth for a cell: ``rig`` (default the shipped 3-camera rig scaled by ``scale``), ``target``
     (default :func:`default_target`) at ``n_poses`` random robot poses over the bin.
 
     Each pose turns the board about the vertical by up to 180 degrees and tilts it by up to
     ``tilt_deg``; poses are redrawn until every corner is inside every image by ``margin_px``
-    (``ValueError`` after ``max_draws`` draws: the cameras do not all see the bin, or the target
-    is too large for them).
+    (``ValueError`` after ``max_draws`` draws, default 100 + 50 per pose - the shipped rig keeps
+    most draws: the cameras do not all see the bin, or the target is too large for them).
     """
     rng = np.random.default_rng(seed)
     rig = (load_rig() if rig is None else rig)
@@ -65,6 +65,7 @@ def robot_cell(scale: float = 0.25, n_poses: int = 14, seed: int = 0, *, rig: Ri
     face_up = np.diag([1.0, -1.0, -1.0])
     ee_from_target = make_transform(rotvec_to_matrix([0.05, -0.03, 0.4]), [-w / 2 + 7.0, -h / 2 - 4.0, 85.0])
     poses = []
+    max_draws = 100 + 50 * n_poses if max_draws is None else max_draws
     for _ in range(max_draws):
         if len(poses) == n_poses:
             break

@@ -150,7 +150,10 @@ def scaled_rig(rig, scale: float, names=None):
     rig = Rig({n: rig[n] for n in (names or rig.names)}, rig.description, rig.path)
     if scale == 1:
         return rig
-    out = rig.scaled(scale)
+    try:
+        out = rig.scaled(scale)
+    except NotImplementedError as err:
+        raise ValueError(f"{rig.path or 'rig'}: --scale {scale:g}: {err}") from None
     for name, cam in out.cameras.items():
         if min(cam.model.image_size) < 2:
             raise ValueError(f"--scale {scale:g} leaves camera {name!r} a {cam.model.image_size[0]}x{cam.model.image_size[1]} image")

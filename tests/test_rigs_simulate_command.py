@@ -375,3 +375,25 @@ def test_a_rig_that_cannot_see_the_bin_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "of 14 robot poses over the bin show the whole 190 x 140 mm target to every camera (a)" in err
     assert not (tmp_path / "out").exists()
+
+
+def test_help_says_poses_is_a_count_and_names_the_scenes(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["simulate", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "N (a count, 1-1000; default 10) positions of a linear stage" in text and "'free' or 'free:N'" in text
+    assert "target robot-held target captures" in text and "validation validation shots" in text
+
+
+def test_a_large_run_warns_before_it_starts(frames, tmp_path, monkeypatch, capsys):
+    """The warning is printed before the first image (interrupted there: nothing was written)."""
+    import rigs.simulate_runs
+
+    monkeypatch.setattr(rigs.simulate_runs, "LARGE_SECONDS", 0.0)
+    monkeypatch.setattr(cli.CommandLine, "progress", staticmethod(_Interrupt(1)))
+    out = tmp_path / "sim"
+    assert cli.main(["simulate", "--frames", str(frames), "--screen", SCREEN, "--camera", "cam0", "--poses", "1",
+                     "--scale", "0.03125", "-o", str(out)]) == 130
+    text = capsys.readouterr().out
+    assert "24 images of 127x95 px: about" in text and "warning: a large run" in text
+    assert not out.exists()

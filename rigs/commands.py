@@ -1,4 +1,6 @@
-"""``raxel info``, ``raxel simulate``, ``raxel target render`` and ``raxel show-geometry``: each command's options beside its body.
+"""``raxel info``, ``raxel simulate``, ``raxel target render`` and ``raxel show-geometry``: each command's options beside its body;
+and the options and checks that the simulated scenes of other packages share (``raxel simulate target`` /
+``validation``, added to ``cli.simulate`` by ``calib.extrinsic_icp`` and ``triangulate``).
 
 ``register(cli)`` adds them to the command line (see ``cli.CommandLine``); heavy libraries are
 imported inside the bodies so that ``raxel --help`` stays instant.
@@ -8,7 +10,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["register"]
+__all__ = ["register", "add_printed_target_options", "printed_target_scene", "target_line", "scaled_rig", "check_scale",
+           "check_sensor_options"]
 
 
 def register(cli) -> None:

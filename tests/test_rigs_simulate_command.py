@@ -196,9 +196,10 @@ def test_target_scene_is_what_calib_extrinsic_reads(target_scene, tmp_path, caps
         dt, dr = pose_errors(truth["rig_from_camera"][name], calibrated.rig_from_camera(name))
         rmse = summary["cameras"][name]["rmse_mm"]
         print(f"{name}: position error {dt:.4f} mm, rotation error {dr:.5f} deg, corner RMSE {rmse:.4f} mm")
-        # 1/8 scale, 30 px markers, 8 poses: the position within 5x the corners' RMSE on the target
-        # (measured 0.3-0.6x with 2x2 rays per pixel) and 0.02 deg (measured 0.001-0.002 deg)
-        assert dt < 5 * rmse and dr < 0.02, (name, dt, dr, rmse)
+        # 1/8 scale, 30 px markers, 8 poses, 1 ray per pixel: the position within 5x the corners' RMSE
+        # on the target (measured 0.1-1.0x: 0.006-0.117 mm against 0.06-0.12 mm) and the rotation
+        # within 0.03 deg (measured 0.0007-0.012 deg)
+        assert dt < 5 * rmse and dr < 0.03, (name, dt, dr, rmse)
 
 
 def test_robot_noise_is_added_as_asked(tmp_path, capsys):

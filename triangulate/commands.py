@@ -159,5 +159,14 @@ def _cmd_validate_aruco(args, cli) -> int:
         chi2 = summary.get("point_error_chi2")
         print("  rays weighted by 1 / their variance at the point (calibration covariance + corner sigma); per-corner "
               "covariance in points.csv" + (f"; error chi2 mean {chi2['mean']:.2f} (3 expected)" if chi2 else ""))
-    print(f"report -> {args.output}/ (validation.json, points.csv, edges.csv, rmse_scatter.png, length_error_hist.png)")
+    pe = summary.get("pair_length_error_mm")
+    if pe:
+        print(f"  all {pe['pairs']} pairs of corners up to {pe['max_nominal_mm']:.1f} mm: length error mean "
+              f"{pe['mean']:+.3f} mm, std {pe['std']:.3f} mm, max |e| {pe['max_abs']:.3f} mm; "
+              + result.scale_fit.text() if result.scale_fit is not None else "")
+    print(f"report -> {args.output}/ (validation.json, points.csv, edges.csv, rmse_scatter.png, length_error_hist.png, "
+          "length_error_vs_length.png)")
+    from rigs.verdict import verdict_line
+
+    print(verdict_line(summary["verdict"]))
     return 0

@@ -20,8 +20,10 @@ from rigs.detection import DetectionOptions, TargetDetection, detect_target, ref
 from rigs.fileio import atomic_path, write_json
 from rigs.target import Target
 
+from .board_fit import ShapeFit, board_shape_fit
+from .length_checks import PairLengths, ScaleFit, all_pairs, binned_errors, fit_scale
 from .pixels import from_pixels
-from .uncertainty import weighted_from_pixels, without_ray_covariance
+from .uncertainty import covariance_from_pixels, weighted_from_pixels, without_ray_covariance
 
 __all__ = ["DetectionOptions", "detect_features", "refine_quad_edges", "detect_shots", "ValidationResult", "validate_target",
            "write_validation_report"]
@@ -89,6 +91,15 @@ class ValidationResult:
         ``covariance_mm2`` (3 on average when the covariance is right); NaN without truth or covariance
     uncertainty: how the rays were weighted - ``weights`` ("calibration" or "corner sigma"),
         ``covariance_includes`` (list; empty = no covariance), ``cameras_without_covariance``
+    nominal_xyz: (P, 3) mm, every point's position on the board (target frame)
+    noise_covariance_mm2: (P, 3, 3) mm^2, the covariance the checks below use: ``covariance_mm2``,
+        or without calibration covariance the corner sigma's alone
+    ray_chi2: (chi2, dof) of the rays' distances to their points under their weights (the rays meet
+        as the corner noise and the calibration predict: chi2 about dof)
+    pairs: every pair of corners of a shot (:func:`triangulate.length_checks.all_pairs`); scale_fit:
+        their length error against length (:class:`~triangulate.length_checks.ScaleFit`); shape_fit:
+        the board against its nominal shape (:class:`~triangulate.board_fit.ShapeFit`); None when
+        too few points
     """
 
     target: Target
@@ -107,6 +118,12 @@ class ValidationResult:
     covariance_mm2: np.ndarray | None = None
     error_chi2: np.ndarray | None = None
     uncertainty: dict = field(default_factory=dict)
+    nominal_xyz: np.ndarray | None = None
+    noise_covariance_mm2: np.ndarray | None = None
+    ray_chi2: tuple[float, int] = (float("nan"), 0)
+    pairs: PairLengths | None = None
+    scale_fit: ScaleFit | None = None
+    shape_fit: ShapeFit | None = None
 
     @property
     def length_error_mm(self) -> np.ndarray:
@@ -134,6 +151,18 @@ class ValidationResult:
             stats["point_error_chi2"] = {"mean": _f(chi2.mean()), "expected": 3.0, "points": int(len(chi2))}
         if self.uncertainty:
             stats["uncertainty"] = dict(self.uncertainty)
+        if self.pairs is not None and len(self.pairs):
+            pe = self.pairs.error_mm
+            stats["pair_length_error_mm"] = {"pairs": int(len(pe)), "max_nominal_mm": _f(self.pairs.nominal_mm.max()),
+                                             "mean": _f(pe.mean()), "std": _f(pe.std(ddof=1) if len(pe) > 1 else 0.0),
+                                             "rmse": _f(np.sqrt(np.mean(pe * pe))), "max_abs": _f(np.abs(pe).max())}
+        if self.scale_fit is not None:
+            stats["scale_fit"] = self.scale_fit.summary()
+        if self.shape_fit is not None:
+            stats["shape_fit"] = self.shape_fit.summary()
+        chi2, dof = self.ray_chi2
+        if dof > 0:
+            stats["rays"] = {"chi2": _f(chi2), "dof": dof, "normalized_rms": _f(np.sqrt(chi2 / dof))}
         return stats
 
 
@@ -198,11 +227,14 @@ def validate_target(
         xyz0, _ = from_pixels(rig, keypoints, max_rmse_mm=max_rmse_mm)
         weights = 1.0 / np.maximum(sigma_px * _mm_per_px(rig, keypoints, xyz0), 1e-9) ** 2
         xyz, rmse, info = from_pixels(rig, keypoints, weights, return_info=True, max_rmse_mm=max_rmse_mm)
+        weights = np.where(info.used, weights, 0.0)
         cov = None
+        noise_cov = covariance_from_pixels(rig, keypoints, xyz, sigma_px, weights, calibration=False)
         uncertainty = {"weights": "corner sigma", "covariance_includes": [], "cameras_without_covariance": lacking}
     else:
         solved = weighted_from_pixels(rig, keypoints, sigma_px, max_rmse_mm=max_rmse_mm)
         xyz, rmse, info, cov = solved.points, solved.rmse, solved.info, solved.covariance
+        weights, noise_cov = solved.weights, solved.covariance
         uncertainty = {"weights": "calibration", "covariance_includes": ["calibration", "corner sigma"],
                        "cameras_without_covariance": []}
     shot = np.array([r[0] for r in rows])
@@ -222,7 +254,12 @@ def validate_target(
         if known.any():
             e = delta[keep][known]
             chi2[known] = np.einsum("ni,ni->n", e, np.linalg.solve(cov[known], e[:, :, None])[:, :, 0])
+    k_used = np.asarray(info.used, dtype=bool)[keep]
+    ray_chi2 = (float(np.sum(rmse[keep] ** 2 * np.sum(np.asarray(weights)[keep], axis=1))),
+                int(np.sum(2 * k_used.sum(axis=1) - 3)))
     shot, feature, xyz, rmse, error = shot[keep], feature[keep], xyz[keep], rmse[keep], error[keep]
+    noise_cov = noise_cov[keep]
+    nominal_xyz = np.array([feat_pos[int(f)] for f in feature]).reshape(-1, 3)
     n_cam = info.n_rays[keep]
     index = {(s, int(f)): i for i, (s, f) in enumerate(zip(shot, feature))}
     e_shot, e_pair, e_len, e_nom = [], [], [], []
@@ -234,9 +271,16 @@ def validate_target(
                 e_pair.append((a, b))
                 e_len.append(np.linalg.norm(xyz[ia] - xyz[ib]))
                 e_nom.append(nom)
+    shape = board_shape_fit(shot, xyz, nominal_xyz, noise_cov) if len(xyz) >= 4 else None
+    all_pl = all_pairs(shot, xyz, nominal_xyz)
+    scale = None
+    if len(all_pl) >= 3 and np.ptp(all_pl.nominal_mm) > 0:
+        scale = fit_scale(all_pl, noise_cov, shape.normalized_rms_similarity if shape is not None and shape.dof_similarity
+                          else 1.0)
     return ValidationResult(target, shot, feature, xyz, rmse, n_cam, error, np.array(e_shot, dtype=str),
                             np.array(e_pair, dtype=int).reshape(-1, 2), np.array(e_len, dtype=float),
-                            np.array(e_nom, dtype=float), cams, rejected, cov, chi2, uncertainty)
+                            np.array(e_nom, dtype=float), cams, rejected, cov, chi2, uncertainty, nominal_xyz, noise_cov,
+                            ray_chi2, all_pl, scale, shape)
 
 
 def _mm_per_px(rig: Rig, keypoints, points) -> np.ndarray:
@@ -266,8 +310,9 @@ def _write_csv(path: Path, header: list[str], rows) -> None:
 
 
 def write_validation_report(result: ValidationResult, out_dir, *, title: str = "", extra: dict | None = None) -> dict:
-    """Write ``points.csv``, ``edges.csv``, ``validation.json``, ``rmse_scatter.png`` and
-    ``length_error_hist.png`` into ``out_dir``; returns the JSON summary."""
+    """Write ``points.csv``, ``edges.csv``, ``validation.json``, ``rmse_scatter.png``,
+    ``length_error_hist.png`` and ``length_error_vs_length.png`` into ``out_dir``; returns the JSON
+    summary (with the ``verdict``, :func:`triangulate.validation_verdict.validation_verdict`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     r = result
@@ -287,10 +332,19 @@ def write_validation_report(result: ValidationResult, out_dir, *, title: str = "
                "target": r.target.to_toml(), "cameras": r.cameras, **(extra or {}), **r.summary()}
     summary["edges_detail"] = {"length_mm": [_f(v) for v in r.length_mm], "nominal_mm": [_f(v) for v in r.nominal_mm]}
     summary["points_detail"] = {"rmse_mm": [_f(v) for v in r.rmse_mm]}
+    if r.pairs is not None and len(r.pairs) >= 2:
+        summary["length_error_vs_length"] = binned_errors(r.pairs)
     if r.covariance_mm2 is not None:
         summary["points_detail"]["sigma_mm"] = [_f(v) for v in np.sqrt(np.trace(r.covariance_mm2, axis1=1, axis2=2))]
+    from .validation_verdict import validation_verdict
+
+    summary["verdict"] = validation_verdict(r)
     write_json(out / "validation.json", summary)
     _plots(r, out, title)
+    if r.pairs is not None and len(r.pairs) >= 2:
+        from .length_plot import plot_length_error_vs_length
+
+        plot_length_error_vs_length(r.pairs, r.scale_fit, out / "length_error_vs_length.png", title)
     return summary
 
 

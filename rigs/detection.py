@@ -18,7 +18,7 @@ ChArUco corners are saddle points (:func:`rigs.saddle.refine_saddles`), which th
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -105,6 +105,9 @@ class TargetDetection:
         :mod:`rigs.marker_edges`, or as given in ``DetectionOptions.edge_growth_mm``); ``uv`` is
         corrected for it. NaN for chessboards and ChArUco boards: their saddle corners do not
         move when the black grows.
+    foreign_marker_ids : (F,) int markers of the target's dictionary found in the image whose id
+        is not on the target (ignored; a layout or ``first_id`` that does not fit the board,
+        :mod:`rigs.target_layout`)
 
     It also reads as a mapping ``{feature_id: uv (2,)}`` (``det[i]``, ``i in det``, ``det.items()``).
     """
@@ -117,6 +120,7 @@ class TargetDetection:
     marker_corners: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 2)))
     edge_growth_mm: float = float("nan")
     edge_growth_sigma_mm: float = float("nan")
+    foreign_marker_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
 
     def __post_init__(self):
         ids = np.asarray(self.ids, dtype=int).reshape(-1)
@@ -287,6 +291,12 @@ def _markers(mc, mi):
     return np.asarray(mi, int).ravel(), np.asarray(mc, float).reshape(-1, 4, 2)
 
 
+def _on_target(marker_ids, marker_corners, target: Target):
+    """The markers whose id is on ``target`` (ids, corners) and the ids of the others."""
+    on = np.isin(marker_ids, target.marker_ids)
+    return marker_ids[on], marker_corners[on], np.unique(marker_ids[~on])
+
+
 def _charuco_square_px(marker_corners: np.ndarray, target: Target) -> float | None:
     """Median square side in the image (pixels), from the markers' sides (None without markers)."""
     if not len(marker_corners):
@@ -301,9 +311,9 @@ def _detect_charuco(grey: np.ndarray, target: Target, options: DetectionOptions)
     charuco_params = cv2.aruco.CharucoParameters()
     det = cv2.aruco.CharucoDetector(target.cv_board(), charuco_params, options.parameters())
     corners, ids, mc, mi = det.detectBoard(grey)
-    marker_ids, marker_corners = _markers(mc, mi)
+    marker_ids, marker_corners, foreign = _on_target(*_markers(mc, mi), target)
     if ids is None or len(ids) == 0:
-        return _empty(marker_ids=marker_ids, marker_corners=marker_corners)
+        return replace(_empty(marker_ids=marker_ids, marker_corners=marker_corners), foreign_marker_ids=foreign)
     uv = np.asarray(corners, dtype=float).reshape(-1, 2)
     half = int(options.chessboard_window)
     square_px = _charuco_square_px(marker_corners, target)
@@ -311,7 +321,7 @@ def _detect_charuco(grey: np.ndarray, target: Target, options: DetectionOptions)
         half, smooth = saddle_window(square_px, clear_fraction=1.0 - target.marker_mm / target.square_mm)
         uv, _ = refine_saddles(grey, uv, half, smooth)
     sigma = _saddle_sigma(grey, uv, half)
-    return TargetDetection(np.ravel(ids), uv, sigma, {}, marker_ids, marker_corners)
+    return TargetDetection(np.ravel(ids), uv, sigma, {}, marker_ids, marker_corners, foreign_marker_ids=foreign)
 
 
 # -- ArUco grids --------------------------------------------------------------------------------
@@ -322,16 +332,14 @@ def _detect_grid(grey: np.ndarray, target: Target, model, options: DetectionOpti
 
     det = cv2.aruco.ArucoDetector(target.cv_dictionary(), options.parameters())
     corners, mids, _ = det.detectMarkers(grey)
-    marker_ids, marker_corners = _markers(corners, mids)
-    valid = set(target.marker_ids.tolist())
-    keep = [k for k, m in enumerate(marker_ids) if int(m) in valid]
-    marker_ids, marker_corners = marker_ids[keep], marker_corners[keep]
+    marker_ids, marker_corners, foreign = _on_target(*_markers(corners, mids), target)
     if options.refine != "edges":  # OpenCV refined the corners: all kept, saddle sigma (one pass over the image)
         if not len(marker_ids):
-            return _empty({}, marker_ids, marker_corners)
+            return replace(_empty({}, marker_ids, marker_corners), foreign_marker_ids=foreign)
         ids = (4 * marker_ids[:, None] + np.arange(4)).ravel()
         uv = marker_corners.reshape(-1, 2)
-        return TargetDetection(ids, uv, _saddle_sigma(grey, uv, int(options.win_size)), {}, marker_ids, marker_corners)
+        return TargetDetection(ids, uv, _saddle_sigma(grey, uv, int(options.win_size)), {}, marker_ids, marker_corners,
+                               foreign_marker_ids=foreign)
     img = np.asarray(grey, dtype=np.float32)
     dictionary = target.cv_dictionary()
     bits = dictionary.markerSize + 2
@@ -354,7 +362,7 @@ def _detect_grid(grey: np.ndarray, target: Target, model, options: DetectionOpti
         uv.extend(quad)
         sigma.extend(s)
     if not ids:
-        return _empty(rejected, marker_ids, marker_corners)
+        return replace(_empty(rejected, marker_ids, marker_corners), foreign_marker_ids=foreign)
     ids, uv, sigma = np.array(ids), np.array(uv), np.array(sigma)
     # a corner far less certain than the image's typical corner is biased (blur, foreshortening)
     # more than its noise says: reject it rather than weight it
@@ -363,7 +371,7 @@ def _detect_grid(grey: np.ndarray, target: Target, model, options: DetectionOpti
     for f, sig in zip(ids[bad], sigma[bad]):
         rejected[int(f)] = f"predicted sigma too large: {sig:.3f} px > {limit:.3f} px"
     ids, uv, sigma = ids[~bad], uv[~bad], sigma[~bad]
-    return TargetDetection(ids, uv, sigma, rejected, marker_ids, marker_corners, *growth)
+    return TargetDetection(ids, uv, sigma, rejected, marker_ids, marker_corners, *growth, foreign_marker_ids=foreign)
 
 
 def _marker_map(quad: np.ndarray, model, bits: int):

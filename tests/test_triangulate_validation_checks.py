@@ -116,6 +116,9 @@ def test_correct_target_slope_within_3_sigma_and_within_the_noise(scene, tmp_pat
     v = s["verdict"]
     assert v["status"] == "within the noise" and v["dof"] == 3 * (3 * 48 - 6) and 0.7 < v["normalized_rms"] < 1.5, v
     assert text.strip().splitlines()[-1] == f"verdict: {v['text']}"
+    # the correct layout passes its check: raw OpenCV marker corners (refined later), about a pixel
+    check = s["layout_check"]
+    assert check["images"] == 9 and check["images_checked"] == 9 and check["max_residual_px"] < 3.0, check
 
 
 @pytest.mark.parametrize("what", ["board", "marker"])
@@ -140,3 +143,56 @@ def test_target_file_0p3_percent_off_is_a_significant_slope(scene, tmp_path, cap
     assert v["status"] == "beyond the noise" and "scale error" in v["cause"], v
     last = text.strip().splitlines()[-1]
     assert last.startswith("verdict: ") and "x beyond the noise" in last and "scale error" in last
+
+
+# -- the declared layout against the detections -----------------------------------------------
+
+
+def _fails(capsys, code, *phrases):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    for p in phrases:
+        assert p in err[0], (p, err[0])
+    return err[0]
+
+
+def test_wrong_layout_with_every_id_declared_is_refused_by_the_markers_places(scene, tmp_path, capsys):
+    """5 x 7 declared for the rendered 4 x 3: ids 0-11 all exist in the declaration, but marker 4
+    sits where the 4 x 3 grid puts it (row 1), not where 5 x 7 does (row 0, column 4)."""
+    t = replace(TARGET, markers=(5, 7))
+    save_target(t, tmp_path / "t57.toml")
+    out = tmp_path / "r"
+    err = _fails(capsys, _validate(scene, tmp_path / "t57.toml", out), f"{tmp_path / 't57.toml'}: the declared aruco-grid "
+                 "5x7 (markers = [5, 7]) does not fit the detections", "px from where it puts them",
+                 "every marker fits 4x3 (markers = [4, 3])")
+    assert " 4," in err.split("markers")[2] and not out.exists()
+
+
+def test_ids_beyond_the_declared_grid_are_refused(scene, tmp_path, capsys):
+    save_target(replace(TARGET, markers=(3, 3)), tmp_path / "t33.toml")
+    _fails(capsys, _validate(scene, tmp_path / "t33.toml", tmp_path / "r"), "markers 9, 10, 11 of DICT_4X4_50 are seen",
+           "not on the declared aruco-grid 3x3 (markers = [3, 3]) (ids 0..8)")
+
+
+def test_image_layout_on_a_closed_form_projection():
+    """A 6 x 4 grid seen through a known homography (with 0.3 px noise): every marker in place; two
+    markers' ids swapped: both misplaced by about a grid pitch (pixels), the rest in place."""
+    from types import SimpleNamespace
+
+    from rigs.target_layout import image_layout
+
+    t = replace(TARGET, markers=(6, 4), dictionary="DICT_4X4_50")
+    H = np.array([[2.1, 0.3, 120.0], [-0.2, 1.9, 80.0], [4e-4, -3e-4, 1.0]])
+    xy = t.marker_corners[:, :, :2].reshape(-1, 2)
+    p = np.column_stack([xy, np.ones(len(xy))]) @ H.T
+    uv = (p[:, :2] / p[:, 2:]).reshape(-1, 4, 2) + np.random.default_rng(0).normal(scale=0.3, size=(len(t.marker_ids), 4, 2))
+    ids = t.marker_ids.copy()
+    det = SimpleNamespace(marker_ids=ids, marker_corners=uv, foreign_marker_ids=np.zeros(0, int))
+    ok = image_layout(t, det)
+    assert ok.misplaced == {} and ok.residual_px < 1.5
+    ids = ids.copy()
+    ids[[3, 10]] = ids[[10, 3]]
+    bad = image_layout(t, SimpleNamespace(marker_ids=ids, marker_corners=uv, foreign_marker_ids=np.zeros(0, int)))
+    pitch_px = 2.0 * 50.0
+    assert set(bad.misplaced) == {3, 10} and all(v > 0.5 * pitch_px for v in bad.misplaced.values()), bad
+    assert bad.residual_px < 1.5

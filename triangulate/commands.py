@@ -140,11 +140,16 @@ def _cmd_validate_aruco(args, cli) -> int:
     n_images = sum(len(v) for v in shot_paths(args.capdir, rig.names).values())
     with cli.progress(total=n_images, desc="detect", unit="image") as bar:
         detections = detect_shots(args.capdir, rig.names, target, DetectionOptions(refine=args.refine), bar.update, rig=rig)
+    from rigs.target_layout import check_layout
+
+    paths = shot_paths(args.capdir, rig.names)
+    layout = check_layout(target, {f"{cam}/{paths[shot][cam].name}": (det, rig[cam].model)
+                                   for shot, per_cam in detections.items() for cam, det in per_cam.items()}, args.target)
     result = validate_target(rig, target, detections, truth=read_truth_poses(args.capdir), max_rmse_mm=args.max_rmse)
     from rigs.marker_edges import growth_line, growth_summary
 
     growth = growth_summary(d for per_cam in detections.values() for d in per_cam.values())
-    extra = {"rig": str(args.rig), "capdir": str(args.capdir)} | ({"edge_growth": growth} if growth else {})
+    extra = {"rig": str(args.rig), "capdir": str(args.capdir), "layout_check": layout} | ({"edge_growth": growth} if growth else {})
     summary = write_validation_report(result, args.output, extra=extra)
     if growth:
         print(growth_line(growth))

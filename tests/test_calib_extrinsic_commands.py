@@ -107,8 +107,10 @@ def test_cli_bad_captures_name_camera_and_images(cell_files, tmp_path, capsys):
     # a camera keeping fewer views than it needs is an error naming the camera, the images and why
     for i in (0, 1, 3, 4, 6):
         _blank(cap / "cam2" / f"{i:04d}.png")
-    _fails(capsys, _run(root, cap, out), "camera 'cam2': no target corners in 0000.png, 0001.png", "(no markers); the "
-           "target is found in 1 of 8 images, the camera needs 3", out=out)
+    _fails(capsys, _run(root, cap, out), "camera 'cam2': no target corners in 0000.png, 0001.png",
+           "(no DICT_4X4_50 marker found in any of the 7 images, nor markers of any other predefined dictionary",
+           "in 3 of them: is the target in view, lit and in focus?); the target is found in 1 of 8 images, the camera "
+           "needs 3", out=out)
 
 
 def test_cli_image_of_another_size_names_image_and_model(cell_files, tmp_path, capsys):
@@ -142,8 +144,8 @@ def test_cli_wrong_target_files_are_diagnosed(cell_files, tmp_path, capsys):
     text = (root / "target.toml").read_text()
     (tmp_path / "dict.toml").write_text(text.replace("DICT_4X4_50", "DICT_5X5_100"))
     _fails(capsys, _run(root, root / "cap", out, target=tmp_path / "dict.toml"),
-           "camera 'cam0': no target corners in 0000.png", "markers of DICT_4X4_50 found, the target says DICT_5X5_100",
-           out=out)
+           "camera 'cam0': no target corners in 0000.png", "no DICT_5X5_100 marker found in any of the 8 images; "
+           "DICT_4X4_50 finds 36 markers in 3 images: is the target TOML's dictionary right?", out=out)
     (tmp_path / "ids.toml").write_text(text.replace("first_id = 0", "first_id = 20"))
     _fails(capsys, _run(root, root / "cap", out, target=tmp_path / "ids.toml"), "not on the target", out=out)
 

@@ -196,3 +196,37 @@ def test_image_layout_on_a_closed_form_projection():
     pitch_px = 2.0 * 50.0
     assert set(bad.misplaced) == {3, 10} and all(v > 0.5 * pitch_px for v in bad.misplaced.values()), bad
     assert bad.residual_px < 1.5
+
+
+# -- nothing found: which dictionary was searched, which one finds markers -----------------------
+
+
+def test_wrong_dictionary_names_the_one_that_finds_markers(scene, tmp_path, capsys):
+    save_target(replace(TARGET, dictionary="DICT_6X6_250"), tmp_path / "t66.toml")
+    _fails(capsys, _validate(scene, tmp_path / "t66.toml", tmp_path / "r"),
+           "no DICT_6X6_250 marker found in any of the 9 images of cam0, cam1, cam2; DICT_4X4_50 finds 36 markers in 3 "
+           "images: is the target TOML's dictionary right?")
+    assert not (tmp_path / "r").exists()
+
+
+def test_probe_names_the_smallest_dictionary_holding_the_ids_and_ignores_blank_images():
+    """Markers drawn by OpenCV (an independent renderer): ids 60-70 of the 4x4 family are in
+    DICT_4X4_100, not DICT_4X4_50; AprilTag 36h11 markers are named so; a blank image finds nothing."""
+    import cv2
+
+    from rigs.dictionary_probe import no_marker_message, probe_dictionaries
+
+    def sheet(name, ids):
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
+        img = np.full((400, 900), 255, np.uint8)
+        for k, i in enumerate(ids):
+            img[100:260, 40 + 170 * k:200 + 170 * k] = cv2.aruco.generateImageMarker(d, int(i), 160, borderBits=1)
+        return img
+
+    found = probe_dictionaries([sheet("DICT_4X4_1000", [60, 65, 70])], exclude="DICT_6X6_250")
+    assert [f.name for f in found] == ["DICT_4X4_100"] and found[0].ids == (60, 65, 70) and found[0].markers == 3
+    found = probe_dictionaries([sheet("DICT_APRILTAG_36h11", [1, 2, 3, 4, 5])])
+    assert found and found[0].name == "DICT_APRILTAG_36h11" and found[0].markers == 5
+    assert probe_dictionaries([sheet("DICT_4X4_50", [1, 2])], exclude="DICT_4X4_50") == []
+    blank = probe_dictionaries([np.full((300, 300), 128, np.uint8)])
+    assert blank == [] and "nor markers of any other" in no_marker_message("DICT_4X4_50", "any image of cam0", blank, 1)

@@ -128,6 +128,34 @@ def _print_validation(name: str, summary: dict) -> None:
           f"{le['max_abs']:7.3f}" + (f" {err:8.3f}" if err is not None else ""))
 
 
+def _report_empty_cameras(target, detections, paths, capdir) -> None:
+    """Cameras in none of whose images the target was found, in one line naming the dictionary
+    searched and any other that finds markers in a few of their images (``rigs.dictionary_probe``):
+    an error when it is every camera, a warning otherwise."""
+    from rigs.dictionary_probe import no_marker_message, probe_dictionaries
+    from rigs.images import read_grey
+
+    cams = sorted({cam for per_cam in detections.values() for cam in per_cam})
+    empty = {}
+    for cam in cams:
+        dets = [per_cam[cam] for per_cam in detections.values() if cam in per_cam]
+        if not any(len(d) or len(getattr(d, "marker_ids", ())) or len(getattr(d, "foreign_marker_ids", ())) for d in dets):
+            empty[cam] = [paths[shot][cam] for shot in sorted(paths) if cam in paths[shot]]
+    if not empty:
+        return
+    n = sum(len(v) for v in empty.values())
+    where = f"any of the {n} images of {', '.join(empty)}"
+    if target.type == "chessboard":
+        line = f"no chessboard of {target.inner_corners[0]}x{target.inner_corners[1]} inner corners found in {where}"
+    else:  # a few images, one camera after the other
+        rounds = [p for k in range(3) for v in empty.values() if k < len(v) for p in [v[k]]][:3]
+        probe = [read_grey(p) for p in rounds]
+        line = no_marker_message(target.dictionary, where, probe_dictionaries(probe, exclude=target.dictionary), len(probe))
+    if len(empty) == len(cams):
+        raise ValueError(f"{capdir}: {line}")
+    print(f"  warning: {line}")
+
+
 def _cmd_validate_aruco(args, cli) -> int:
     from rigs import load_rig
     from rigs.target import load_target
@@ -143,6 +171,7 @@ def _cmd_validate_aruco(args, cli) -> int:
     from rigs.target_layout import check_layout
 
     paths = shot_paths(args.capdir, rig.names)
+    _report_empty_cameras(target, detections, paths, args.capdir)
     layout = check_layout(target, {f"{cam}/{paths[shot][cam].name}": (det, rig[cam].model)
                                    for shot, per_cam in detections.items() for cam, det in per_cam.items()}, args.target)
     result = validate_target(rig, target, detections, truth=read_truth_poses(args.capdir), max_rmse_mm=args.max_rmse)

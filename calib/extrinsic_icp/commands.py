@@ -112,13 +112,13 @@ def _kinematic_table(result) -> list[str]:
     return lines
 
 
-def _refusal(result, diagnosis, args) -> str:
+def _refusal(result, diagnosis, verdict, args) -> str:
     bad = [(n, c.consistency) for n, c in result.cameras.items() if c.consistency and not c.consistency.consistent]
     cams = "; ".join(f"camera {n!r} RMSE {t.rmse_mm:.3g} mm where {t.expected_rmse_mm:.3g} mm is expected "
                      f"(chi-square {t.chi2:.4g} > {t.limit:.4g}, {t.dof} dof)" for n, t in bad)
-    return (f"the robot poses do not fit the images: {cams} from the corner noise and the robot accuracy "
-            f"({args.robot_sigma_mm:g} mm, {args.robot_sigma_deg:g} deg); {diagnosis.text()}; no rig written "
-            "(--accept-inconsistent writes it anyway)")
+    return (f"the robot poses do not fit the images ({verdict['normalized_rms']:.1f}x beyond the noise): {cams} from the "
+            f"corner noise and the robot accuracy ({args.robot_sigma_mm:g} mm, {args.robot_sigma_deg:g} deg); "
+            f"{diagnosis.text()}; no rig written (--accept-inconsistent writes it anyway)")
 
 
 def _cmd_calib_extrinsic(args, cli) -> int:
@@ -135,6 +135,7 @@ def _cmd_calib_extrinsic(args, cli) -> int:
     from .robot_checks import diagnose
     from .detect import detect_captures
     from .report import checked_outputs, write_outputs
+    from .verdict import extrinsic_verdict
 
     out, report = checked_outputs(args)
     rig = load_rig(args.rig)
@@ -149,12 +150,16 @@ def _cmd_calib_extrinsic(args, cli) -> int:
         result = calibrate_extrinsics(rig, target, poses, observations, options)
     except ValueError as err:
         raise ValueError(f"{args.capdir}: {err}") from None
-    if not result.consistent and not args.accept_inconsistent:
+    diagnosis = None
+    if not result.consistent:  # the likeliest cause: a misreading of the robot data or the target size?
         limits = {n: c.consistency.rmse_limit_mm for n, c in result.cameras.items()}
         diagnosis = diagnose(icp_fit(rig, target, observations, options), poses, limits,
                              estimate_mount=options.estimate_mount, marker_side=target.type == "aruco-grid",
                              target_mm=target.marker_mm if target.type == "aruco-grid" else target.square_mm)
-        raise ValueError(f"{args.robot_poses}: {_refusal(result, diagnosis, args)}")
+    verdict = extrinsic_verdict(result.cameras, args.robot_sigma_mm, args.robot_sigma_deg, diagnosis=diagnosis,
+                                bad_poses=list(result.kinematic.bad_poses) if result.kinematic is not None else None)
+    if not result.consistent and not args.accept_inconsistent:
+        raise ValueError(f"{args.robot_poses}: {_refusal(result, diagnosis, verdict, args)}")
 
     print(f"{args.capdir}: {len(poses)} robot poses, {len(result.cameras)} cameras, target {target.name!r} "
           f"({target.type}, {target.dictionary})")
@@ -206,7 +211,8 @@ def _cmd_calib_extrinsic(args, cli) -> int:
                    capdir=str(args.capdir), output=str(out), loss=args.loss,
                    robot_sigma_mm=args.robot_sigma_mm, robot_sigma_deg=args.robot_sigma_deg,
                    robot_rotation=poses.rotation, consistent=result.consistent,
-                   skipped_images={cam: [p.name for p in paths] for cam, paths in observations.skipped.items()})
+                   skipped_images={cam: [p.name for p in paths] for cam, paths in observations.skipped.items()},
+                   verdict=verdict)
     from rigs.marker_edges import growth_line, growth_summary
 
     growth = growth_summary(d for views in observations.values() for d in views.values())
@@ -216,4 +222,7 @@ def _cmd_calib_extrinsic(args, cli) -> int:
 
     write_outputs(out, report, summary, calibrated, result)
     print(f"calibrated rig -> {out} (rig frame = robot base frame); report (summary.json, view_residuals.png) in {report}/")
+    from rigs.verdict import verdict_line
+
+    print(verdict_line(verdict))
     return 0

@@ -24,12 +24,10 @@ import numpy as np
 
 from rigs.images import is_image_file
 
-__all__ = ["capture_paths", "detect_captures", "diagnose_image", "Detections"]
+__all__ = ["capture_paths", "detect_captures", "diagnose_images", "Detections"]
 
 _IMAGE = re.compile(r"^(\d+)(?:_[A-Za-z0-9-]+)?\.[A-Za-z0-9]+$")
-#: dictionaries tried when an image shows no marker of the target's dictionary
-_OTHER_DICTIONARIES = ("DICT_4X4_50", "DICT_5X5_100", "DICT_6X6_250", "DICT_7X7_250", "DICT_ARUCO_ORIGINAL",
-                       "DICT_APRILTAG_36h11")
+PROBED_IMAGES = 3  # images without the target kept per camera for the diagnosis
 
 
 def _names(paths, limit: int = 8) -> str:
@@ -94,29 +92,25 @@ def capture_paths(capdir, cameras: Sequence[str], indices=None) -> dict[str, dic
     return out
 
 
-def diagnose_image(image, target) -> str:
-    """Why ``target`` is not found in ``image``: markers with ids not on the target, markers of
-    another dictionary, or none at all (one phrase for messages)."""
+def diagnose_images(images, target, where: str) -> str:
+    """Why ``target`` is not found in ``images`` (a few of the images without it; ``where`` names
+    them all, e.g. "any of the 5 images"): markers with ids not on the target, or no marker of its
+    dictionary and which other dictionary finds markers (``rigs.dictionary_probe``). One phrase."""
     import cv2
 
+    from rigs.dictionary_probe import no_marker_message, probe_dictionaries
     from rigs.images import to_uint8
 
-    grey = to_uint8(image)
-    _, ids, _ = cv2.aruco.ArucoDetector(target.cv_dictionary()).detectMarkers(grey)
-    if ids is not None and len(ids):
-        on = set(target.marker_ids.tolist())
-        unknown = sorted({int(i) for i in np.ravel(ids)} - on)
+    if target.type == "chessboard":
+        return f"no chessboard of {target.inner_corners[0]}x{target.inner_corners[1]} inner corners in {where}"
+    on = set(target.marker_ids.tolist())
+    for image in images:
+        _, ids, _ = cv2.aruco.ArucoDetector(target.cv_dictionary()).detectMarkers(to_uint8(image))
+        unknown = sorted({int(i) for i in np.ravel(ids)} - on) if ids is not None else []
         if unknown:
             return (f"markers with ids {unknown[:6]} not on the target (its ids are {min(on)}..{max(on)}; "
                     "wrong target file or first_id?)")
-    for name in _OTHER_DICTIONARIES:
-        if name == target.dictionary:
-            continue
-        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
-        _, ids, _ = cv2.aruco.ArucoDetector(d).detectMarkers(grey)
-        if ids is not None and len(ids) >= 2:
-            return f"markers of {name} found, the target says {target.dictionary} (wrong dictionary?)"
-    return "no markers"
+    return no_marker_message(target.dictionary, where, probe_dictionaries(images, exclude=target.dictionary), len(images))
 
 
 class Detections(dict):
@@ -165,7 +159,7 @@ def detect_captures(capdir, rig, target, progress: Callable | None = None, *, in
             model = rig[cam].model
             model_path = getattr(rig[cam], "model_path", None)
             model_name = f"{cam!r}" + (f" ({model_path})" if model_path else "")
-            found, empty, dup, first_empty = {}, [], [], None
+            found, empty, dup, first_empty = {}, [], [], []
             wrong_size = []
             for i, path in views.items():
                 img = read_grey(path)
@@ -182,8 +176,8 @@ def detect_captures(capdir, rig, target, progress: Callable | None = None, *, in
                     dup.append(f"{path.name} (id {twice[:4]})")
                 elif len(det.ids) == 0:
                     empty.append(path)
-                    if first_empty is None:  # only the first is diagnosed: keep no other image in memory
-                        first_empty = (img, det)
+                    if len(first_empty) < PROBED_IMAGES:  # only the first few are diagnosed: keep no other in memory
+                        first_empty.append((img, det))
                 else:
                     found[int(i)] = det
                 if bar is not None:
@@ -200,13 +194,15 @@ def detect_captures(capdir, rig, target, progress: Callable | None = None, *, in
             if empty:
                 skipped[cam] = empty
             if empty and (not skip_empty or len(found) < min_views):
-                img0, det0 = first_empty
+                img0, det0 = first_empty[0]
                 if det0.rejected:
                     top = sorted(det0.rejected_counts().items(), key=lambda kv: -kv[1])[:2]
                     why = (f"the detector rejected all {len(det0.rejected)} corners of {empty[0].name}: "
                            + "; ".join(f"{n} x {r}" for r, n in top))
                 else:
-                    why = diagnose_image(img0, target)
+                    why = diagnose_images([im for im, _ in first_empty], target,
+                                          f"{'any of the ' if len(empty) > 1 else ''}{len(empty)} image"
+                                          f"{'s' if len(empty) > 1 else ''}")
                 kept = f"; the target is found in {len(found)} of {len(views)} images, the camera needs {min_views}" \
                     if skip_empty else ""
                 problems.append(f"camera {cam!r}: no target corners in {_names(empty)} ({why}){kept}")

@@ -34,7 +34,8 @@ def run_eye_in_hand(args, cli) -> int:
     poses = read_robot_poses(args.robot_poses)
     observations = detect_captures(args.capdir, rig, target, cli.progress, indices=poses.indices,
                                    skip_empty=args.skip_empty)
-    options = ExtrinsicOptions(loss=args.loss, refine=not args.icp_only)
+    options = ExtrinsicOptions(loss=args.loss, refine=not args.icp_only, robot_sigma_mm=args.robot_sigma_mm,
+                               robot_sigma_deg=args.robot_sigma_deg)  # the accuracy enters the verdict's test
     try:
         result = calibrate_eye_in_hand(rig, target, poses, observations, options, robot_sigma=robot_sigma)
         loo = None if args.no_leave_one_out else leave_one_out(rig, target, poses, observations, options,
@@ -74,10 +75,18 @@ def run_eye_in_hand(args, cli) -> int:
             cam = type(cam)(cam.name, cam.model, cam.rig_from_camera, cam.model_path, cam.description, cal)
         cams[name] = cam
     calibrated = type(calibrated)(cams, calibrated.description or "cameras on the robot flange (rig frame = flange)", None)
+    from rigs.verdict import verdict_line
+
+    from .verdict import extrinsic_verdict
+
+    verdict = extrinsic_verdict(result.extrinsics.cameras, args.robot_sigma_mm, args.robot_sigma_deg,
+                                bad_poses=result.bad_poses if robot_sigma is not None else None)
     summary = dict(result.summary(), rig=str(args.rig), target=str(args.target), robot_poses=str(args.robot_poses),
-                   capdir=str(args.capdir), output=str(out), loss=args.loss)
+                   capdir=str(args.capdir), output=str(out), loss=args.loss, robot_sigma_mm=args.robot_sigma_mm,
+                   robot_sigma_deg=args.robot_sigma_deg, verdict=verdict)
     if loo is not None:
         summary["leave_one_out"] = loo.summary()
     write_outputs(out, report, summary, calibrated, result.extrinsics)
     print(f"calibrated rig -> {out} (rig frame = the robot flange); report (summary.json, view_residuals.png) in {report}/")
+    print(verdict_line(verdict))
     return 0

@@ -40,11 +40,11 @@ def noise_verdict(normalized_rms: float, limit: float, *, chi2: float | None = N
     within = nrms <= limit
     stat = f", chi-square {chi2:.5g} / {dof} dof" if chi2 is not None and dof else ""
     if within:
-        text = f"within the noise (normalised RMS {nrms:.2f}{stat}, of what {predicted_by} predicts; {limit:g} allowed)"
+        text = f"within the noise (normalised RMS {nrms:.2f}{stat}, of what {predicted_by} predicts; {limit:.3g} allowed)"
         cause = None
     else:
         cause = cause or "unknown: the noise model is too optimistic for these data, or the model does not fit them"
-        text = (f"{nrms:.1f}x beyond the noise (normalised RMS {nrms:.2f} > {limit:g} allowed{stat}, of what "
+        text = (f"{nrms:.1f}x beyond the noise (normalised RMS {nrms:.2f} > {limit:.3g} allowed{stat}, of what "
                 f"{predicted_by} predicts); likeliest cause: {cause}")
     if note:
         text += f"; {note}"

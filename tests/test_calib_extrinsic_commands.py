@@ -50,6 +50,9 @@ def test_cli_calibrates_the_rig_and_it_triangulates_and_validates(cell_files, tm
         assert f"{name} " in text
     summary = json.loads((tmp_path / "plots" / "summary.json").read_text())
     assert set(summary["cameras"]) == set(cell.rig.names)
+    # the last line is the verdict (the simulated robot is exact: far below the default 0.5 mm's prediction)
+    assert summary["verdict"]["status"] == "within the noise" and summary["verdict"]["normalized_rms"] < 1.0
+    assert text.strip().splitlines()[-1] == f"verdict: {summary['verdict']['text']}"
     assert (tmp_path / "plots" / "view_residuals.png").stat().st_size > 1000
 
     # raxel triangulate takes the calibrated rig directly
@@ -258,11 +261,16 @@ def test_cli_refuses_wrong_robot_data_and_names_the_cause(cell_files, tmp_path, 
         target.write_text((root / "target.toml").read_text().replace("marker_mm = 40.0", "marker_mm = 45.0"))
     extra = ("--ee-from-target", str(tmp_path / "mount.json")) if suffix == ".csv" else ()
     _fails(capsys, _run_poses(root, poses, out, *extra, target=target), f"{poses}: the robot poses do not fit the images",
-           "is expected", MISTAKES[mistake], "no rig written", out=out)
-    if mistake == "metres":  # and written anyway when the user says so
+           "x beyond the noise)", "is expected", MISTAKES[mistake], "no rig written", out=out)
+    if mistake == "metres":  # and written anyway when the user says so, the verdict naming the cause
         assert _run_poses(root, poses, out, *extra, "--accept-inconsistent") == 0
-        assert "warning: the residuals are beyond" in capsys.readouterr().out
-        assert json.loads((out.with_name("rig-report") / "summary.json").read_text())["consistent"] is False
+        text = capsys.readouterr().out
+        assert "warning: the residuals are beyond" in text
+        summary = json.loads((out.with_name("rig-report") / "summary.json").read_text())
+        assert summary["consistent"] is False and summary["verdict"]["status"] == "beyond the noise"
+        assert MISTAKES[mistake] in summary["verdict"]["cause"]
+        last = text.strip().splitlines()[-1]
+        assert last.startswith("verdict: ") and "x beyond the noise" in last and "likeliest cause: the robot data" in last
 
 
 def test_cli_reads_a_ur_export_estimates_the_mount_and_corrects_the_poses(cell_files, tmp_path, capsys):

@@ -142,7 +142,9 @@ def test_real_ur5e_set_through_the_command_as_exported(tmp_path, capsys):
     rig = load_rig(out)
     t = rig.rig_from_camera("realsense")[:3, 3]
     assert 60 < np.linalg.norm(t) < 110  # the D415 sits ~85 mm off the flange centre
-    assert "leave-one-pose-out" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "leave-one-pose-out" in text
+    assert text.strip().splitlines()[-1] == f"verdict: {summary['verdict']['text']}"
 
 
 def test_eye_in_hand_refuses_mount_options(tmp_path):

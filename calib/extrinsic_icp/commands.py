@@ -131,11 +131,10 @@ def _cmd_calib_extrinsic(args, cli) -> int:
     from rigs import load_rig, load_target
     from rigs.robot_poses import read_robot_poses
 
-    from .calibrate import ExtrinsicOptions, calibrate_extrinsics, icp_fit
-    from .robot_checks import diagnose
+    from .calibrate import ExtrinsicOptions, calibrate_extrinsics
     from .detect import detect_captures
     from .report import checked_outputs, write_outputs
-    from .verdict import extrinsic_verdict
+    from .verdict import diagnose_beyond, extrinsic_verdict
 
     out, report = checked_outputs(args)
     rig = load_rig(args.rig)
@@ -150,12 +149,7 @@ def _cmd_calib_extrinsic(args, cli) -> int:
         result = calibrate_extrinsics(rig, target, poses, observations, options)
     except ValueError as err:
         raise ValueError(f"{args.capdir}: {err}") from None
-    diagnosis = None
-    if not result.consistent:  # the likeliest cause: a misreading of the robot data or the target size?
-        limits = {n: c.consistency.rmse_limit_mm for n, c in result.cameras.items()}
-        diagnosis = diagnose(icp_fit(rig, target, observations, options), poses, limits,
-                             estimate_mount=options.estimate_mount, marker_side=target.type == "aruco-grid",
-                             target_mm=target.marker_mm if target.type == "aruco-grid" else target.square_mm)
+    diagnosis = diagnose_beyond(result, rig, target, poses, observations, options)
     verdict = extrinsic_verdict(result.cameras, args.robot_sigma_mm, args.robot_sigma_deg, diagnosis=diagnosis,
                                 bad_poses=list(result.kinematic.bad_poses) if result.kinematic is not None else None)
     if not result.consistent and not args.accept_inconsistent:

@@ -74,7 +74,7 @@ def test_scaled_target_is_refused_and_named(cell):
 
 def test_eye_in_hand_verdict():
     """A camera on the flange: clean -> within the noise; every other robot pose 1 mm off along
-    the base x axis (a configuration-dependent systematic error) -> beyond it (measured 2.8x)."""
+    the base x axis (a configuration-dependent systematic error) -> beyond it (measured 0.50 and 2.96x)."""
     hc = hand_eye_cell(10, seed=0)
     obs = observe(hc, 0.1, rng=0)
     clean = calibrate_eye_in_hand(hc.rig, hc.target, hc.poses, obs, OPTIONS)

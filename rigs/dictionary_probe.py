@@ -94,14 +94,18 @@ def probe_dictionaries(images: Sequence[np.ndarray], *, exclude: str = "", max_i
         if name == exclude:
             continue
         out.append(DictionaryFinding(name, len(ids), n_images, tuple(sorted(set(ids)))))
-    return sorted(out, key=lambda f: -f.markers)
+    out = sorted(out, key=lambda f: -f.markers)
+    # a family with a few markers beside one with many: false detections inside the other's markers
+    return [f for f in out if 4 * f.markers >= out[0].markers]
 
 
-def no_marker_message(dictionary: str, where: str, findings: Sequence[DictionaryFinding], probed: int) -> str:
+def no_marker_message(dictionary: str, where: str, findings: Sequence[DictionaryFinding], probed: int,
+                      source: str = "the target TOML's") -> str:
     """``no DICT_4X4_50 marker found in any image of cam0; DICT_6X6_250 finds 12 markers in 3 images:
-    is the target TOML's dictionary right?`` (``where``: "any image of cam0"; ``probed``: images probed)."""
+    is the target TOML's dictionary right?`` (``where``: "any image of cam0"; ``probed``: images
+    probed; ``source``: whose dictionary, e.g. "the --board spec's")."""
     head = f"no {dictionary} marker found in {where}"
     if findings:
-        return f"{head}; {', '.join(f.text() for f in findings[:3])}: is the target TOML's dictionary right?"
+        return f"{head}; {', '.join(f.text() for f in findings[:3])}: is {source} dictionary right?"
     return (f"{head}, nor markers of any other predefined dictionary (4x4 to 7x7, ArUco original, AprilTag) in "
             f"{probed} of them: is the target in view, lit and in focus?")

@@ -262,3 +262,14 @@ def test_datasheet_refuses_options_it_would_ignore(tmp_path, capsys):
     # --resolution and --pitch-um alone describe a new sensor
     assert cli.main(["calib", "datasheet", "--resolution", "100x80", "--pitch-um", "5", "--focal-mm", "3", "-o", str(out)]) == 0
     assert json.loads(out.read_text())["image_size"] == [100, 80]
+
+
+def test_wrong_dictionary_names_the_one_that_finds_markers(charuco_images, tmp_path, capsys):
+    """The board's images searched for another dictionary: the probe (rigs.dictionary_probe) names the one that finds them."""
+    wrong = SPEC.rsplit(":", 1)[0] + ":DICT_7X7_50"
+    code = cli.main(["calib", "pinhole", "--board", wrong, str(charuco_images / "view0[0-3].png"), "-o", str(tmp_path / "c.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and "no DICT_7X7_50 marker found in any of the 4 images; " in err, err
+    # the board's 31 markers are in DICT_5X5_50 (DICT_5X5_100's first 50): the smallest that holds the ids is named
+    assert "DICT_5X5_50 finds" in err and "is the --board spec's dictionary right?" in err, err
+    assert "DICT_4X4" not in err, err  # no stray detections inside the 5x5 markers

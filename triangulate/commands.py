@@ -165,12 +165,11 @@ def _cmd_validate_aruco(args, cli) -> int:
 
     rig = load_rig(args.rig)
     target = load_target(args.target)
-    n_images = sum(len(v) for v in shot_paths(args.capdir, rig.names).values())
-    with cli.progress(total=n_images, desc="detect", unit="image") as bar:
+    paths = shot_paths(args.capdir, rig.names)
+    with cli.progress(total=sum(len(v) for v in paths.values()), desc="detect", unit="image") as bar:
         detections = detect_shots(args.capdir, rig.names, target, DetectionOptions(refine=args.refine), bar.update, rig=rig)
     from rigs.target_layout import check_layout
 
-    paths = shot_paths(args.capdir, rig.names)
     _report_empty_cameras(target, detections, paths, args.capdir)
     layout = check_layout(target, {f"{cam}/{paths[shot][cam].name}": (det, rig[cam].model)
                                    for shot, per_cam in detections.items() for cam, det in per_cam.items()}, args.target)
@@ -196,8 +195,8 @@ def _cmd_validate_aruco(args, cli) -> int:
     pe = summary.get("pair_length_error_mm")
     if pe:
         print(f"  all {pe['pairs']} pairs of corners up to {pe['max_nominal_mm']:.1f} mm: length error mean "
-              f"{pe['mean']:+.3f} mm, std {pe['std']:.3f} mm, max |e| {pe['max_abs']:.3f} mm; "
-              + result.scale_fit.text() if result.scale_fit is not None else "")
+              f"{pe['mean']:+.3f} mm, std {pe['std']:.3f} mm, max |e| {pe['max_abs']:.3f} mm"
+              + (f"; {result.scale_fit.text()}" if result.scale_fit is not None else ""))
     print(f"report -> {args.output}/ (validation.json, points.csv, edges.csv, rmse_scatter.png, length_error_hist.png, "
           "length_error_vs_length.png)")
     from rigs.verdict import verdict_line

@@ -162,6 +162,16 @@ def _detect(board, paths, label: str, min_views: int, progress, model=None, mode
     if len(found.detections) < min_views:
         failed = ", ".join(found.paths[n].name for n in list(found.failed)[:8]) + (" ..." if len(found.failed) > 8 else "")
         why = f"not found in: {failed}" if found.failed else f"--min-views {min_views}: give more images or lower it"
+        if not found.detections and board.kind != "chessboard":  # which dictionary would find markers?
+            from rigs.dictionary_probe import no_marker_message, probe_dictionaries
+            from rigs.images import read_grey
+
+            empty = [n for n, reason in found.failed.items() if reason.startswith("no ")]
+            probe = [read_grey(found.paths[n]) for n in empty[:3]]
+            if probe and len(empty) == len(paths):
+                d = board.target.dictionary
+                why += "; " + no_marker_message(d, f"any of the {len(paths)} images", probe_dictionaries(probe, exclude=d),
+                                                len(probe), "the --board spec's")
         raise ValueError(f"{label}: board {board.spec} found in {len(found.detections)} of {len(paths)} images, "
                          f"need {min_views} ({why})")
     return found

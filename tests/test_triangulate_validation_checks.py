@@ -8,6 +8,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import cli
 from rigs import load_rig, save_rig
@@ -96,6 +98,30 @@ def test_shape_fit_chi_square_follows_its_dof():
     scaled = board_shape_fit(shot, transform_points(T, nom * 1.003) + rng.normal(size=nom.shape) @ L.T, nom, cov)
     assert scaled.normalized_rms > 3 and scaled.normalized_rms_similarity < 1.3
     assert all(abs(s - 1.003) < 1e-4 for s in scaled.scale.values())
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(-0.02, 0.02), st.tuples(*[st.floats(-3.0, 3.0)] * 3), st.integers(2, 6), st.integers(1, 4),
+       st.integers(0, 1000))
+def test_noise_free_scaled_boards_give_their_scale_exactly(k, rvec, cols, rows, seed):
+    """Any board layout, any pose, scale 1 + k, no noise: the slope of length error against length
+    is k (the intercept 0), the similarity fit gives 1 + k with chi-square 0, the rigid fit k^2 sum |X - X0|^2 / sigma^2."""
+    from rigs import make_transform, rotvec_to_matrix, transform_points
+
+    t = replace(TARGET, markers=(cols, rows))
+    _, nom = t.features()
+    rng = np.random.default_rng(seed)
+    T = make_transform(rotvec_to_matrix(np.array(rvec)), rng.uniform(-200, 200, 3))
+    shot = np.full(len(nom), "s")
+    xyz = transform_points(T, nom * (1 + k))
+    cov = np.broadcast_to(np.eye(3) * 1e-4, (len(nom), 3, 3))
+    fit = fit_scale(all_pairs(shot, xyz, nom), cov)
+    assert abs(fit.slope - k) < 1e-9 and abs(fit.intercept_mm) < 1e-7
+    shape = board_shape_fit(shot, xyz, nom, cov)
+    assert abs(shape.scale["s"] - (1 + k)) < 1e-9 and shape.chi2_similarity < 1e-6
+    # the rigid fit cannot take the scale: residuals k (X - centroid), chi-square in closed form
+    closed = k ** 2 * np.sum((nom - nom.mean(axis=0)) ** 2) / 1e-4
+    assert shape.chi2 == pytest.approx(closed, rel=1e-3, abs=1e-6)
 
 
 # -- the command on rendered shots ------------------------------------------------------------

@@ -256,3 +256,19 @@ def test_probe_names_the_smallest_dictionary_holding_the_ids_and_ignores_blank_i
     assert probe_dictionaries([sheet("DICT_4X4_50", [1, 2])], exclude="DICT_4X4_50") == []
     blank = probe_dictionaries([np.full((300, 300), 128, np.uint8)])
     assert blank == [] and "nor markers of any other" in no_marker_message("DICT_4X4_50", "any image of cam0", blank, 1)
+
+
+def test_a_camera_moved_since_calibration_is_named_by_its_rays(scene):
+    """cam1 0.5 mm off where the rig says it is: the board comes out bent and scaled (measured 2.6x
+    the noise, a -412 ppm slope), and the verdict names the rays that do not meet (9.6x) first."""
+    from rigs import RigCamera, load_rig, make_transform
+    from triangulate.validation import detect_shots, validate_target
+    from triangulate.validation_verdict import validation_verdict
+
+    rig = load_rig(scene / "rig.toml")
+    detections = detect_shots(scene / "cap", rig.names, TARGET)
+    c = rig["cam1"]
+    moved = rig.with_cameras(cam1=RigCamera("cam1", c.model, make_transform(np.eye(3), [0.5, 0, 0]) @ c.rig_from_camera))
+    v = validation_verdict(validate_target(moved, TARGET, detections))
+    assert v["status"] == "beyond the noise" and v["normalized_rms"] > 2.0, v["text"]
+    assert v["cause"].startswith("the rays do not meet") and "not of this rig" in v["cause"], v["cause"]

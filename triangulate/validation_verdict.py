@@ -19,26 +19,28 @@ REJECTED_FRACTION = 0.2  # beyond this fraction of corners rejected, the rejecti
 
 def _cause(result, limit: float) -> str:
     shape, scale = result.shape_fit, result.scale_fit
-    causes = []
     chi2, dof = result.ray_chi2
     ray = float(np.sqrt(chi2 / dof)) if dof > 0 else 0.0
-    if scale is not None and scale.significant:
+    significant = scale is not None and scale.significant
+    if ray > limit:  # first: a rig whose rays do not meet also bends and scales the board
+        return (f"the rays do not meet ({ray:.1f}x the ray-to-point distance the noise predicts): camera models or poses "
+                "not of this rig, or the rig moved since its calibration"
+                + (f" (it shows as a {scale.text()} too)" if significant else ""))
+    causes = []
+    if significant:
         rest = shape.normalized_rms_similarity if shape is not None else float("nan")
-        causes.append(f"a {scale.text()}: the target's size in its TOML (marker_mm, separation_mm / "
-                      "square_mm), the print's scaling (measure it), or the rig's scale"
+        causes.append(f"a {scale.text()}: the target's size in its TOML (marker_mm, separation_mm / square_mm), the "
+                      "print's scaling (measure it), or the rig's scale"
                       + ("" if rest <= limit else f"; without it still {rest:.1f}x the noise"))
         if rest <= limit:
             return causes[0]
-    if ray > limit:
-        causes.append(f"the rays do not meet ({ray:.1f}x the ray-to-point distance the noise predicts): camera "
-                      "models or poses not of this rig, or the rig moved since its calibration")
     n_obs = int(np.sum(result.n_cameras))
     n_rej = int(sum(result.rejected.values()))
     if n_obs and n_rej / (n_obs + n_rej) > REJECTED_FRACTION:
         top = max(result.rejected, key=result.rejected.get)
         causes.append(f"{100 * n_rej / (n_obs + n_rej):.0f} % of the corners rejected by the detector (most: {top}): "
                       "blurred or grazing views, whose remaining corners may be biased")
-    if not causes:
+    if not causes or causes[-1].startswith("a scale error"):
         causes.append("the board is not the declared shape (a warped or mis-printed target, a wrong separation_mm) "
                       "or the corner sigma is optimistic for these images (lossy files, motion)")
     return "; ".join(causes)

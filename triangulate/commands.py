@@ -131,6 +131,34 @@ def _print_validation(name: str, summary: dict) -> None:
           f"{le['max_abs']:7.3f}" + (f" {err:8.3f}" if err is not None else ""))
 
 
+def _report_empty_cameras(target, detections, paths, capdir) -> None:
+    """Cameras in none of whose images the target was found, in one line naming the dictionary
+    searched and any other that finds markers in a few of their images (``rigs.dictionary_probe``):
+    an error when it is every camera, a warning otherwise."""
+    from rigs.dictionary_probe import no_marker_message, probe_dictionaries
+    from rigs.images import read_grey
+
+    cams = sorted({cam for per_cam in detections.values() for cam in per_cam})
+    empty = {}
+    for cam in cams:
+        dets = [per_cam[cam] for per_cam in detections.values() if cam in per_cam]
+        if not any(len(d) or len(getattr(d, "marker_ids", ())) or len(getattr(d, "foreign_marker_ids", ())) for d in dets):
+            empty[cam] = [paths[shot][cam] for shot in sorted(paths) if cam in paths[shot]]
+    if not empty:
+        return
+    n = sum(len(v) for v in empty.values())
+    where = f"any of the {n} images of {', '.join(empty)}"
+    if target.type == "chessboard":
+        line = f"no chessboard of {target.inner_corners[0]}x{target.inner_corners[1]} inner corners found in {where}"
+    else:  # a few images, one camera after the other
+        rounds = [p for k in range(3) for v in empty.values() if k < len(v) for p in [v[k]]][:3]
+        probe = [read_grey(p) for p in rounds]
+        line = no_marker_message(target.dictionary, where, probe_dictionaries(probe, exclude=target.dictionary), len(probe))
+    if len(empty) == len(cams):
+        raise ValueError(f"{capdir}: {line}")
+    print(f"  warning: {line}")
+
+
 def _cmd_validate_aruco(args, cli) -> int:
     from rigs import load_rig
     from rigs.target import load_target
@@ -140,14 +168,19 @@ def _cmd_validate_aruco(args, cli) -> int:
 
     rig = load_rig(args.rig)
     target = load_target(args.target)
-    n_images = sum(len(v) for v in shot_paths(args.capdir, rig.names).values())
-    with cli.progress(total=n_images, desc="detect", unit="image") as bar:
+    paths = shot_paths(args.capdir, rig.names)
+    with cli.progress(total=sum(len(v) for v in paths.values()), desc="detect", unit="image") as bar:
         detections = detect_shots(args.capdir, rig.names, target, DetectionOptions(refine=args.refine), bar.update, rig=rig)
+    from rigs.target_layout import check_layout
+
+    _report_empty_cameras(target, detections, paths, args.capdir)
+    layout = check_layout(target, {f"{cam}/{paths[shot][cam].name}": (det, rig[cam].model)
+                                   for shot, per_cam in detections.items() for cam, det in per_cam.items()}, args.target)
     result = validate_target(rig, target, detections, truth=read_truth_poses(args.capdir), max_rmse_mm=args.max_rmse)
     from rigs.marker_edges import growth_line, growth_summary
 
     growth = growth_summary(d for per_cam in detections.values() for d in per_cam.values())
-    extra = {"rig": str(args.rig), "capdir": str(args.capdir)} | ({"edge_growth": growth} if growth else {})
+    extra = {"rig": str(args.rig), "capdir": str(args.capdir), "layout_check": layout} | ({"edge_growth": growth} if growth else {})
     summary = write_validation_report(result, args.output, extra=extra)
     if growth:
         print(growth_line(growth))
@@ -162,5 +195,14 @@ def _cmd_validate_aruco(args, cli) -> int:
         chi2 = summary.get("point_error_chi2")
         print("  rays weighted by 1 / their variance at the point (calibration covariance + corner sigma); per-corner "
               "covariance in points.csv" + (f"; error chi2 mean {chi2['mean']:.2f} (3 expected)" if chi2 else ""))
-    print(f"report -> {args.output}/ (validation.json, points.csv, edges.csv, rmse_scatter.png, length_error_hist.png)")
+    pe = summary.get("pair_length_error_mm")
+    if pe:
+        print(f"  all {pe['pairs']} pairs of corners up to {pe['max_nominal_mm']:.1f} mm: length error mean "
+              f"{pe['mean']:+.3f} mm, std {pe['std']:.3f} mm, max |e| {pe['max_abs']:.3f} mm"
+              + (f"; {result.scale_fit.text()}" if result.scale_fit is not None else ""))
+    print(f"report -> {args.output}/ (validation.json, points.csv, edges.csv, rmse_scatter.png, length_error_hist.png, "
+          "length_error_vs_length.png)")
+    from rigs.verdict import verdict_line
+
+    print(verdict_line(summary["verdict"]))
     return 0

@@ -105,43 +105,66 @@ def _demo_pinhole(ctx: DemoContext) -> None:
 
 
 def _demo_patterns(ctx: DemoContext) -> None:
-    """Stage: phase-shift patterns on the monitor on a linear stage, decoded per camera against truth.
+    """Stage: phase-shift patterns on the monitor on a linear stage, captured through the pattern
+    player and ``sim`` cameras, decoded per camera from the capture folders against truth.
 
-    The 4K monitor is simulated through a quarter-resolution texture of the same physical size
-    (960x540 at 0.6216 mm), which keeps the rendering within the demo's budget.
+    The player (``capture.player_server``) serves the frames in this process to a headless page
+    (the page's logic without a browser); the three cameras (``capture.camera_sim`` with the demo's
+    stage poses and sensor) see what it presents and ``capture.pattern_capture.capture_pose``
+    triggers them together frame after frame, writing ``captures/<camera>/pose_NN/NNNN.png`` as
+    ``raxel capture patterns`` does; each pose folder is decoded as ``raxel decode`` does. The 4K
+    monitor is simulated through a quarter-resolution texture of the same physical size (960x540
+    at 0.6216 mm), which keeps the rendering within the demo's budget.
     """
-    from patterns import DecodeErrors, DecodeOptions, PhaseDecoder, RegistrationWriter, decode_errors, make_sequence, render_frame
+    from capture.camera_sim import SimCamera
+    from capture.headless_page import HeadlessPage
+    from capture.pattern_capture import capture_pose
+    from capture.player_client import PlayerClient
+    from capture.player_server import serve
+    from patterns import DecodeErrors, DecodeOptions, RegistrationWriter, decode_errors, make_sequence, write_sequence
+    from patterns.captures import decode_pose_folder
     from patterns.plots import plot_pose
     from rigs import load_screen
-    from rigs.simulate import Sensor, pixel_rays, stage_poses, texture_luminance, view_plane
+    from rigs.fileio import atomic_dir
+    from rigs.simulate import Sensor, pixel_rays, stage_poses, view_plane
 
     out = ctx.out / "patterns"
     screen = load_screen("monitor-27in-4k").scaled(0.25)
     seq = make_sequence(screen.resolution, periods=(1, 4, 16, 64), shifts=12, gamma=screen.gamma, bit_depth=16)
     seq.save(out / "sequence.json")
-    lum = [(f.index, texture_luminance(render_frame(seq, f), screen)) for f in seq.frames]
+    frames = write_sequence(seq, out / "frames")   # what the player serves
     distances = np.linspace(220.0, 420.0, 8)
+    poses = stage_poses(screen, distances)  # camera_from_screen: the same stage in front of every camera
+    pose_names = [f"pose_{i:02d}" for i in range(len(poses))]
     sensor = Sensor()
     ctx.log(f"{len(seq.frames)} frames (x, y) x periods 1,4,16,64 x 12 shifts, gamma-2.2 pre-compensated; screen texture "
             f"{screen.resolution[0]}x{screen.resolution[1]} @ {screen.pitch_mm:.4f} mm; {len(distances)} stage poses "
             f"{distances[0]:.0f}-{distances[-1]:.0f} mm; 12-bit sensor with Poisson-Gaussian noise")
+    cams = {name: SimCamera.of_scene(name, cam.model, screen, poses, sensor, np.random.default_rng(ctx.rng.integers(1 << 62)))
+            for name, cam in ctx.truth_rig.cameras.items()}
+    capdir = out / "captures"
+    with serve(frames.parent, "127.0.0.1", 0) as player, HeadlessPage(player.url, quiet=True), atomic_dir(capdir) as tmp:
+        ctx.log(f"captured through the pattern player at {player.url} with a headless page (no browser: the page's "
+                f"logic runs in Python, nothing is displayed) and {len(cams)} sim cameras -> "
+                f"{capdir.relative_to(ctx.out)}/<camera>/pose_NN")
+        client = PlayerClient(player.url)
+        for name in pose_names:
+            capture_pose(client, cams, {n: c.camera_id for n, c in cams.items()}, seq, frames, tmp, name, settle_s=0.0,
+                         exposure_us=cams[ctx.truth_rig.names[0]].ref_exposure_us, gain=1.0)
     ctx.log("  camera  poses  coverage  |e| med (px / um)  |e| p95 (px / um)  sigma med (px)  med|e/sigma| / 0.674  gross  valid off-screen")
     report = {}
     fine = np.array(seq.screen_size) / 64.0
-    poses = stage_poses(screen, distances)  # camera_from_screen: the same stage in front of every camera
     um = 1000 * screen.pitch_mm
+    options = DecodeOptions(saturation=sensor.max_dn << (16 - sensor.bit_depth))   # the captures are left-aligned
     for name, cam in ctx.truth_rig.cameras.items():
         path = out / name / "registration.h5"
         rays = pixel_rays(cam.model)
         errors = []
         with RegistrationWriter(path, seq) as writer:
-            for i, pose in enumerate(poses):
+            for i, (pose, pose_name) in enumerate(zip(poses, pose_names)):
                 view = view_plane(rays, pose, screen)
-                decoder = PhaseDecoder(seq, view.screen_xy.shape[:2], DecodeOptions(saturation=sensor.max_dn))
-                for index, texture in lum:
-                    decoder.add(index, sensor.capture(view.sample(texture, 0.02), ctx.rng))
-                dec = decoder.result()
-                writer.add(f"pose_{i:02d}", dec, source=f"demo {name} stage {distances[i]:.0f} mm")
+                dec = decode_pose_folder(capdir / name / pose_name, seq, options)
+                writer.add(pose_name, dec, source=f"demo {name} stage {distances[i]:.0f} mm")
                 if i == 0:
                     plot_pose(dec, out / name / "pose_00.png", title=f"{name} at {distances[0]:.0f} mm", truth_xy=view.screen_xy)
                 errors.append(decode_errors(dec.screen_xy, dec.valid, view.screen_xy, fine, dec.sigma))
@@ -158,6 +181,7 @@ def _demo_patterns(ctx: DemoContext) -> None:
             "fringes of the reduced texture linearly, a deterministic error the noise model does not know)")
     ctx.monitor = (screen, distances, poses)
     ctx.report["stages"]["patterns"] = {"sequence": str((out / "sequence.json").relative_to(ctx.out)),
+                                        "captures": str(capdir.relative_to(ctx.out)), "player": "headless page",
                                         "distances_mm": distances.tolist(), "cameras": report}
 
 

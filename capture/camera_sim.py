@@ -26,19 +26,34 @@ renders the newest one old enough, so a capture triggered too early sees the pre
 (the same clock on one machine). Images are 16-bit PNG values, sensor values left-aligned
 (``value << (16 - bit_depth)``) like ``raxel simulate``'s. ``configure(..., pose_xy=...)`` is not
 needed: the pose follows the capture's pose name, as a user moving the monitor.
+
+Built in process (the demo), :meth:`SimCamera.of_scene` takes the scene's objects instead of the
+spec's options: the camera model, the screen ``Plane`` (at the player's frame size), the monitor
+poses (``camera_from_screen`` 4 x 4 mm, e.g. a linear stage's), the ``Sensor`` at the reference
+exposure and the random generator of the noise.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import threading
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .cameras import Camera, CameraError, check_settings, option
 
+if TYPE_CHECKING:
+    from rigs.camera import CameraModel
+    from rigs.screens import Plane
+    from rigs.simulate import Sensor
+
 __all__ = ["SimCamera"]
+
+#: luminance around the screen (``rigs.simulate.render``'s default)
+RENDER_BACKGROUND = 0.02
 
 
 class SimCamera(Camera):
@@ -69,17 +84,37 @@ class SimCamera(Camera):
         self.player_url = o.get("player")
         self._player = None
         self._model = None
+        self._rays = None
+        self._plane = None      # the screen and the monitor poses: from the spec, or given (of_scene)
+        self._poses = None
+        self._sensor = None     # the Sensor at ref_exposure_us x gain 1; None: from noise and bit_depth
         self._pose = None
         self._views: dict = {}
+        self._luts: dict = {}   # value type -> luminance of every value through the screen's gamma
         self._frames: dict[int, np.ndarray] = {}
         self._history: list[tuple[float, tuple]] = []  # (presented_at, ("frame", i) or ("level", v))
         self._settings = None
         self._lock = threading.Lock()
         self._rng = np.random.default_rng(self.seed)
 
+    @classmethod
+    def of_scene(cls, name: str, model: "CameraModel", plane: "Plane", poses, sensor: "Sensor", rng: np.random.Generator,
+                 *, display_latency_ms: float = 0.0, capture_ms: float = 0.0, player: str | None = None) -> "SimCamera":
+        """A sim camera of a scene built in process: ``model`` looks at ``plane`` (the screen at the
+        player's frame size) at ``poses`` (camera_from_screen (4, 4) mm; the capture's pose name
+        ``..._K`` picks pose K), recording with ``sensor`` (its exposure: the one at ``ref_exposure_us``
+        and gain 1) and noise from ``rng``. Opened; its ``camera_id`` is ``sim:name``."""
+        cam = cls(name, {"display_latency_ms": str(display_latency_ms), "capture_ms": str(capture_ms),
+                         "poses": str(len(poses)), **({"player": player} if player else {})})
+        cam._model, cam._plane, cam._poses, cam._sensor = model, plane, [np.asarray(T, float) for T in poses], sensor
+        cam.bit_depth, cam._rng = sensor.bit_depth, rng
+        return cam
+
     def open(self) -> "SimCamera":
         from rigs import DEFAULT_RIG, load_rig
 
+        if self._model is not None:
+            return self
         rig = load_rig(self.rig_path or DEFAULT_RIG)
         if self.target not in rig.cameras:
             raise ValueError(f"camera spec 'sim:{self.target}': the rig has cameras {', '.join(rig.cameras)}")
@@ -129,20 +164,32 @@ class SimCamera(Camera):
                 shown = what
         return shown
 
-    def _view(self, size: tuple[int, int]):
+    def _scene(self, size: tuple[int, int]):
+        """The screen plane at the player's frame size and the monitor poses."""
         from rigs import load_screen
         from rigs.chain_scene import tilted_poses
-        from rigs.simulate import view_plane
+
+        if self._plane is not None:
+            if tuple(self._plane.resolution) != size:
+                raise CameraError(f"{self.camera_id}: the player's frames are {size[0]}x{size[1]}, the scene's screen "
+                                  f"{self._plane.resolution[0]}x{self._plane.resolution[1]}")
+            return self._plane, self._poses
+        base = load_screen(self.screen_name)
+        plane = base.scaled(size[0] / base.resolution[0])
+        if plane.resolution != size:
+            raise CameraError(f"{self.camera_id}: the player's frames are {size[0]}x{size[1]}, not the aspect of "
+                              f"screen {self.screen_name!r} ({base.resolution[0]}x{base.resolution[1]})")
+        return plane, tilted_poses(plane, self.n_poses, distances_mm=(self.near_mm, self.far_mm), seed=self.seed)
+
+    def _view(self, size: tuple[int, int]):
+        from rigs.simulate import pixel_rays, view_plane
 
         key = (self._pose, size)
         if key not in self._views:
-            base = load_screen(self.screen_name)
-            plane = base.scaled(size[0] / base.resolution[0])
-            if plane.resolution != size:
-                raise CameraError(f"{self.camera_id}: the player's frames are {size[0]}x{size[1]}, not the aspect of "
-                                  f"screen {self.screen_name!r} ({base.resolution[0]}x{base.resolution[1]})")
-            poses = tilted_poses(plane, self.n_poses, distances_mm=(self.near_mm, self.far_mm), seed=self.seed)
-            self._views[key] = view_plane(self._model, poses[self._pose], plane)
+            plane, poses = self._scene(size)
+            if self._rays is None:
+                self._rays = pixel_rays(self._model)
+            self._views[key] = view_plane(self._rays, poses[self._pose], plane)
         return self._views[key]
 
     def _texture(self, what) -> np.ndarray:
@@ -154,8 +201,18 @@ class SimCamera(Camera):
         w, h = client.state()["screen"]
         return np.full((int(h), int(w)), what[1], np.uint8)
 
+    def _luminance(self, texture: np.ndarray, plane) -> np.ndarray:
+        """``rigs.simulate.texture_luminance`` of the frame, through a look-up table kept per value type."""
+        from rigs.simulate import texture_luminance
+
+        if texture.dtype not in (np.uint8, np.uint16):
+            return texture_luminance(texture, plane)
+        if texture.dtype not in self._luts:
+            self._luts[texture.dtype] = texture_luminance(np.arange(np.iinfo(texture.dtype).max + 1, dtype=texture.dtype), plane)
+        return self._luts[texture.dtype][texture]
+
     def capture(self) -> tuple[np.ndarray, dict]:
-        from rigs.simulate import Sensor, render
+        from rigs.simulate import Sensor
 
         if self._settings is None:
             raise CameraError(f"{self.camera_id}: capture before configure")
@@ -164,14 +221,15 @@ class SimCamera(Camera):
             done = trigger + self.capture_s
             what = self._shown(trigger)
             s = self._settings
-            sensor = Sensor(exposure=0.8 * s["exposure_us"] * s["gain"] / self.ref_exposure_us, noise=self.noise,
-                            bit_depth=self.bit_depth)
+            ref = self._sensor or Sensor(exposure=0.8, noise=self.noise, bit_depth=self.bit_depth)
+            sensor = dataclasses.replace(ref, exposure=ref.exposure * s["exposure_us"] * s["gain"] / self.ref_exposure_us)
             if what is None:   # nothing presented long enough: the monitor is dark
                 w, h = self._model.image_size
                 dn = sensor.capture(np.zeros((h, w), np.float32), self._rng)
             else:
                 texture = self._texture(what)
-                dn = render(self._view((texture.shape[1], texture.shape[0])), texture, sensor, self._rng)
+                view = self._view((texture.shape[1], texture.shape[0]))
+                dn = sensor.capture(view.sample(self._luminance(texture, view.plane), RENDER_BACKGROUND), self._rng)
             image = (dn.astype(np.uint16) << (16 - self.bit_depth)).astype(np.uint16)
             wait = done - time.time()
             if wait > 0:

@@ -311,6 +311,38 @@ def test_sim_image_is_the_monitor_where_the_true_model_projects_it(small_player)
             assert (image[mask == 0] < 0.1 * image.max()).mean() > 0.99
 
 
+def test_sim_of_scene_records_what_the_demo_rendered_directly(small_player):
+    """Built in process with a scene's stage poses, sensor and noise generator (the demo's), the sim
+    camera records, through the player, exactly the image of rendering that frame directly; the
+    exposure x gain scales the sensor's own exposure."""
+    from capture.camera_sim import SimCamera
+    from capture.player_client import PlayerClient
+    from rigs import load_rig, load_screen
+    from rigs.simulate import Sensor, render, stage_poses, view_plane
+
+    player = PlayerClient(small_player)
+    plane = load_screen("monitor-27in-4k").scaled(0.125)
+    poses = stage_poses(plane, [250.0, 380.0])
+    model = load_rig()["cam2"].model.scaled(0.0625)
+    sensor = Sensor(bit_depth=10, exposure=0.6)
+    cam = SimCamera.of_scene("cam2", model, plane, poses, sensor, np.random.default_rng(7), player=small_player)
+    assert cam.camera_id == "sim:cam2"
+    cam.configure(exposure_us=cam.ref_exposure_us, gain=1.0, pose="pose_01")
+    player.show(5)
+    image, meta = cam.capture()
+    expected = render(view_plane(model, poses[1], plane), player.frame(5), sensor, np.random.default_rng(7))
+    assert meta["shown"] == "frame 5" and meta["max_value"] == 1023 << 6
+    np.testing.assert_array_equal(image >> 6, expected)
+    quiet = SimCamera.of_scene("cam2", model, plane, poses, Sensor(noise=False), np.random.default_rng(0), player=small_player)
+    levels = []
+    for exposure_us in (quiet.ref_exposure_us / 4, quiet.ref_exposure_us / 2):
+        quiet.configure(exposure_us=exposure_us, gain=1.0, pose="pose_00")
+        levels.append(float(quiet.capture()[0].astype(float).mean()))
+    assert levels[1] == pytest.approx(2 * levels[0], rel=0.01)
+    with pytest.raises(ValueError, match="monitor pose 2 but the simulation has poses 0-1"):
+        quiet.configure(exposure_us=20000, gain=1.0, pose="pose_02")
+
+
 # -- the player's clock from its show answers ---------------------------------------------------------------
 
 from hypothesis import given, strategies as st  # noqa: E402

@@ -201,7 +201,19 @@ def test_demo_patterns_stage(tmp_path, capsys):
         assert row["coverage_pct"] > 98 and row["gross_errors"] == 0 and row["valid_off_screen"] == 0
         attrs, poses = read_registration(tmp_path / "demo" / row["registration"])
         assert len(poses) == row["poses"] and attrs["screen_size"] == (960, 540)
-    assert "coverage" in capsys.readouterr().out
+        # as decoded before the captures went through the player (0.016 px median, sigma 0.019 px, honest in x)
+        assert row["error_median_px"] < 0.025 and 0.8 < row["z_ratio_xy"][0] < 1.3 and row["z_ratio_xy"][1] < 1.5
+    out = capsys.readouterr().out
+    assert "coverage" in out
+    # the captures went through the player and the sim cameras, into the folders raxel decode reads
+    assert "captured through the pattern player" in out and "headless page (no browser" in out
+    from capture.pattern_capture import read_pose_metadata
+
+    capdir = tmp_path / "demo" / report["captures"]
+    meta = read_pose_metadata(capdir / "cam1" / "pose_03.capture.json")
+    assert meta["complete"] and len(meta["frames"]) == 96
+    assert all(m["shown"] == f"frame {int(key)}" and (capdir / "cam1" / "pose_03" / m["file"]).is_file()
+               for key, m in meta["frames"].items())
 
 
 def test_cli_decode_refuses_to_replace_a_registration(captures, tmp_path, capsys):

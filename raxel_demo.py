@@ -116,6 +116,8 @@ def _demo_patterns(ctx: DemoContext) -> None:
     monitor is simulated through a quarter-resolution texture of the same physical size (960x540
     at 0.6216 mm), which keeps the rendering within the demo's budget.
     """
+    from concurrent.futures import ThreadPoolExecutor
+
     from capture.camera_sim import SimCamera
     from capture.headless_page import HeadlessPage
     from capture.pattern_capture import capture_pose
@@ -140,30 +142,35 @@ def _demo_patterns(ctx: DemoContext) -> None:
     ctx.log(f"{len(seq.frames)} frames (x, y) x periods 1,4,16,64 x 12 shifts, gamma-2.2 pre-compensated; screen texture "
             f"{screen.resolution[0]}x{screen.resolution[1]} @ {screen.pitch_mm:.4f} mm; {len(distances)} stage poses "
             f"{distances[0]:.0f}-{distances[-1]:.0f} mm; 12-bit sensor with Poisson-Gaussian noise")
-    cams = {name: SimCamera.of_scene(name, cam.model, screen, poses, sensor, np.random.default_rng(ctx.rng.integers(1 << 62)))
+    cams = {name: SimCamera.of_scene(name, cam.model, screen, poses, sensor, np.random.default_rng(ctx.rng.integers(1 << 62)),
+                                     png_compression=0)   # stored: noise barely compresses, and 20 x faster
             for name, cam in ctx.truth_rig.cameras.items()}
     capdir = out / "captures"
-    with serve(frames.parent, "127.0.0.1", 0) as player, HeadlessPage(player.url, quiet=True), atomic_dir(capdir) as tmp:
+    options = DecodeOptions(saturation=sensor.max_dn << (16 - sensor.bit_depth))   # the captures are left-aligned
+    decoded = {name: [] for name in cams}   # per camera, per pose: the decoding (a future until it is done)
+    with serve(frames.parent, "127.0.0.1", 0) as player, HeadlessPage(player.url, quiet=True), atomic_dir(capdir) as tmp, \
+            ThreadPoolExecutor(1, thread_name_prefix="demo-decode") as pool:
         ctx.log(f"captured through the pattern player at {player.url} with a headless page (no browser: the page's "
                 f"logic runs in Python, nothing is displayed) and {len(cams)} sim cameras -> "
                 f"{capdir.relative_to(ctx.out)}/<camera>/pose_NN")
         client = PlayerClient(player.url)
-        for name in pose_names:
-            capture_pose(client, cams, {n: c.camera_id for n, c in cams.items()}, seq, frames, tmp, name, settle_s=0.0,
+        for pose_name in pose_names:
+            capture_pose(client, cams, {n: c.camera_id for n, c in cams.items()}, seq, frames, tmp, pose_name, settle_s=0.0,
                          exposure_us=cams[ctx.truth_rig.names[0]].ref_exposure_us, gain=1.0)
+            for name in cams:   # decoded as raxel decode does, while the next pose is captured
+                decoded[name].append(pool.submit(decode_pose_folder, tmp / name / pose_name, seq, options))
+        decoded = {name: [f.result() for f in futures] for name, futures in decoded.items()}
     ctx.log("  camera  poses  coverage  |e| med (px / um)  |e| p95 (px / um)  sigma med (px)  med|e/sigma| / 0.674  gross  valid off-screen")
     report = {}
     fine = np.array(seq.screen_size) / 64.0
     um = 1000 * screen.pitch_mm
-    options = DecodeOptions(saturation=sensor.max_dn << (16 - sensor.bit_depth))   # the captures are left-aligned
     for name, cam in ctx.truth_rig.cameras.items():
         path = out / name / "registration.h5"
         rays = pixel_rays(cam.model)
         errors = []
         with RegistrationWriter(path, seq) as writer:
-            for i, (pose, pose_name) in enumerate(zip(poses, pose_names)):
+            for i, (pose, pose_name, dec) in enumerate(zip(poses, pose_names, decoded[name])):
                 view = view_plane(rays, pose, screen)
-                dec = decode_pose_folder(capdir / name / pose_name, seq, options)
                 writer.add(pose_name, dec, source=f"demo {name} stage {distances[i]:.0f} mm")
                 if i == 0:
                     plot_pose(dec, out / name / "pose_00.png", title=f"{name} at {distances[0]:.0f} mm", truth_xy=view.screen_xy)

@@ -99,15 +99,17 @@ class SimCamera(Camera):
 
     @classmethod
     def of_scene(cls, name: str, model: "CameraModel", plane: "Plane", poses, sensor: "Sensor", rng: np.random.Generator,
-                 *, display_latency_ms: float = 0.0, capture_ms: float = 0.0, player: str | None = None) -> "SimCamera":
+                 *, display_latency_ms: float = 0.0, capture_ms: float = 0.0, player: str | None = None,
+                 png_compression: int = 1) -> "SimCamera":
         """A sim camera of a scene built in process: ``model`` looks at ``plane`` (the screen at the
         player's frame size) at ``poses`` (camera_from_screen (4, 4) mm; the capture's pose name
         ``..._K`` picks pose K), recording with ``sensor`` (its exposure: the one at ``ref_exposure_us``
-        and gain 1) and noise from ``rng``. Opened; its ``camera_id`` is ``sim:name``."""
+        and gain 1) and noise from ``rng``; ``png_compression`` the zlib level of its files
+        (``cameras.encode_png``). Opened; its ``camera_id`` is ``sim:name``."""
         cam = cls(name, {"display_latency_ms": str(display_latency_ms), "capture_ms": str(capture_ms),
                          "poses": str(len(poses)), **({"player": player} if player else {})})
         cam._model, cam._plane, cam._poses, cam._sensor = model, plane, [np.asarray(T, float) for T in poses], sensor
-        cam.bit_depth, cam._rng = sensor.bit_depth, rng
+        cam.bit_depth, cam._rng, cam.png_compression = sensor.bit_depth, rng, int(png_compression)
         return cam
 
     def open(self) -> "SimCamera":

@@ -61,11 +61,15 @@ class EncodedFrame:
     metadata: dict
 
 
-def encode_png(image: np.ndarray) -> bytes:
-    """PNG bytes of an 8- or 16-bit image (fast compression)."""
+def encode_png(image: np.ndarray, compression: int = 1) -> bytes:
+    """PNG bytes of an 8- or 16-bit image; ``compression`` the zlib level (1: fast; 0: stored, no
+    row filters - some 20 times faster, and a noisy sensor image grows only ~20 %)."""
     import cv2
 
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(image), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    params = [cv2.IMWRITE_PNG_COMPRESSION, int(compression)]
+    if compression == 0:    # filters only help deflate
+        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(image), params)
     if not ok:
         raise CameraError(f"cannot encode a {image.dtype} {image.shape} image as PNG")
     return buf.tobytes()
@@ -98,6 +102,7 @@ class Camera:
 
     backend = "camera"
     extension = "png"
+    png_compression = 1     # zlib level of the PNG files capture_encoded writes (encode_png)
 
     def __init__(self, target: str, options: dict[str, str]):
         self.target = target
@@ -124,7 +129,7 @@ class Camera:
     def capture_encoded(self) -> EncodedFrame:
         """Trigger now and return the frame file's bytes (default: the image as 16/8-bit PNG)."""
         image, meta = self.capture()
-        return EncodedFrame(encode_png(image), "png", image, meta)
+        return EncodedFrame(encode_png(image, self.png_compression), "png", image, meta)
 
     def close(self) -> None:
         pass

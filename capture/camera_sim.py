@@ -90,7 +90,7 @@ class SimCamera(Camera):
         self._sensor = None     # the Sensor at ref_exposure_us x gain 1; None: from noise and bit_depth
         self._pose = None
         self._views: dict = {}
-        self._luts: dict = {}   # value type -> luminance of every value through the screen's gamma
+        self._luts: dict = {}   # (value type, gamma, black) -> luminance of every value through the screen's gamma
         self._frames: dict[int, np.ndarray] = {}
         self._history: list[tuple[float, tuple]] = []  # (presented_at, ("frame", i) or ("level", v))
         self._settings = None
@@ -209,9 +209,10 @@ class SimCamera(Camera):
 
         if texture.dtype not in (np.uint8, np.uint16):
             return texture_luminance(texture, plane)
-        if texture.dtype not in self._luts:
-            self._luts[texture.dtype] = texture_luminance(np.arange(np.iinfo(texture.dtype).max + 1, dtype=texture.dtype), plane)
-        return self._luts[texture.dtype][texture]
+        key = (texture.dtype, plane.gamma, plane.black)
+        if key not in self._luts:
+            self._luts[key] = texture_luminance(np.arange(np.iinfo(texture.dtype).max + 1, dtype=texture.dtype), plane)
+        return self._luts[key][texture]
 
     def capture(self) -> tuple[np.ndarray, dict]:
         from rigs.simulate import Sensor

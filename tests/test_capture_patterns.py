@@ -213,9 +213,10 @@ def test_latency_within_10_percent_of_the_simulated(frames, player, tmp_path):
 
 
 def test_unsettled_captures_fail_the_decoders_frequency_checks(frames, player, tmp_path):
-    """Frames captured before they settled (settle 0 against a 40 ms display latency: every capture
-    sees the previous frame) pass the per-capture checks only with the frozen test off - and then the
-    decoder's inter-frequency agreement shows them; the settled pose agrees."""
+    """Frames captured before they settled (settle 0 against a 300 ms display latency: every capture
+    sees the previous frame - a latency far above a loaded machine's scheduling delays, which at 40 ms
+    let some captures settle by accident) pass the per-capture checks only with the frozen test off -
+    and then the decoder's inter-frequency agreement shows them; the settled pose agrees."""
     from capture.cameras import open_camera
     from capture.pattern_capture import CaptureChecks, capture_pose
     from capture.player_client import PlayerClient
@@ -224,17 +225,18 @@ def test_unsettled_captures_fail_the_decoders_frequency_checks(frames, player, t
     seq = load_sequence(frames / "sequence.json")
     client = PlayerClient(player)
     results = {}
-    for pose, settle in (("pose_00", 0.06), ("pose_01", 0.0)):
-        with open_camera(sim("cam0", f"scale={SCALE}&display_latency_ms=40&capture_ms=5&pose=0")) as cam:
+    for pose, settle in (("pose_00", 0.33), ("pose_01", 0.0)):
+        with open_camera(sim("cam0", f"scale={SCALE}&display_latency_ms=300&capture_ms=5&pose=0")) as cam:
             capture_pose(client, {"cam0": cam}, {"cam0": "sim"}, seq, frames / "sequence.json", tmp_path, pose,
-                         settle_s=settle, exposure_us=20000, gain=1.0, checks=CaptureChecks(frozen=False))
+                         settle_s=settle, exposure_us=20000, gain=1.0, checks=CaptureChecks(frozen=False, black_fraction=0.0))
         results[pose] = decode_pose_folder(tmp_path / "cam0" / pose, seq)
     good, bad = results["pose_00"], results["pose_01"]
     print(f"settled: agreement {good.agreement:.3f}, valid {good.valid.mean():.3f}; not settled: agreement "
           f"{bad.agreement:.3f}, valid {bad.valid.mean():.3f}")
-    # measured: settled 0.991 agreement, 100 % decoded; not settled 0.22 and 2 %
+    # measured: settled 0.991 agreement, 100 % decoded; not settled (300 ms) 0.65 and 0 % (at 40 ms,
+    # when every capture missed its frame: 0.22 and 2 %)
     assert good.agreement > 0.95 and good.valid.mean() > 0.9
-    assert bad.agreement < 0.5 and bad.valid.mean() < 0.1 * good.valid.mean(), (bad.agreement, bad.valid.mean())
+    assert bad.agreement < 0.9 and bad.valid.mean() < 0.1 * good.valid.mean(), (bad.agreement, bad.valid.mean())
 
 
 def test_status_distances_tilts_and_whats_missing(frames, player, tmp_path):

@@ -116,8 +116,6 @@ def _demo_patterns(ctx: DemoContext) -> None:
     monitor is simulated through a quarter-resolution texture of the same physical size (960x540
     at 0.6216 mm), which keeps the rendering within the demo's budget.
     """
-    from concurrent.futures import ThreadPoolExecutor
-
     from capture.camera_sim import SimCamera
     from capture.headless_page import HeadlessPage
     from capture.pattern_capture import capture_pose
@@ -147,9 +145,8 @@ def _demo_patterns(ctx: DemoContext) -> None:
             for name, cam in ctx.truth_rig.cameras.items()}
     capdir = out / "captures"
     options = DecodeOptions(saturation=sensor.max_dn << (16 - sensor.bit_depth))   # the captures are left-aligned
-    decoded = {name: [] for name in cams}   # per camera, per pose: the decoding (a future until it is done)
-    with serve(frames.parent, "127.0.0.1", 0) as player, HeadlessPage(player.url, quiet=True), atomic_dir(capdir) as tmp, \
-            ThreadPoolExecutor(1, thread_name_prefix="demo-decode") as pool:
+    decoded = {name: [] for name in cams}   # per camera, per pose: the decoding
+    with serve(frames.parent, "127.0.0.1", 0) as player, HeadlessPage(player.url, quiet=True), atomic_dir(capdir) as tmp:
         ctx.log(f"captured through the pattern player at {player.url} with a headless page (no browser: the page's "
                 f"logic runs in Python, nothing is displayed) and {len(cams)} sim cameras -> "
                 f"{capdir.relative_to(ctx.out)}/<camera>/pose_NN")
@@ -157,9 +154,10 @@ def _demo_patterns(ctx: DemoContext) -> None:
         for pose_name in pose_names:
             capture_pose(client, cams, {n: c.camera_id for n, c in cams.items()}, seq, frames, tmp, pose_name, settle_s=0.0,
                          exposure_us=cams[ctx.truth_rig.names[0]].ref_exposure_us, gain=1.0)
-            for name in cams:   # decoded as raxel decode does, while the next pose is captured
-                decoded[name].append(pool.submit(decode_pose_folder, tmp / name / pose_name, seq, options))
-        decoded = {name: [f.result() for f in futures] for name, futures in decoded.items()}
+            # decoded as raxel decode does, on this thread: numba's parallel kernels started from another
+            # thread leave its TBB pool unable to finish at interpreter exit (the demo then never exits)
+            for name in cams:
+                decoded[name].append(decode_pose_folder(tmp / name / pose_name, seq, options))
     ctx.log("  camera  poses  coverage  |e| med (px / um)  |e| p95 (px / um)  sigma med (px)  med|e/sigma| / 0.674  gross  valid off-screen")
     report = {}
     fine = np.array(seq.screen_size) / 64.0

@@ -88,6 +88,7 @@ def _fails(capsys, code, *phrases, out=None):
         assert not out.exists() and not out.with_name(out.stem + "-report").exists()
 
 
+@pytest.mark.slow  # > 100 s of a worker in the default suite (make test-slow)
 def test_cli_bad_captures_name_camera_and_images(cell_files, tmp_path, capsys):
     root, _ = cell_files
     out = tmp_path / "o" / "rig.toml"
@@ -273,6 +274,7 @@ def test_cli_refuses_wrong_robot_data_and_names_the_cause(cell_files, tmp_path, 
         assert last.startswith("verdict: ") and "x beyond the noise" in last and "likeliest cause: the robot data" in last
 
 
+@pytest.mark.slow  # > 100 s of a worker in the default suite (make test-slow)
 def test_cli_reads_a_ur_export_estimates_the_mount_and_corrects_the_poses(cell_files, tmp_path, capsys):
     """A UR export (metres, rotation vectors, named columns), --estimate-mount with no mount file,
     --correct-robot-poses: Table 1 before and after, the cross-validation in summary.json."""

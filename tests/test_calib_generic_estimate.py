@@ -178,6 +178,7 @@ def test_camera_frame_is_the_documented_gauge(free):
     assert np.all(result.camera_from_screen[:, 2, 3] > 0)
 
 
+@pytest.mark.slow  # > 100 s of a worker in the default suite (make test-slow)
 def test_outliers_are_rejected(tmp_path):
     truth = wavy_pupil_lens((320, 240))
     poses = tilted_poses(PLANE, 8)
@@ -206,6 +207,7 @@ def test_outliers_are_rejected(tmp_path):
     assert abs(result.variants["per-pixel"].normalized_rms - 1) < 0.1
 
 
+@pytest.mark.slow  # > 100 s of a worker in the default suite (make test-slow)
 def test_covariance_is_honest(tmp_path):
     """Monte Carlo over noise draws: the scatter of each ray at mid depth matches ray_sigma_at."""
     truth = wavy_pupil_lens((48, 36), hfov_deg=50)

@@ -63,6 +63,7 @@ def _normalised_ray_error(result, truth, depth=450.0):
     return rms * 1e3, ratio
 
 
+@pytest.mark.slow  # > 100 s of a worker in the default suite (make test-slow)
 def test_the_decoder_sizes_the_bias_and_the_noise(captures):
     """``noise_px`` is the linear capture's error against the truth; ``model_error_px`` the S-shaped
     capture's beyond that noise (measured 1.17-1.27x: the decoder's eps is a little pessimistic)."""
@@ -81,6 +82,7 @@ def test_the_decoder_sizes_the_bias_and_the_noise(captures):
             assert s.model_error_px[axis] > 2 * s.noise_px[axis]
 
 
+@pytest.mark.slow  # > 100 s of a worker in the default suite (make test-slow)
 def test_registration_stores_the_sizes_and_reads_version_1(captures, tmp_path):
     """v2 stores model_error_px and noise_px per pose; a v1 file (eps only) is read, its sizes
     derived from eps and the finest fringe (within 25 % of the stored ones)."""

@@ -38,6 +38,7 @@ def physical(tmp_path_factory):
     return _calibrate(tmp_path_factory, "physical", PHYSICAL)
 
 
+@pytest.mark.slow  # > 100 s of a worker in the default suite (make test-slow)
 def test_glass_and_bow_are_estimated_and_the_rays_reach_the_ideal_screens_accuracy(ideal, physical):
     _, result, err = physical
     _, _, floor = ideal

@@ -239,6 +239,7 @@ def test_unsettled_captures_fail_the_decoders_frequency_checks(frames, player, t
     assert bad.agreement < 0.9 and bad.valid.mean() < 0.1 * good.valid.mean(), (bad.agreement, bad.valid.mean())
 
 
+@pytest.mark.slow  # > 100 s of a worker in the default suite (make test-slow)
 def test_status_distances_tilts_and_whats_missing(frames, player, tmp_path):
     """Three poses: capture status's seed PnP gives the simulated poses' distances and tilts, the
     coverage map counts the poses per cell, and what calib generic still needs is listed."""

@@ -85,6 +85,7 @@ def _brute_force(frames_by_group, periods, length, lo, hi):
 @settings(max_examples=25)
 @given(seed=st.integers(0, 2**31), length=st.integers(300, 4000), snr=st.floats(30, 300), shifts=st.integers(4, 12),
        method=st.sampled_from(["probabilistic", "hierarchical"]))
+@pytest.mark.slow  # > 100 s of a worker in the default suite (make test-slow)
 def test_decoder_matches_brute_force(seed, length, snr, shifts, method):
     rng = np.random.default_rng(seed)
     periods = (1, 4, 16, 64)

@@ -30,6 +30,7 @@ def _reference(shifts, frames):
 
 @settings(max_examples=20, deadline=None)
 @given(seed=st.integers(0, 2**31), n=st.sampled_from([3, 5, 7, 12, 16]), dtype=st.sampled_from(["uint16", "float32"]))
+@pytest.mark.slow  # > 100 s of a worker in the default suite (make test-slow)
 def test_fit_frames_matches_lstsq(seed, n, dtype):
     rng = np.random.default_rng(seed)
     shifts = 2 * np.pi * np.arange(n) / n + (rng.uniform(-0.3, 0.3, n) if n in (5, 7) else 0)   # uneven or equal

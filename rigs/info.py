@@ -160,6 +160,9 @@ def _value(v) -> str:
         return f"{len(v)} entries"
     if isinstance(v, dict):
         return f"{len(v)} fields ({', '.join(list(v)[:6])}{', ...' if len(v) > 6 else ''})"
+    if isinstance(v, str) and "\n" in v.strip():  # an embedded file (e.g. a target's TOML): its first line
+        text = v.strip().splitlines()
+        return f"{text[0]} ... ({len(text)} lines)"
     return str(v)
 
 

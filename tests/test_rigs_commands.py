@@ -300,3 +300,14 @@ def test_info_names_the_plots_and_point_clouds_raxel_writes(tmp_path, capsys):
     assert cli.main(["info", str(tmp_path / "scene.ply")]) == 0
     out = capsys.readouterr().out
     assert "point cloud" in out and "12 vertices, 3 faces" in out
+
+
+def test_info_shows_an_embedded_file_as_its_first_line(tmp_path, capsys):
+    """A truth file that embeds a target's TOML prints one line for it, not the file spilled over
+    the report's lines (issue 20, raxel info one voice)."""
+    path = tmp_path / "truth.json"
+    path.write_text(json.dumps({"format": "raxel.robot-cell-truth", "version": 1,
+                                "target_toml": "format = \"raxel.target\"\nversion = 1\ntype = \"aruco-grid\"\n"}))
+    assert cli.main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "target_toml: format = \"raxel.target\" ... (3 lines)" in out and "type = " not in out

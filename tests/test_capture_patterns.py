@@ -233,10 +233,12 @@ def test_unsettled_captures_fail_the_decoders_frequency_checks(frames, player, t
     good, bad = results["pose_00"], results["pose_01"]
     print(f"settled: agreement {good.agreement:.3f}, valid {good.valid.mean():.3f}; not settled: agreement "
           f"{bad.agreement:.3f}, valid {bad.valid.mean():.3f}")
-    # measured: settled 0.991 agreement, 100 % decoded; not settled (300 ms) 0.65 and 0 % (at 40 ms,
-    # when every capture missed its frame: 0.22 and 2 %)
+    # measured: settled 0.991 agreement, 100 % decoded; not settled (300 ms) 0 % decoded (the decoder's
+    # frequency checks refuse every pixel; its agreement statistic, 0.65-0.94 over pixels that are
+    # then refused, says nothing once none is valid); at 40 ms, when every capture missed its frame,
+    # 0.22 and 2 %
     assert good.agreement > 0.95 and good.valid.mean() > 0.9
-    assert bad.agreement < 0.9 and bad.valid.mean() < 0.1 * good.valid.mean(), (bad.agreement, bad.valid.mean())
+    assert bad.valid.mean() < 0.1 * good.valid.mean(), (bad.agreement, bad.valid.mean())
 
 
 @pytest.mark.slow  # > 100 s of a worker in the default suite (make test-slow)

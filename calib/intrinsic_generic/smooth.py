@@ -183,8 +183,7 @@ def _check_weights(w: np.ndarray, name: str):
         raise ValueError(f"the weighted pixels{name} lie on one line: the fit is undetermined")
 
 
-def fit_bspline_field(values, weights, knot_spacing_px: float = 32.0, smoothness: float = 1e-6, *,
-                      _systems: bool = False) -> BSplineField:
+def fit_bspline_field(values, weights, knot_spacing_px: float = 32.0, smoothness: float = 1e-6) -> BSplineField:
     """Weighted least-squares B-spline surface through a per-pixel field.
 
     Minimises ``sum w (f - s)^2 + lam * |D c|^2`` over the coefficients c of the spline s, where
@@ -205,6 +204,12 @@ def fit_bspline_field(values, weights, knot_spacing_px: float = 32.0, smoothness
     -------
     BSplineField with coefficients (ny_coef, nx_coef, C), ``n_coef = ceil(size / spacing) + 3``.
     """
+    return _fit(values, weights, knot_spacing_px, smoothness)[0]
+
+
+def _fit(values, weights, knot_spacing_px: float, smoothness: float):
+    """(field, A^T W A, A^T W A + lam D^T D) of :func:`fit_bspline_field` (the matrices of the
+    last channel solved: of every channel with (H, W) weights)."""
     values, weights = np.asarray(values), np.asarray(weights, dtype=float)
     if values.ndim != 3 or not np.issubdtype(values.dtype, np.number):
         raise ValueError(f"values must be a numeric (H, W, C) array, got {values.dtype} {values.shape}")
@@ -233,7 +238,7 @@ def fit_bspline_field(values, weights, knot_spacing_px: float = 32.0, smoothness
         system = (normal + smoothness * normal.diagonal().mean() * penalty).tocsc()
         coef[:, sel] = splu(system).solve(rhs)
     field = BSplineField((W, H), h, coef.reshape(ny, nx, C))
-    return (field, normal, system) if _systems else field
+    return field, normal, system
 
 
 def fit_bspline_field_with_variance(values, weights, knot_spacing_px: float = 32.0, smoothness: float = 1e-6,
@@ -250,7 +255,7 @@ def fit_bspline_field_with_variance(values, weights, knot_spacing_px: float = 32
     weights = np.asarray(weights, dtype=float)
     if weights.ndim != 2:
         raise ValueError(f"weights must have shape (H, W) for the variance, got {weights.shape}")
-    field, normal, system = fit_bspline_field(values, weights, knot_spacing_px, smoothness, _systems=True)
+    field, normal, system = _fit(values, weights, knot_spacing_px, smoothness)
     ny, nx = field.coefficients.shape[:2]
     if ny * nx > max_coefficients:
         return field, None

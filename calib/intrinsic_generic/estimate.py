@@ -564,17 +564,17 @@ def _smooth_fit(obs, per_pixel: Field, weights, good, knots: float) -> _SmoothFi
     lines = spline.evaluate_grid().reshape(-1, 4)
     lines[~seen] = np.nan
     ratio = np.ones(h * w, np.float32) if var is None else (var.ravel() * weights).astype(np.float32)
-    cov, cov_pose = per_pixel.cov, per_pixel.cov_pose
+    cov, cov_pose = per_pixel.cov * ratio[:, None], per_pixel.cov_pose  # the per-pixel field's arrays stay as they are
     missing = seen & ~good
     if missing.any() and good.any():  # the nearest weighted pixel's covariance, scaled by the surface's variance
         _, (iy, ix) = distance_transform_edt(~good.reshape(h, w), return_indices=True)
         near = (iy * w + ix).ravel()[missing]
-        ratio[missing] = 1.0 if var is None else var.ravel()[missing] * weights[near]
-        cov, cov_pose = cov.copy(), None if cov_pose is None else cov_pose.copy()
-        cov[missing] = cov[near]
+        r = 1.0 if var is None else (var.ravel()[missing] * weights[near]).astype(np.float32)[:, None]
+        cov[missing] = per_pixel.cov[near] * r
         if cov_pose is not None:
+            cov_pose = cov_pose.copy()
             cov_pose[missing] = cov_pose[near]
-    return _SmoothFit(lines, cov * ratio[:, None], cov_pose, good, knots)
+    return _SmoothFit(lines, cov, cov_pose, good, knots)
 
 
 def _central_and_smooth(obs, per_pixel: Field, sub, R, t, stage: bool, scale, opts, meta, progress, screen,

@@ -34,6 +34,7 @@ from rigs.raxel_camera import RaxelCamera
 
 from .gauge import canonical_from_working, transform_field
 from .field import Field, _workers, fit_and_score, fit_field
+from .grid_fill import fill_from_grid, grid_pixels
 from .lines import fit_lines, residual_variance, screen_points
 from .observations import MAX_BIAS_RATIO, MIN_POSES, Observations, biased_poses, pose_subset
 from .poses import refine_screen_poses
@@ -86,6 +87,8 @@ class GenericOptions:
     pose_pixels : pixels in the subsample that the poses are solved on
     min_tilt_deg : free poses must differ by at least this rotation (else they count as parallel)
     chunk_pixels : pixels per chunk of the full-field passes (memory)
+    pose_covariance_stride : the poses' part of the covariance is computed exactly on every this
+        many pixels and interpolated between where that is exact enough (:mod:`.grid_fill`); 1: everywhere
     compare : the variants fitted beside ``variant`` for the report (() for speed)
     max_bias_ratio, keep_biased_poses : the model-error rule (:func:`.observations.biased_poses`):
         poses whose decoder's model error exceeds ``max_bias_ratio`` x their noise (or whose
@@ -104,6 +107,7 @@ class GenericOptions:
     pose_pixels: int = 6000
     min_tilt_deg: float = 5.0
     chunk_pixels: int = 200_000
+    pose_covariance_stride: int = 4
     compare: tuple[str, ...] = ("central", "smooth")
     seed: int = 0
     max_bias_ratio: float = MAX_BIAS_RATIO
@@ -480,32 +484,40 @@ def _mode_lines(obs, fld: Field, idx, R, t, screen, modes: Modes):
     return line_changes(P, var, m, L, C, dP), line_changes(P, var, m, L, C, rigid_point_changes(P))
 
 
-def _add_pose_covariance(fld: Field, obs, R, t, screen, modes: Modes, chunk: int, rng) -> dict:
-    """Every ray's covariance gains the poses' and screen's modes minus their rigid part."""
+def _add_pose_covariance(fld: Field, obs, R, t, screen, modes: Modes, chunk: int, rng, stride: int = 4) -> dict:
+    """Every ray's covariance gains the poses' and screen's modes minus their rigid part: computed
+    exactly on every ``stride``-th pixel and where the interpolation between them is not exact
+    enough (:mod:`.grid_fill`), interpolated elsewhere."""
     if modes.count == 0:
         return {"modes": 0}
-    ok = np.flatnonzero(np.isfinite(fld.lines).all(axis=1))
+    w, h = obs.image_size
+    finite = np.isfinite(fld.lines).all(axis=1)
+    ok = np.flatnonzero(finite)
     grid = np.sort(rng.choice(ok, min(len(ok), 4000), replace=False))
     dL, dR = _mode_lines(obs, fld, grid, R, t, screen, modes)
     X = lateral(dR).T  # (n * 4, 6)
     xi = np.linalg.lstsq(X, lateral(dL).T, rcond=None)[0]  # (6, m)
     fld.cov_pose = np.zeros_like(fld.cov)
-    med = []
     step = max(1000, int(chunk * 12 / max(modes.count * obs.n_poses, 1)))  # (m, K, n, 3) stays ~ chunk * 36 floats
 
-    def work(idx):  # chunks of one size (the point tangents compile once), invalid pixels dropped after
-        keep = np.isfinite(fld.lines[idx]).all(axis=1)
-        if not keep.any():
-            return idx[keep], None
-        return idx[keep], mode_covariance(*_mode_inputs(obs, fld, idx, R, t, screen, modes), xi)[keep]
+    def work(idx):  # chunks of one size (the point tangents compile once; the last is padded)
+        n = len(idx)
+        idx = np.concatenate([idx, np.full(step - n, idx[-1])]) if n < step else idx
+        return idx[:n], mode_covariance(*_mode_inputs(obs, fld, idx, R, t, screen, modes), xi)[:n]
 
-    with ThreadPoolExecutor(max_workers=_workers()) as pool:
-        for idx, C in pool.map(work, _chunks(len(fld.lines), step)):
-            if C is None:
-                continue
-            fld.cov_pose[idx] = C
-            med.append(np.sqrt(np.maximum(C[:, 0] + 2 * 600 * C[:, 2] + 600**2 * C[:, 7], 0)))
-    return {"modes": modes.count, "x_sigma_um_at_600mm_median": float(np.median(np.concatenate(med)) * 1e3)}
+    def exact(idx):
+        idx = idx[finite[idx]]
+        with ThreadPoolExecutor(max_workers=_workers()) as pool:
+            for sub, C in pool.map(work, (idx[s:s + step] for s in range(0, len(idx), step))):
+                fld.cov_pose[sub] = C
+        return len(idx)
+
+    n_exact = exact(grid_pixels(h, w, stride))
+    n_exact += exact(fill_from_grid(fld.cov_pose, finite, fld.used, h, w, stride))
+    C = fld.cov_pose[ok]
+    x_sigma = np.sqrt(np.maximum(C[:, 0] + 2 * 600 * C[:, 2] + 600**2 * C[:, 7], 0))
+    return {"modes": modes.count, "x_sigma_um_at_600mm_median": float(np.median(x_sigma) * 1e3),
+            "exact_fraction": n_exact / max(len(ok), 1), "grid_stride_px": stride}
 
 
 def _central_poses(obs, per_pixel: Field, sub, R, t, stage: bool, screen):
@@ -710,7 +722,8 @@ def calibrate_generic(obs: Observations, options: GenericOptions = GenericOption
     wanted = set(VARIANTS) if opts.variant == "recommended" else set(opts.compare) | {opts.variant}
     smooth_weights = _smooth_weights(per_pixel, t) if "smooth" in wanted else None
     info["pose_uncertainty"] = _add_pose_covariance(per_pixel, obs, R, t, screen,
-                                                    Modes(pose_sol, G2[:3, :3] @ G[:3, :3], axis_modes), opts.chunk_pixels, rng)
+                                                    Modes(pose_sol, G2[:3, :3] @ G[:3, :3], axis_modes), opts.chunk_pixels, rng,
+                                                    opts.pose_covariance_stride)
     cam_from_screen = np.repeat(np.eye(4)[None], obs.n_poses, axis=0)
     cam_from_screen[:, :3, :3], cam_from_screen[:, :3, 3] = R, t
     meta["camera_from_screen"] = cam_from_screen.tolist()

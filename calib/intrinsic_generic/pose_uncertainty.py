@@ -49,13 +49,15 @@ class Modes:
     def point_changes(self, S: np.ndarray, directions: np.ndarray) -> np.ndarray:
         """(m, K, n, 3) mm for screen points S (K, n, 2) seen along final-frame ``directions`` (n, 3)."""
         K, n = S.shape[:2]
-        out = []
+        out = np.empty((self.count, K, n, 3))
+        j = 0
         if self.U is not None:
-            dP = self.sol.point_changes(S, np.asarray(directions) @ self.rotation, self.U)
-            out.append(dP @ self.rotation.T)
+            j = self.U.shape[1]
+            out[:j] = self.sol.point_changes(S, np.asarray(directions) @ self.rotation, self.U, self.rotation)
         for e in self.extra:
-            out.append(np.broadcast_to((e @ self.rotation.T)[None, :, None, :], (1, K, n, 3)))
-        return np.concatenate(out) if out else np.zeros((0, K, n, 3))
+            out[j] = (e @ self.rotation.T)[:, None, :]
+            j += 1
+        return out
 
 
 def rigid_point_changes(P: np.ndarray) -> np.ndarray:

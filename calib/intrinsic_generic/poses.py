@@ -38,12 +38,16 @@ class PoseSolution:
     point_tangent: object = None
 
     @float64
-    def point_changes(self, S: np.ndarray, directions: np.ndarray, U: np.ndarray) -> np.ndarray:
+    def point_changes(self, S: np.ndarray, directions: np.ndarray, U: np.ndarray,
+                      rotation: np.ndarray | None = None) -> np.ndarray:
         """(m, K, n, 3) mm: how the working-frame points of screen points ``S`` (K, n, 2) mm, seen
         along ``directions`` (n, 3), move for parameter changes along the m columns of ``U``
-        (P, m) (the flattened parameters ``covariance`` is of)."""
+        (P, m) (the flattened parameters ``covariance`` is of); with ``rotation`` (3, 3), the
+        changes rotated by it (into another frame), in the same compiled call."""
         _, jnp = _jax()
-        return np.asarray(self.point_tangent(jnp.asarray(S), jnp.asarray(np.nan_to_num(directions)), jnp.asarray(U.T)))
+        rot = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
+        return np.asarray(self.point_tangent(jnp.asarray(S), jnp.asarray(np.nan_to_num(directions)), jnp.asarray(U.T),
+                                             jnp.asarray(rot)))
 
 
 def _eliminated_residuals(jnp, P, w, centre):
@@ -207,14 +211,15 @@ def _points(y, S, D, args):
 
 
 def _point_tangent(y, args):
-    """A compiled ``(S, D, U) -> dP`` (m, K, n, 3): the points' changes along the m flat parameter
-    changes U (m, P), in one call."""
+    """A compiled ``(S, D, U, rotation) -> dP`` (m, K, n, 3): the points' changes along the m flat
+    parameter changes U (m, P), rotated by ``rotation`` (3, 3), in one call."""
     import jax
     from jax.flatten_util import ravel_pytree
 
     flat, unravel = ravel_pytree(y)
     tangent = lambda S, D, u: jax.jvp(lambda v: _points(unravel(v), S, D, args), (flat,), (u,))[1]  # noqa: E731
-    return jax.jit(jax.vmap(tangent, in_axes=(None, None, 0)))
+    changes = jax.vmap(tangent, in_axes=(None, None, 0))
+    return jax.jit(lambda S, D, U, rot: changes(S, D, U) @ rot.T)
 
 
 def _screen_estimate(y, args, cost: float, mask, screen):

@@ -94,13 +94,9 @@ def register(cli) -> None:
 
 
 def _cmd_info(args, cli) -> int:
-    from .info import AS_JSON, describe_file
+    from .info import describe_file
 
-    AS_JSON["on"] = bool(args.json)
-    try:
-        print(describe_file(args.file))
-    finally:
-        AS_JSON["on"] = False
+    print(describe_file(args.file, as_json=args.json))
     return 0
 
 

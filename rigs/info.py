@@ -10,9 +10,10 @@ Formats read by another package register a describer here, so that rigs imports 
 (docs/ARCHITECTURE.md)::
 
     from rigs.info import register_describer
-    register_describer((".yml", ".yaml"), describe_opencv_yaml)   # describe(path) -> str
+    register_describer((".yml", ".yaml"), describe_opencv_yaml)   # describe(path, as_json) -> str
 
-Registered describers take precedence over the built-in ones for their suffixes.
+Registered describers take precedence over the built-in ones for their suffixes. ``as_json``
+(``raxel info --json``) asks for a camera model's JSON summary instead of its text.
 """
 
 from __future__ import annotations
@@ -26,16 +27,17 @@ import numpy as np
 __all__ = ["describe_file", "describe_model", "register_describer", "describer_suffixes"]
 
 #: suffix (lower case, with the dot) -> describe(path) -> text, filled by other packages' commands
-_DESCRIBERS: dict[str, Callable[[Path], str]] = {}
+_DESCRIBERS: dict[str, Callable[[Path, bool], str]] = {}
 
 #: formats that only another package can read, and which one (for the message when it has not registered)
 _ELSEWHERE = {".yml": "OpenCV YAML camera models", ".yaml": "OpenCV YAML camera models", ".xml": "OpenCV XML camera models",
               ".cameramodel": "mrcal .cameramodel files"}
 
 
-def register_describer(suffixes, describe: Callable[[Path], str]) -> None:
+def register_describer(suffixes, describe: Callable[[Path, bool], str]) -> None:
     """Let ``raxel info`` describe files ending in ``suffixes`` (e.g. ``(".yml", ".yaml")``) with
-    ``describe(path) -> text``; it raises ``ValueError``/``OSError`` naming the file on bad input."""
+    ``describe(path, as_json) -> text`` (``as_json``: a camera model as its JSON summary, see
+    :func:`describe_model`); it raises ``ValueError``/``OSError`` naming the file on bad input."""
     for suffix in (suffixes,) if isinstance(suffixes, str) else suffixes:
         _DESCRIBERS[suffix.lower() if suffix.startswith(".") else "." + suffix.lower()] = describe
 
@@ -45,8 +47,12 @@ def describer_suffixes() -> list[str]:
     return sorted(_DESCRIBERS)
 
 
-def describe_file(path) -> str:
-    """Text describing ``path``; ``ValueError``/``FileNotFoundError`` naming it when raxel cannot read it."""
+def describe_file(path, as_json: bool = False) -> str:
+    """Text describing ``path``; ``ValueError``/``FileNotFoundError`` naming it when raxel cannot read it.
+
+    as_json : a camera model as its JSON summary (``raxel info --json``) instead of text; other
+        files are described as text either way
+    """
     path = Path(path)
     if not path.exists():
         what = {".json": "camera model file (or other raxel JSON)", ".toml": "rig, target or screens file",
@@ -56,14 +62,14 @@ def describe_file(path) -> str:
         return _describe_folder(path)
     suffix = path.suffix.lower()
     if suffix in _DESCRIBERS:
-        return _DESCRIBERS[suffix](path)
+        return _DESCRIBERS[suffix](path, as_json)
     if suffix in _ELSEWHERE:
         raise ValueError(f"{path}: {_ELSEWHERE[suffix]} are read by calib.pinhole, whose describer is not registered "
                          "(raxel convert reads them)")
     with open(path, "rb") as f:
         magic = f.read(8)
     if magic == b"\x89HDF\r\n\x1a\n":
-        return _describe_hdf5(path)
+        return _describe_hdf5(path, as_json)
     if (magic.startswith((b"\x89PNG", b"\xff\xd8\xff", b"BM")) or magic[:4] in (b"II*\x00", b"MM\x00*")
             or suffix in (".npy", ".dng")):
         return _describe_image(path)
@@ -72,7 +78,7 @@ def describe_file(path) -> str:
     if suffix == ".toml":
         return _describe_toml(path)
     if suffix == ".json":
-        return _describe_json(path)
+        return _describe_json(path, as_json)
     if suffix == ".csv":
         from .robot_poses import read_robot_poses
 
@@ -122,7 +128,7 @@ def _describe_robot_poses(path: Path, poses, kind: str) -> str:
     return "\n".join(lines)
 
 
-def _describe_json(path: Path) -> str:
+def _describe_json(path: Path, as_json: bool) -> str:
     from .fileio import read_json
 
     data = read_json(path)
@@ -130,7 +136,7 @@ def _describe_json(path: Path) -> str:
     if fmt.startswith("raxel.camera."):
         from .camera import load_camera
 
-        return describe_model(load_camera(path), path, fmt)
+        return describe_model(load_camera(path), path, fmt, as_json=as_json)
     if fmt == "raxel.robot-poses":
         from .robot_poses import read_robot_poses
 
@@ -182,7 +188,7 @@ def _values(data: dict, prefix: str = "", limit: int = 60) -> list[str]:
     return lines
 
 
-def _describe_hdf5(path: Path) -> str:
+def _describe_hdf5(path: Path, as_json: bool) -> str:
     import h5py
 
     try:
@@ -206,17 +212,13 @@ def _describe_hdf5(path: Path) -> str:
     from .camera import load_camera  # camera models in HDF5 (the raxel model) register their loader
 
     cam = load_camera(path)
-    return describe_model(cam, path, cam.to_dict().get("format", ""))
+    return describe_model(cam, path, cam.to_dict().get("format", ""), as_json=as_json)
 
 
-#: ``raxel info --json``: camera models as their JSON summary instead of text (set by the command)
-AS_JSON = {"on": False}
-
-
-def describe_model(cam, path, fmt: str = "") -> str:
+def describe_model(cam, path, fmt: str = "", *, as_json: bool = False) -> str:
     """A camera model's text summary (:func:`rigs.camera_summary.describe_camera`), or with
-    ``raxel info --json`` its JSON summary."""
-    if AS_JSON["on"]:
+    ``as_json`` (``raxel info --json``) its JSON summary (``cam.to_dict()``)."""
+    if as_json:
         return json.dumps(cam.to_dict(), indent=1, default=str)
     from .camera_summary import describe_camera
 

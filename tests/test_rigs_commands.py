@@ -241,7 +241,7 @@ def test_info_on_files_it_cannot_read_names_them(tmp_path, capsys):
         with pytest.raises(ValueError, match="cam.yml: OpenCV YAML camera models are read by calib.pinhole"):
             describe_file(yml)
         # another package (calib.pinhole) registers the formats only it reads
-        register_describer((".yml", ".yaml"), lambda p: f"opencv model {p.name}")
+        register_describer((".yml", ".yaml"), lambda p, as_json: f"opencv model {p.name}")
         assert describe_file(yml) == "opencv model cam.yml"
     finally:
         _DESCRIBERS.clear()
@@ -311,3 +311,23 @@ def test_info_shows_an_embedded_file_as_its_first_line(tmp_path, capsys):
     assert cli.main(["info", str(path)]) == 0
     out = capsys.readouterr().out
     assert "target_toml: format = \"raxel.target\" ... (3 lines)" in out and "type = " not in out
+
+
+def test_info_json_is_an_argument_not_module_state(tmp_path):
+    """``raxel info --json`` reaches every camera-model describer (built-in JSON and HDF5, and the
+    OpenCV YAML one calib.pinhole registers) as an argument: the module keeps no switch between calls."""
+    from pathlib import Path
+
+    import rigs.info
+    from calib.pinhole.interchange import save_pinhole
+    from rigs.camera import load_camera
+    from rigs.info import describe_file
+
+    model = Path("rigs/models/rpi_hq_cam1.json")
+    assert json.loads(describe_file(model, as_json=True))["format"] == "raxel.camera.pupil-shift"
+    assert "focal length fx 3861.40" in describe_file(model)   # the next call, text again: nothing left set
+    yml = tmp_path / "cam.yml"
+    cli.main(["info", str(model)])   # registers calib.pinhole's describers
+    save_pinhole(load_camera(model).pinhole, yml)
+    assert json.loads(describe_file(yml, as_json=True))["image_size"] == [4056, 3040]
+    assert "focal length" in describe_file(yml) and not hasattr(rigs.info, "AS_JSON")

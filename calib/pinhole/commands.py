@@ -24,14 +24,14 @@ def register(cli) -> None:
     register_describer((".yml", ".yaml", ".xml", ".cameramodel"), _describe_model_file)
 
 
-def _describe_model_file(path) -> str:
-    """``raxel info`` text of an OpenCV YAML/XML or mrcal ``.cameramodel`` camera model."""
+def _describe_model_file(path, as_json: bool) -> str:
+    """``raxel info`` text (or JSON summary) of an OpenCV YAML/XML or mrcal ``.cameramodel`` camera model."""
     from rigs.info import describe_model
 
     from .interchange import load_pinhole
 
     return describe_model(load_pinhole(path), path, "OpenCV " + path.suffix.lstrip(".").upper()
-                          if path.suffix.lower() != ".cameramodel" else "mrcal .cameramodel")
+                          if path.suffix.lower() != ".cameramodel" else "mrcal .cameramodel", as_json=as_json)
 
 
 # ----------------------------------------------------------------------------------------------

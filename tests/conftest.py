@@ -18,6 +18,12 @@ def rng():
     return np.random.default_rng(12345)
 
 
+@pytest.fixture
+def quiet(monkeypatch):
+    """No progress bars (``RAXEL_PROGRESS=0``) in a command's output that the test reads."""
+    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+
+
 def shared_data(name: str) -> Path:
     """Path of a folder of ../shared/data, or skip the test with the reason."""
     path = SHARED_DATA / name

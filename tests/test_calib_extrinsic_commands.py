@@ -14,9 +14,7 @@ from rigs.capture import write_sensor_image
 from rigs.images import read_grey
 
 
-@pytest.fixture(autouse=True)
-def quiet(monkeypatch):
-    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+pytestmark = pytest.mark.usefixtures("quiet")   # conftest.quiet: no progress bars in the output read
 
 
 @pytest.fixture(scope="module")

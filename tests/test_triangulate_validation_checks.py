@@ -22,9 +22,7 @@ from triangulate.shots import simulate_validation_shots, target_poses_in_bin
 TARGET = Target(type="aruco-grid", dictionary="DICT_4X4_50", markers=(4, 3), marker_mm=40.0, separation_mm=10.0, name="t")
 
 
-@pytest.fixture(autouse=True)
-def quiet(monkeypatch):
-    monkeypatch.setenv("RAXEL_PROGRESS", "0")
+pytestmark = pytest.mark.usefixtures("quiet")   # conftest.quiet: no progress bars in the output read
 
 
 @pytest.fixture(scope="module")

@@ -4,6 +4,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from calib.intrinsic_generic.synthetic import registration_arrays, stage_scene_poses, tilted_poses, wavy_pupil_lens, write_registration
 from patterns import PoseDecoding, make_sequence
@@ -99,11 +101,41 @@ def test_verdict_names_the_cause_beyond_the_noise():
     variants = {"per-pixel": SimpleNamespace(normalized_rms=1.01), "central": SimpleNamespace(normalized_rms=3.4)}
     result = SimpleNamespace(variants=variants, info={"model_error": {"excluded": []}})
     v = generic_verdict(result, "central", None)
-    assert v["status"] == "beyond the noise" and "3.4x the noise" in v["text"] and "central variant cannot follow" in v["cause"]
+    assert v["status"] == "beyond the noise" and v["text"].startswith("3.4x beyond the noise")
+    assert "central variant cannot follow" in v["cause"]
     assert generic_verdict(result, "per-pixel", None)["status"] == "within the noise"
-    cv = SimpleNamespace(normalised_rms=2.5, noise_limited=False, match="bow")
+    cv = SimpleNamespace(normalised_rms=2.5, diff_normalised=1.0, match="bow")
     v = generic_verdict(result, "per-pixel", cv)
     assert v["status"] == "beyond the noise" and "bow" in v["cause"] and v["normalized_rms_held_out"] == 2.5
+    assert v["text"].startswith("2.5x beyond the noise") and "held-out poses 2.50 > 1.2 allowed" in v["text"]
+
+
+@given(fit=st.floats(0.5, 3.0), held=st.floats(0.5, 3.0), halves=st.floats(0.5, 3.0), cross=st.booleans())
+def test_generic_verdict_is_the_one_noise_verdict(fit, held, halves, cross):
+    """calib generic's verdict is rigs.verdict.noise_verdict's record (the one calib extrinsic and
+    validate aruco write: same keys, same "N x beyond the noise" text), with the rule of
+    calib.intrinsic_generic.crossval: within the noise exactly when the fit and the held-out poses
+    are within NOISE_RMS and the even/odd halves within NOISE_DIFF; N is the worst figure beyond."""
+    from types import SimpleNamespace
+
+    from calib.intrinsic_generic.commands import generic_verdict
+    from calib.intrinsic_generic.crossval import NOISE_DIFF, NOISE_RMS
+    from rigs.verdict import noise_verdict
+
+    result = SimpleNamespace(variants={"per-pixel": SimpleNamespace(normalized_rms=fit)}, info={})
+    cv = SimpleNamespace(normalised_rms=held, diff_normalised=halves, match="none") if cross else None
+    v = generic_verdict(result, "per-pixel", cv)
+    assert set(noise_verdict(1.0, 1.5)) <= set(v) and v["limit"] == NOISE_RMS
+    within = fit <= NOISE_RMS and (not cross or (held <= NOISE_RMS and halves <= NOISE_DIFF))
+    assert v["status"] == ("within the noise" if within else "beyond the noise")
+    figures = [(fit, NOISE_RMS)] + ([(held, NOISE_RMS), (halves, NOISE_DIFF)] if cross else [])
+    if within:
+        assert v["text"].startswith("within the noise (") and v["cause"] is None
+    else:
+        worst = max(x for x, lim in figures if x > lim)
+        assert v["text"].startswith(f"{worst:.1f}x beyond the noise (") and "likeliest cause: " in v["text"]
+        assert v["normalized_rms"] == pytest.approx(worst)
+    assert ("not cross-validated" in v["text"]) is (not cross)
 
 
 def _truth_pinhole_rms(cam, depths_mm) -> float:

@@ -286,18 +286,22 @@ def _print_cross_validation(cv) -> None:
 
 
 def generic_verdict(result, variant: str, cv=None) -> dict:
-    """The one line a person acts on: the written variant's fit and (when cross-validated) the
-    held-out poses against what the decoder's sigma predicts, and the likeliest cause beyond it."""
-    from .crossval import NOISE_RMS
+    """The one line a person acts on (:func:`rigs.verdict.noise_verdict`): the written variant's fit
+    and, when cross-validated, the held-out poses and the two halves of the poses against what the
+    decoder's sigma predicts (the limits of :mod:`.crossval`), and the likeliest cause beyond it.
+    The record adds ``normalized_rms_fit`` and ``normalized_rms_held_out`` (None without
+    cross-validation)."""
+    import numpy as np
+
+    from rigs.verdict import noise_verdict
+
+    from .crossval import NOISE_DIFF, NOISE_RMS
 
     fit = float(result.variants[variant].normalized_rms)
     held = None if cv is None else float(cv.normalised_rms)
-    worst = max(fit, held if held is not None else 0.0)
-    within = worst <= NOISE_RMS and (cv is None or cv.noise_limited)
-    excluded = (result.info.get("model_error") or {}).get("excluded") or []
-    if within:
-        cause = None
-    elif cv is not None and cv.match != "none":
+    halves = None if cv is None or not np.isfinite(cv.diff_normalised) else float(cv.diff_normalised)
+    figures = {} if cv is None else {"held-out poses": (held, NOISE_RMS), "even vs odd poses": (halves, NOISE_DIFF)}
+    if cv is not None and cv.match != "none":
         cause = f"the screen is not as declared: {cv.match} explains the held-out residuals (see cross-validation)"
     elif held is not None and held > NOISE_RMS >= fit:
         cause = "the model follows each pose but does not predict held-out ones: too few or too similar poses"
@@ -306,16 +310,14 @@ def generic_verdict(result, variant: str, cv=None) -> dict:
     else:
         cause = ("the decoder's sigma is too small for these captures (lossy files, a changing exposure, a moving "
                  "screen) or the poses moved during a sequence")
-    ratio = worst / NOISE_RMS
-    parts = [f"fit {fit:.2f}"] + ([f"held-out poses {held:.2f}"] if held is not None else [])
-    text = (f"within the noise ({', '.join(parts)} x what the decoder's sigma predicts)" if within else
-            f"{worst:.1f}x the noise ({', '.join(parts)}; {ratio:.1f}x the {NOISE_RMS:g} allowed); likeliest cause: {cause}")
-    if cv is None:
-        text += "; not cross-validated: a model error that fits every pose alike is not seen (--cross-validate)"
+    notes = [] if cv is not None else ["not cross-validated: a model error that fits every pose alike is not seen "
+                                       "(--cross-validate)"]
+    excluded = (result.info.get("model_error") or {}).get("excluded") or []
     if excluded:
-        text += f"; {len(excluded)} biased pose(s) left out"
-    return {"status": "within the noise" if within else "beyond the noise", "normalized_rms_fit": fit,
-            "normalized_rms_held_out": held, "limit": NOISE_RMS, "cause": cause, "text": text}
+        notes.append(f"{len(excluded)} biased pose(s) left out")
+    v = noise_verdict(fit, NOISE_RMS, cause=cause, predicted_by="the decoder's sigma", note="; ".join(notes),
+                      figures=figures)
+    return dict(v, normalized_rms_fit=fit, normalized_rms_held_out=held)
 
 
 def _cmd_calib_generic(args, cli) -> int:

@@ -8,9 +8,14 @@ renamed), with ``<name>`` the sequence's file name of the frame (``NNNN.png`` by
 frame is shown and settles.
 
 Beside the pose folder, ``CAPDIR/<camera>/<pose>.capture.json`` (``raxel.capture-pose`` v1, see
-docs/FORMATS.md) holds the settings and every frame's metadata. A pose is resumed at its first
-frame missing in any camera; it is refused when the stored settings (exposure, gain, sequence,
-file type) differ from the new ones, so one pose never mixes two exposures.
+docs/FORMATS.md) holds the settings and every frame's metadata. It is written when the pose
+starts (its settings, before any frame), every :data:`METADATA_EVERY` frames, at the pose's end
+and when the run stops (a refused capture, Ctrl-C, a lost camera) - not after every frame (it
+grows with the frames: rewriting it each time cost ~4 ms a frame at 96 frames). A pose is resumed
+at its first frame missing in any camera's files or metadata: a run killed outright (no cleanup)
+redoes the frames since the last write, to the same files. It is refused when the stored settings
+(exposure, gain, sequence, file type) differ from the new ones, so one pose never mixes two
+exposures.
 
 Checks of every capture (:class:`CaptureChecks`); the first failure stops the run with
 :class:`CaptureRefused` naming the camera, pose and frame, and the frame is not written:
@@ -45,6 +50,10 @@ __all__ = ["CaptureChecks", "CaptureRefused", "PoseCapture", "capture_pose", "po
            "POSE_FORMAT", "trigger_all"]
 
 POSE_FORMAT = "raxel.capture-pose"
+
+#: the pose's metadata file is rewritten every this many frames (and at the pose's end or stop):
+#: what a run killed outright redoes at most
+METADATA_EVERY = 16
 
 
 def _has_extension(name: str) -> bool:
@@ -138,6 +147,7 @@ class _CameraWriter:
         self.name, self.pose, self.folder, self.meta_path, self.meta = name, pose, folder, meta_path, meta
         self.names, self.checks, self.noise = names, checks, noise
         self.previous = None   # (frame, image) of the previous capture of this run
+        self.unsaved = 0       # frames written since the metadata file was
 
     def where(self, frame) -> str:
         return f"camera {self.name}, pose {self.pose}, frame {frame.index:04d}"
@@ -175,7 +185,7 @@ class _CameraWriter:
                                      f"or the frame had not settled (longer --settle-ms; raxel capture latency)")
 
     def write(self, frame, enc: EncodedFrame, changed: bool) -> None:
-        from rigs.fileio import atomic_path, write_json
+        from rigs.fileio import atomic_path
 
         self.check(frame, enc, changed)
         name = self.names[frame.index]
@@ -189,8 +199,17 @@ class _CameraWriter:
             self.meta["reported"] = {k: m[k] for k in ("exposure_us", "gain") if k in m}
         self.meta["frames"][f"{frame.index:04d}"] = {"file": name, **m}
         self.meta["complete"] = len(self.meta["frames"]) == len(self.names)
-        write_json(self.meta_path, self.meta)
+        self.unsaved += 1
+        if self.unsaved >= METADATA_EVERY or self.meta["complete"]:
+            self.save()
         self.previous = (frame, enc.image)
+
+    def save(self) -> None:
+        """Write the pose's metadata file (atomically) with every frame written so far."""
+        from rigs.fileio import write_json
+
+        write_json(self.meta_path, self.meta)
+        self.unsaved = 0
 
 
 def _first_missing(sequence, cameras, capdir: Path, pose: str, names: dict[int, str], metas: dict) -> int:
@@ -290,6 +309,8 @@ def capture_pose(player, cameras: dict[str, Camera], specs: dict[str, str], sequ
         noise = {name: _change(a[name].image, b[name].image) for name in cameras}
         writers = {name: _CameraWriter(name, pose, capdir / name / pose, pose_metadata_path(capdir, name, pose), metas[name],
                                        names, checks, noise[name]) for name in cameras}
+        for w in writers.values():   # the settings before any frame: a run killed from here on can be resumed
+            w.save()
         write_pools = {name: ThreadPoolExecutor(1, thread_name_prefix=f"write-{name}") for name in cameras}
         pending = []
         try:
@@ -319,6 +340,9 @@ def capture_pose(player, cameras: dict[str, Camera], specs: dict[str, str], sequ
         finally:
             for p in write_pools.values():
                 p.shutdown(wait=True)
+            for w in writers.values():   # stopped or done: the metadata of every frame written
+                if w.unsaved:
+                    w.save()
     n = total - start
     return PoseCapture(pose, n, start, total, elapsed / n, settle_s,
                        {name: s / max(1, n - 1) for name, s in cam_seconds.items()}, show_seconds / max(1, n - 1))

@@ -122,18 +122,28 @@ def test_killed_mid_pose_resumes_to_the_same_files(frames, player, tmp_path):
         return ["capture", "patterns", "--sequence", str(frames / "sequence.json"), "--player", player, "--pose", "pose_00",
                 "-o", str(out), "--settle-ms", "25", "--camera", f"cam0={sim('cam0')}", "--camera", f"cam1={sim('cam1')}"]
 
+    from capture.pattern_capture import METADATA_EVERY
+
     proc = subprocess.Popen([sys.executable, "-m", "cli"] + args(capdir), cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE)
-    deadline = time.time() + 60
-    while len(list((capdir / "cam1" / "pose_00").glob("*.png"))) < 12 and time.time() < deadline:
+    def saved(cam):   # frames the metadata file lists (written every METADATA_EVERY frames)
+        try:
+            return len(json.loads((capdir / cam / "pose_00.capture.json").read_text())["frames"])
+        except (OSError, ValueError, KeyError):
+            return 0
+
+    deadline = time.time() + 120
+    while min(saved("cam0"), saved("cam1")) < METADATA_EVERY and time.time() < deadline:
         time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)   # no cleanup at all: the worst case
     proc.wait()
     done = len(list((capdir / "cam0" / "pose_00").glob("*.png")))
-    assert 12 <= done < 38
+    assert METADATA_EVERY <= done < 38
     code, out, err = run_cli(args(capdir))
     assert code == 0, err
-    assert "resumed at frame" in out
+    # the frames since the metadata's last write (every METADATA_EVERY frames) are redone, to the same files
+    resumed = int(out.split("resumed at frame ")[1].split()[0].rstrip(",);"))
+    assert METADATA_EVERY <= resumed <= done
     # the files an uninterrupted capture writes, nothing else (no temporaries), read by raxel decode
     code, out, err = run_cli(args(ref))
     assert code == 0, err
@@ -268,3 +278,52 @@ def test_status_distances_tilts_and_whats_missing(frames, player, tmp_path):
     # the cached decodes make a second status instant, and it says the same
     code, again, err = run_cli(["capture", "status", str(capdir)])
     assert code == 0 and again.split("coverage maps")[0] in out
+
+
+def test_pose_metadata_written_at_start_every_n_frames_and_on_stop(frames, player, tmp_path, monkeypatch):
+    """The pose's metadata file is not rewritten after every frame (it grows with them: ~4 ms a frame
+    at 96 frames): at the start (the settings), every METADATA_EVERY frames, at the end - and when
+    the run stops (here Ctrl-C after 20 frames) with every frame written, so the resume starts
+    right after them and the pose ends complete."""
+    from pathlib import Path
+
+    import rigs.fileio
+    from capture.cameras import open_camera
+    from capture.pattern_capture import METADATA_EVERY, CaptureChecks, capture_pose, pose_metadata_path, read_pose_metadata
+    from capture.player_client import PlayerClient
+    from patterns import load_sequence
+
+    from capture_rig import FAKES
+
+    monkeypatch.syspath_prepend(str(FAKES))
+    monkeypatch.setenv("FAKE_PICAMERA2_SIZE", "64x48")
+    sys.modules.pop("picamera2", None)
+    seq = load_sequence(frames / "sequence.json")
+    writes = []
+    real = rigs.fileio.write_json
+    monkeypatch.setattr(rigs.fileio, "write_json", lambda path, data: (writes.append(Path(path).name), real(path, data))[1])
+    meta_path = pose_metadata_path(tmp_path, "pi", "pose_00")
+
+    def run(stop_after=None):
+        def progress(n, seen=[0]):
+            seen[0] += n
+            if seen[0] == stop_after:
+                raise KeyboardInterrupt
+        # the fake sees no monitor: its frames do not follow the pattern, so that check is off here
+        return capture_pose(PlayerClient(player), {"pi": cam}, {"pi": "picamera2:0"}, seq, frames / "sequence.json",
+                            tmp_path, "pose_00", settle_s=0.0, exposure_us=20000, gain=1.0,
+                            checks=CaptureChecks(frozen=False), progress=progress)
+
+    with open_camera("picamera2:0") as cam:
+        with pytest.raises(KeyboardInterrupt):
+            run(stop_after=20)
+        meta = read_pose_metadata(meta_path)
+        assert sorted(meta["frames"]) == sorted(f"{f.index:04d}" for f in seq.frames[:20]) and not meta["complete"]
+        assert len(list((tmp_path / "pi" / "pose_00").iterdir())) == 20
+        assert writes.count(meta_path.name) == 1 + 20 // METADATA_EVERY + 1   # start, frame 16, the stop
+        writes.clear()
+        done = run()
+        assert done.resumed_from == 20 and done.captured == len(seq.frames) - 20
+        assert writes.count(meta_path.name) == 1 + (len(seq.frames) - 20) // METADATA_EVERY + 1   # start, 16, the end
+    assert read_pose_metadata(meta_path)["complete"] and len(read_pose_metadata(meta_path)["frames"]) == len(seq.frames)
+    sys.modules.pop("picamera2", None)

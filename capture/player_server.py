@@ -387,6 +387,15 @@ class _Handler(BaseHTTPRequestHandler):
     def log_message(self, format, *args):  # quiet: the command prints what matters
         pass
 
+    def setup(self):
+        super().setup()
+        import socket
+
+        # headers and body are two writes: on a kept-alive connection Nagle + the client's delayed ACK
+        # hold the body ~40 ms (measured on loopback: 44 ms median with HTTP/1.1, 0.4 ms with this).
+        # HTTP/1.0 closes after each answer, which flushes (1.0 ms either way); this keeps it so.
+        self.request.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
     def _send(self, status: int, body: bytes, content_type: str, cache: str = "no-store") -> None:
         self.send_response(status)
         self.send_header("Content-Type", content_type)

@@ -267,6 +267,29 @@ def test_headless_page_presents_after_its_delay(headless, player, frames_dir, ca
     assert state["screen"] == [W, H] and state["frames"] == 26
 
 
+@pytest.mark.parametrize("protocol", ["HTTP/1.0", "HTTP/1.1"])
+def test_requests_answer_without_the_delayed_ack_stall(frames_dir, monkeypatch, protocol):
+    """The server writes headers and body separately: on a kept-alive connection (HTTP/1.1) without
+    TCP_NODELAY, Nagle and the client's delayed ACK hold every answer ~40 ms (the camera agent's old
+    stall). Median of 30 requests on one client connection well under that, whatever the version."""
+    import http.client
+
+    from capture.player_server import _Handler
+
+    monkeypatch.setattr(_Handler, "protocol_version", protocol)
+    with serve(frames_dir, "127.0.0.1", 0) as handle:
+        host, port = handle.url.split("//")[1].rstrip("/").split(":")
+        conn = http.client.HTTPConnection(host, int(port), timeout=5)   # reconnects when the server closes
+        times = []
+        for _ in range(30):
+            t0 = time.perf_counter()
+            conn.request("GET", "/api/state")
+            assert json.loads(conn.getresponse().read())["format"] == "raxel.player-state"
+            times.append(time.perf_counter() - t0)
+        conn.close()
+    assert np.median(times) < 0.02, f"median {1e3 * np.median(times):.1f} ms"
+
+
 def test_headless_page_says_it_runs_without_a_browser(player, capsys):
     page = HeadlessPage(player.url).start()
     page.close()

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["read_grey", "is_image_file", "IMAGE_EXTENSIONS", "to_uint8", "check_image_size", "block_artifacts",
-           "lossy_compression"]
+           "lossy_compression", "more_than_8_bits"]
 
 
 #: image file extensions every command reads: OpenCV's image readers, DNG (rawpy) and NPY
@@ -130,10 +130,25 @@ def block_artifacts(image: np.ndarray) -> float:
     return float(np.mean(ratios))
 
 
+def more_than_8_bits(image: np.ndarray) -> bool:
+    """Whether the pixel values carry more than 8 bits: not 8-bit data, nor 8-bit data stored in 16
+    bits (every value <= 255, or a multiple of 256 or of 257), nor integer at all (float). A baseline
+    JPEG decodes to 8 bits, so such an image was not saved from one."""
+    g = np.asarray(image)
+    if g.dtype == np.uint8:
+        return False
+    if not np.issubdtype(g.dtype, np.integer):
+        return True
+    return bool(g.max() > 255 and np.any(g % 256) and np.any(g % 257))
+
+
 def lossy_compression(path, image: np.ndarray | None = None) -> str | None:
     """Why the capture ``path`` carries a compression error that a noise model from the image
-    itself does not see ('JPEG file', or the block artifacts a lossless file kept from an earlier
-    JPEG), or None when it looks lossless."""
+    itself does not see ('JPEG file', or the block artifacts an 8-bit lossless file kept from an
+    earlier JPEG), or None when it looks lossless. An image with more than 8 bits per pixel
+    (:func:`more_than_8_bits`: a 10-16-bit capture) is lossless here whatever its block statistic:
+    content near an 8-pixel period moves :func:`block_artifacts` beyond its limit (a 16-bit PNG of
+    the simulator at 1.10), and no 8-bit JPEG decode holds such values."""
     path = Path(path)
     if path.suffix.lower() in (".jpg", ".jpeg", ".jpe", ".jfif"):
         return "JPEG file"
@@ -141,6 +156,8 @@ def lossy_compression(path, image: np.ndarray | None = None) -> str | None:
         if path.suffix.lower() in (".npy", ".dng"):
             return None
         image = read_grey(path)
+    if more_than_8_bits(image):
+        return None
     ratio = block_artifacts(image)
     if ratio > BLOCK_ARTIFACT_LIMIT:
         return f"8 x 8 block artifacts ({ratio:.2f}x the other pixel steps: it was JPEG-compressed before)"

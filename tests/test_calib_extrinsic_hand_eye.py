@@ -79,14 +79,16 @@ def test_opencv_seed_and_prediction_of_one_view_agree_with_the_truth():
 
 
 def test_robot_pose_corrections_bring_the_hand_eye_closer_and_name_a_bad_pose():
-    # robot 0.05 mm / 0.01 deg per axis, pose 4 off by 0.6 mm more: trusting the robot puts the
-    # pose errors into the camera; with the prior it is closer, and pose 4 is named
+    # robot 0.05 mm / 0.01 deg per axis, pose 4 off by 1 mm more: trusting the robot puts the
+    # pose errors into the camera; with the prior it is closer, and pose 4 is named (bad poses by
+    # the eye-to-hand rule, the correction's 6-dof length beyond the 3-sigma quantile 4.57: a
+    # 0.6 mm shift reaches 4.1 here, flagged only by the per-axis rule of the former eye-in-hand solver)
     cell = hand_eye_cell(12, seed=0)
     rng = np.random.default_rng(1)
     obs = observe(cell, 0.1, rng)
     noisy = perturb_poses(cell.poses, rng, translation_mm=0.05, rotation_rad=np.deg2rad(0.01))
     B = noisy.base_from_ee.copy()
-    B[4, :3, 3] += [0.6, 0.0, 0.0]
+    B[4, :3, 3] += [1.0, 0.0, 0.0]
     noisy = type(noisy)(noisy.indices, B, noisy.ee_from_target)
     plain = calibrate_eye_in_hand(cell.rig, cell.target, noisy, obs)
     fixed = calibrate_eye_in_hand(cell.rig, cell.target, noisy, obs, robot_sigma=(0.05, 0.01))

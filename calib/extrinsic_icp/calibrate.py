@@ -40,7 +40,7 @@ from rigs.transforms import rotvec_to_matrix
 
 from .crossval import HeldOut, leave_one_out, summarise
 from .observations import check_observations
-from .refine import RayRows, leave_out_refits, refine_rig_extrinsics
+from .refine import EXACT, RayRows, RobotModel, leave_out_refits, refine_rig_extrinsics
 from .robot_checks import Consistency, consistency, expected_variance_mm2
 from .robot_world import mount_seed
 
@@ -67,6 +67,11 @@ class ExtrinsicOptions:
     robot_sigma_mm, robot_sigma_deg : the robot's accuracy (per axis: flange position in the base
         frame, orientation about the flange): in the consistency test and the correction's prior
     correct_robot_poses : estimate a 6-DoF correction of every robot pose jointly (``refine``)
+    correct_joint_offsets : instead, estimate a zero offset of every joint, the poses computed from
+        ``kinematics`` and the poses' joint angles (``RobotPoses.joints_rad``), prior ``joint_sigma_deg``
+    kinematics : the robot's kinematic model (``rigs.kinematics.Kinematics``) for ``correct_joint_offsets``
+    joint_sigma_deg : the joint offsets' prior, deg (one value, or one per joint)
+    poses_inverted : the robot poses are ``ee_from_base`` (the eye-in-hand dual problem, ``hand_eye.py``)
     bad_pose_sigma : corrections beyond this many sigma of the prior flag a bad pose
     consistency_p, consistency_allowance : the chi-square test of :mod:`.robot_checks`
     cross_validate : leave-one-pose-out prediction of every pose's corners (``cross_validation``)
@@ -86,6 +91,10 @@ class ExtrinsicOptions:
     robot_sigma_mm: float = 0.5
     robot_sigma_deg: float = 0.1
     correct_robot_poses: bool = False
+    correct_joint_offsets: bool = False
+    kinematics: object = None
+    joint_sigma_deg: float | tuple = 0.1
+    poses_inverted: bool = False
     bad_pose_sigma: float = 3.0
     consistency_p: float = 1e-6
     consistency_allowance: float = 2.0
@@ -314,28 +323,58 @@ def _rows(cams: list[_Camera], poses: RobotPoses, scales, keep, held_out: int | 
                    np.concatenate([c.pose_row for c in cams]))
 
 
-def corrected_poses(poses: RobotPoses, corrections) -> RobotPoses:
-    """``poses`` with the kinematic corrections (P, 6) applied: translation (mm, base frame) added,
-    rotation vector (rad) applied about the flange (``refine``'s model)."""
+def robot_model(options: ExtrinsicOptions) -> RobotModel:
+    """The refinement's robot model for ``options``: per-pose corrections, joint offsets or exact."""
+    if options.correct_joint_offsets:
+        return RobotModel("joints", options.poses_inverted, kinematics=options.kinematics,
+                          joint_sigma_rad=tuple(np.radians(np.atleast_1d(options.joint_sigma_deg)).tolist()))
+    if options.correct_robot_poses:
+        return RobotModel("poses", options.poses_inverted, options.robot_sigma_mm, np.radians(options.robot_sigma_deg))
+    return RobotModel("exact", options.poses_inverted)
+
+
+def corrected_poses(poses: RobotPoses, corrections, model: RobotModel | None = None) -> RobotPoses:
+    """``poses`` as the refinement's robot ``model`` sees them with ``corrections``: "poses": (P, 6)
+    per pose, translation (mm) and rotation vector (rad) applied as ``refine`` does (eye-to-hand:
+    the translation added in the base frame, the rotation about the flange; inverted: ``[exp(w) | t]``
+    on the left); "joints": (J,) rad offsets, the poses ``forward(kinematics, joints + offsets)``
+    (inverted for the dual problem); "exact": ``poses``. ``model`` None: eye-to-hand "poses"."""
+    from rigs.kinematics import forward
+
+    kind, inverted = ("poses", False) if model is None else (model.kind, model.inverted)
+    if corrections is None or kind == "exact":
+        return poses
+    c = np.array(corrections, dtype=float)
+    if kind == "joints":
+        T = forward(model.kinematics, poses.joints_rad + c)
+        return poses.replace(base_from_ee=np.array([invert(t) for t in T]) if inverted else T)
     T = poses.base_from_ee.copy()
-    for k, c in enumerate(np.array(corrections, dtype=float)):
-        T[k, :3, :3] = T[k, :3, :3] @ rotvec_to_matrix(c[3:])
-        T[k, :3, 3] += c[:3]
+    for k, ck in enumerate(c):
+        dR = rotvec_to_matrix(ck[3:])
+        if inverted:
+            T[k, :3, :3], T[k, :3, 3] = dR @ T[k, :3, :3], dR @ T[k, :3, 3] + ck[:3]
+        else:
+            T[k, :3, :3] = T[k, :3, :3] @ dR
+            T[k, :3, 3] += ck[:3]
     return poses.replace(base_from_ee=T)
 
 
 @dataclass(frozen=True)
 class KinematicCorrection:
-    """The per-pose robot correction (``ExtrinsicOptions.correct_robot_poses``).
+    """The robot correction (``ExtrinsicOptions.correct_robot_poses`` or ``correct_joint_offsets``),
+    in both modes as the change of the robot's ``base_from_ee`` (true = the reported pose moved by
+    the translation, base frame, and turned about the flange by the rotation).
 
     indices : (P,) robot pose indices
     translation_mm : (P, 3) correction of each flange position (base frame)
     rotation_deg : (P, 3) rotation vector of each flange orientation correction (degrees, flange frame)
-    sigma_units : (P,) the 6-vector's Mahalanobis length under the prior
+    sigma_units : (P,) the 6-vector's Mahalanobis length under the pose prior (NaN for joint offsets)
     bad_poses : {index: reason}: corrections beyond ``bad_pose_sigma`` of the prior (the 6-dof
         chi-square quantile of that two-sided sigma level)
     before : {camera: {"rmse_mm", "max_mm", "base_from_camera"}} without the correction (Table 1 before)
     sigma_mm, sigma_deg : the prior
+    joint_offsets_deg, joint_offsets_sigma_deg : (J,) the estimated joint offsets and their standard
+        deviations (deg), or None (per-pose corrections); joint_prior_deg (J,); kinematics: its name
     """
 
     indices: np.ndarray
@@ -346,11 +385,21 @@ class KinematicCorrection:
     before: dict[str, dict]
     sigma_mm: float
     sigma_deg: float
+    joint_offsets_deg: np.ndarray | None = None
+    joint_offsets_sigma_deg: np.ndarray | None = None
+    joint_prior_deg: np.ndarray | None = None
+    kinematics: str | None = None
 
     def summary(self) -> dict:
-        return {"sigma_mm": self.sigma_mm, "sigma_deg": self.sigma_deg,
+        joints = None
+        if self.joint_offsets_deg is not None:
+            joints = {"kinematics": self.kinematics, "offsets_deg": self.joint_offsets_deg.tolist(),
+                      "sigma_deg": self.joint_offsets_sigma_deg.tolist(), "prior_deg": self.joint_prior_deg.tolist()}
+        return {"model": "joint offsets" if joints else "pose corrections", "joint_offsets": joints,
+                "sigma_mm": self.sigma_mm, "sigma_deg": self.sigma_deg,
                 "bad_poses": {str(k): v for k, v in self.bad_poses.items()},
-                "poses": {str(int(i)): {"translation_mm": t.tolist(), "rotation_deg": r.tolist(), "sigma_units": float(m)}
+                "poses": {str(int(i)): {"translation_mm": t.tolist(), "rotation_deg": r.tolist(),
+                                        "sigma_units": float(m) if np.isfinite(m) else None}
                           for i, t, r, m in zip(self.indices, self.translation_mm, self.rotation_deg, self.sigma_units)},
                 "before": {n: {"rmse_mm": v["rmse_mm"], "max_mm": v["max_mm"],
                                "base_from_camera": np.asarray(v["base_from_camera"]).tolist()}
@@ -370,16 +419,19 @@ class _State:
     steps: int = 0
     converged: bool = True
     corrections: np.ndarray | None = None
+    corrections_sigma: np.ndarray | None = None
 
 
-def _refine(cams, poses: RobotPoses, scales, state: _State, options: ExtrinsicOptions, prior=None,
+def _refine(cams, poses: RobotPoses, scales, state: _State, options: ExtrinsicOptions, robot: RobotModel = EXACT,
             held_out: int | None = None) -> _State:
     """One joint refinement from ``state`` (the same kept corners and factors)."""
     rows = _rows(cams, poses, [s * f for s, f in zip(scales, state.factors)], state.keep, held_out)
     ref = refine_rig_extrinsics(rows, state.T, state.mount, estimate_mount=options.estimate_mount, loss=options.loss,
-                                loss_scale=options.loss_scale, pose_prior=prior, n_poses=len(poses))
+                                loss_scale=options.loss_scale, n_poses=len(poses), robot=robot,
+                                joints_rad=poses.joints_rad if robot.kind == "joints" else None)
+    corr = ref.joint_offsets if robot.kind == "joints" else ref.pose_corrections
     return _State(ref.camera_from_base, ref.ee_from_target if options.estimate_mount else state.mount, state.keep,
-                  state.outliers, state.factors, ref.steps, ref.converged, ref.pose_corrections)
+                  state.outliers, state.factors, ref.steps, ref.converged, corr, ref.joint_offsets_sigma)
 
 
 def _reject(cams, poses: RobotPoses, scales, state: _State, options: ExtrinsicOptions) -> bool:
@@ -414,37 +466,53 @@ def _spread(cams, poses: RobotPoses, scales, state: _State) -> list[float]:
 
 
 def _correct(cams, poses: RobotPoses, scales, before: _State, options: ExtrinsicOptions) -> _State:
-    """The joint refinement with a correction of every robot pose (prior ``robot_sigma_*``): every
+    """The joint refinement with the robot's correction (``robot_model(options)``: per pose, prior
+    ``robot_sigma_*``, or per joint, prior ``joint_sigma_deg``): every
     corner back in (a view left out for a bad robot pose is what the correction may explain), the
     corner scales the pixel ones (the robot error is modelled now), inflated by the corrected
     residuals' robust spread when the pixel sigma is too small; then the outliers are rejected
     against the corrected poses and the refinement runs once more."""
-    prior = (options.robot_sigma_mm, np.radians(options.robot_sigma_deg))
+    robot = robot_model(options)
     state = _State(before.T, before.mount, [np.ones(len(c.index), bool) for c in cams], [{} for _ in cams],
                    [1.0] * len(cams))
-    state = _refine(cams, poses, scales, state, options, prior)
-    corrected = corrected_poses(poses, state.corrections)
+    state = _refine(cams, poses, scales, state, options, robot)
+    corrected = corrected_poses(poses, state.corrections, robot)
     spread = _spread(cams, corrected, scales, state)
     inflate = max(spread) > 1.05
     if inflate:
         state.factors = spread
     if _reject(cams, corrected, scales, state, options) or inflate:
-        state = _refine(cams, poses, scales, state, options, prior)
+        state = _refine(cams, poses, scales, state, options, robot)
     return state
 
 
 def _kinematic(poses: RobotPoses, state: _State, before: dict, options: ExtrinsicOptions) -> KinematicCorrection:
+    """The correction as the change of every robot pose's ``base_from_ee`` (both modes), its size
+    under the pose prior and the bad poses (per-pose corrections), or the joint offsets."""
     from scipy.stats import chi2, norm
 
-    c = state.corrections
-    rot = np.degrees(c[:, 3:])
-    m = np.sqrt(np.sum((c[:, :3] / options.robot_sigma_mm) ** 2, 1) + np.sum((rot / options.robot_sigma_deg) ** 2, 1))
+    from rigs.transforms import matrix_to_rotvec
+
+    robot = robot_model(options)
+    corrected = corrected_poses(poses, state.corrections, robot)
+    rep, true = poses.base_from_ee, corrected.base_from_ee
+    if options.poses_inverted:
+        rep, true = np.array([invert(T) for T in rep]), np.array([invert(T) for T in true])
+    dt = true[:, :3, 3] - rep[:, :3, 3]
+    rot = np.degrees([matrix_to_rotvec(a[:3, :3].T @ b[:3, :3]) for a, b in zip(rep, true)]).reshape(-1, 3)
+    if robot.kind == "joints":
+        q = np.degrees(np.asarray(state.corrections, dtype=float))
+        return KinematicCorrection(poses.indices.copy(), dt, rot, np.full(len(dt), np.nan), {}, before,
+                                   options.robot_sigma_mm, options.robot_sigma_deg, q,
+                                   np.degrees(np.asarray(state.corrections_sigma, dtype=float)),
+                                   np.degrees(robot.joint_sigma_rad), robot.kinematics.name)
+    m = np.sqrt(np.sum((dt / options.robot_sigma_mm) ** 2, 1) + np.sum((rot / options.robot_sigma_deg) ** 2, 1))
     bound = float(np.sqrt(chi2.isf(2.0 * norm.sf(options.bad_pose_sigma), 6)))
     bad = {int(i): (f"correction {np.linalg.norm(t):.3f} mm, {np.linalg.norm(r):.4f} deg = {mi:.1f} sigma units > "
                     f"{bound:.2f} ({options.bad_pose_sigma:g} sigma of the prior {options.robot_sigma_mm:g} mm, "
                     f"{options.robot_sigma_deg:g} deg)")
-           for i, t, r, mi in zip(poses.indices, c[:, :3], rot, m) if mi > bound}
-    return KinematicCorrection(poses.indices.copy(), c[:, :3].copy(), rot, m, bad, before, options.robot_sigma_mm,
+           for i, t, r, mi in zip(poses.indices, dt, rot, m) if mi > bound}
+    return KinematicCorrection(poses.indices.copy(), dt, rot, m, bad, before, options.robot_sigma_mm,
                                options.robot_sigma_deg)
 
 
@@ -456,20 +524,24 @@ def _reprojection_px(model, camera_from_base, p_base, uv) -> np.ndarray:
 def _cross_validate(cams, rig, poses: RobotPoses, scales, final: _State, options: ExtrinsicOptions):
     """Leave-one-pose-out: the joint refinement without each robot pose (``refine.leave_out_refits``:
     one Gauss-Newton step of the reduced problem from the full solution) predicts that pose's
-    corners through the robot pose as given (a held-out pose's correction is 0: no data)."""
-    prior = (options.robot_sigma_mm, np.radians(options.robot_sigma_deg)) if options.correct_robot_poses else None
+    corners through the robot pose as given (a held-out pose's correction is 0: no data), or with
+    joint offsets through the fold's offsets applied to its joint angles."""
+    robot = robot_model(options)
     rows = _rows(cams, poses, [s * f for s, f in zip(scales, final.factors)], final.keep)
     groups = np.where(np.isfinite(rows.scale_mm), rows.pose, -1)
     refits = leave_out_refits(rows, final.T, final.mount, groups, estimate_mount=options.estimate_mount, loss=options.loss,
-                              loss_scale=options.loss_scale, pose_prior=prior, n_poses=len(poses))
+                              loss_scale=options.loss_scale, n_poses=len(poses), robot=robot,
+                              joints_rad=poses.joints_rad if robot.kind == "joints" else None,
+                              joint_offsets0=final.corrections if robot.kind == "joints" else None)
 
     def predict(ref, row):
         out = {}
+        seen = corrected_poses(poses, ref.joint_offsets, robot) if robot.kind == "joints" else poses
         for j, cam in enumerate(cams):
             sel = final.keep[j] & (cam.pose_row == row)
             if not sel.any():
                 continue
-            p = _points_base(cam, poses, ref.ee_from_target)[sel]
+            p = _points_base(cam, seen, ref.ee_from_target)[sel]
             T = ref.camera_from_base[j]
             mm = point_to_ray_distances(cam.o[sel], cam.d[sel], transform_points(T, p))
             out[cam.name] = HeldOut(mm, _reprojection_px(rig[cam.name].model, T, p, cam.uv[sel]))
@@ -507,6 +579,8 @@ def calibrate_extrinsics(rig: Rig, target: Target, robot_poses: RobotPoses,
     unknown or duplicate feature ids, too few detections, no mount and none to estimate.
     """
     check_observations(observations, rig, target, robot_poses)
+    if options.correct_joint_offsets:
+        _check_joints(robot_poses, options)
     names = [n for n in rig.names if n in observations]
     cams = [_gather(n, observations[n], rig, target, robot_poses, options) for n in names]
     mount = robot_poses.ee_from_target
@@ -530,7 +604,7 @@ def calibrate_extrinsics(rig: Rig, target: Target, robot_poses: RobotPoses,
     before = state
     kinematic = None
     final_poses = robot_poses
-    if options.correct_robot_poses:
+    if options.correct_robot_poses or options.correct_joint_offsets:
         table = {}
         for j, cam in enumerate(cams):
             r = _distances(cam, before.T[j], _points_base(cam, robot_poses, before.mount))[before.keep[j]]
@@ -538,7 +612,7 @@ def calibrate_extrinsics(rig: Rig, target: Target, robot_poses: RobotPoses,
                                "base_from_camera": invert(before.T[j])}
         state = _correct(cams, robot_poses, scales, before, options)
         kinematic = _kinematic(robot_poses, state, table, options)
-        final_poses = corrected_poses(robot_poses, state.corrections)
+        final_poses = corrected_poses(robot_poses, state.corrections, robot_model(options))
     folds = _cross_validate(cams, rig, robot_poses, scales, state, options) if options.cross_validate and options.refine \
         else {}
     loo = summarise(folds)
@@ -581,6 +655,24 @@ def calibrate_extrinsics(rig: Rig, target: Target, robot_poses: RobotPoses,
             test, float(np.sqrt(np.nanmean(px ** 2))), cv)
     return ExtrinsicResult(results, state.mount, options.estimate_mount, state.steps, state.converged, options, kinematic,
                            len(folds))
+
+
+def _check_joints(poses: RobotPoses, options: ExtrinsicOptions) -> None:
+    """The joint-offset correction's inputs: a kinematic model, joint angles for every pose, and
+    reported poses that are the joints' poses (``rigs.kinematics.check_joint_poses``)."""
+    from rigs.kinematics import check_joint_poses
+
+    where = str(poses.path or "the robot poses")
+    if options.correct_robot_poses:
+        raise ValueError("choose one robot correction: per-pose corrections or joint offsets, not both")
+    if options.kinematics is None:
+        raise ValueError("the joint-offset correction needs the robot's kinematics (a DH table)")
+    if poses.joints_rad is None:
+        raise ValueError(f"{where}: no joint angles (columns j1..jN or actual_q_0..N, or 'joints_deg' per pose in "
+                         "JSON): the joint-offset correction needs them")
+    B = poses.base_from_ee
+    check_joint_poses(options.kinematics, poses.indices, np.array([invert(T) for T in B]) if options.poses_inverted else B,
+                      poses.joints_rad, where)
 
 
 def icp_fit(rig: Rig, target: Target, observations, options: ExtrinsicOptions = ExtrinsicOptions(),

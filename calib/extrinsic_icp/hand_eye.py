@@ -20,7 +20,10 @@ the mount, which the eye-to-hand problem knows from the gripper and this one doe
    first pass's ``base_from_target``, so that the corner scales (inflated by the ICP residuals
    when the robot's errors add to the pixel noise) are measured at a good mount.
 4. With the robot's stated accuracy (``robot_sigma``): a correction of every robot pose with that
-   prior, jointly with the cameras and the target (``hand_eye_robot.refine_with_robot_errors``).
+   prior, jointly with the cameras and the target; or, with ``options.correct_joint_offsets``, a
+   zero offset of every joint with the poses from the kinematic model. Both in the second pass's
+   joint refinement of the dual problem (``refine.py``: the same solver as eye-to-hand, the
+   correction acting on the inverted poses).
 
 :func:`leave_one_out` predicts each held-out robot pose's corners (pixels and mm) from the
 other poses, for raxel and for every OpenCV method, on the same detections.
@@ -139,8 +142,9 @@ class HandEyeResult:
         per camera its corners, views, RMSE / max point-to-ray distance (mm), outliers
     rms_px : {camera: reprojection RMS, pixels, of the corners kept, through the reported poses}
     pose_corrections : {pose index: (mm, deg)} size of each robot pose's estimated correction
-        (with ``robot_sigma``; else empty)
-    bad_poses : pose indices whose correction exceeds 3 sigma of the prior on some axis
+        (with ``robot_sigma`` or joint offsets; else empty)
+    bad_poses : pose indices whose correction exceeds ``bad_pose_sigma`` of the prior
+        (``extrinsics.kinematic.bad_poses`` has the reasons)
     """
 
     ee_from_camera: dict[str, np.ndarray]
@@ -171,7 +175,8 @@ class HandEyeResult:
                 "seed_method": self.seed_method, "refine_steps": self.extrinsics.refine_steps,
                 "refine_converged": self.extrinsics.refine_converged, "cameras": cams,
                 "pose_corrections": {str(i): {"mm": v[0], "deg": v[1]} for i, v in self.pose_corrections.items()},
-                "bad_poses": list(self.bad_poses)}
+                "bad_poses": list(self.bad_poses),
+                "kinematic_correction": self.extrinsics.kinematic.summary() if self.extrinsics.kinematic else None}
 
 
 def _view_arrays(target: Target, det):
@@ -228,7 +233,8 @@ def calibrate_eye_in_hand(rig: Rig, target: Target, robot_poses: RobotPoses,
     options : the dual problem's options (``estimate_mount`` is forced on: it is ``base_from_target``)
     methods : OpenCV solvers to run as seeds (:data:`HAND_EYE_METHODS`)
     robot_sigma : the robot's pose accuracy (mm, deg per axis): also estimate a correction of every
-        robot pose with that prior (step 4); None trusts the robot poses
+        robot pose with that prior (step 4; as ``options.correct_robot_poses`` with these sigmas);
+        None trusts the robot poses unless ``options`` asks for a correction (poses or joint offsets)
 
     Raises ``ValueError`` naming the camera for too few views or no OpenCV solution.
     """
@@ -238,52 +244,29 @@ def calibrate_eye_in_hand(rig: Rig, target: Target, robot_poses: RobotPoses,
     first = max(observations, key=lambda n: len(observations[n]))
     best = min(seeds[first].values(), key=lambda s: s.rms_px)
     mount = best.base_from_target
-    options = replace(options, estimate_mount=True)
+    if robot_sigma is not None:
+        options = replace(options, correct_robot_poses=True, robot_sigma_mm=float(robot_sigma[0]),
+                          robot_sigma_deg=float(robot_sigma[1]))
+    final = replace(options, estimate_mount=True, poses_inverted=True, cross_validate=False)
+    plain = replace(final, correct_robot_poses=False, correct_joint_offsets=False)
+    flipped = robot_poses.replace(base_from_ee=np.array([invert(T) for T in robot_poses.base_from_ee]), mount_given=True)
     dual = None
-    for _ in range(2):  # the second pass measures the corner scales at the first pass's mount
-        flipped = RobotPoses(robot_poses.indices, np.array([invert(T) for T in robot_poses.base_from_ee]), mount,
-                             robot_poses.path)
-        dual = calibrate_extrinsics(rig, target, flipped, observations, options)
+    for last in ((False, True) if options.refine else (True,)):
+        # the second pass measures the corner scales at the first pass's mount, and corrects the robot
+        dual = calibrate_extrinsics(rig, target, flipped.replace(ee_from_target=mount), observations,
+                                    final if last else plain)
         mount = dual.ee_from_target
-        if not options.refine:
-            break
     ee_from_camera = {n: c.base_from_camera for n, c in dual.cameras.items()}
     kept = {n: {i: d for i, d in observations[n].items() if i not in dual.cameras[n].outliers} for n in ee_from_camera}
     corrections, bad = {}, ()
-    if robot_sigma is not None:
-        ee_from_camera, mount, corrections, bad = _with_robot_errors(rig, target, robot_poses, kept, ee_from_camera,
-                                                                     mount, robot_sigma, options)
+    if dual.kinematic is not None:
+        k = dual.kinematic
+        corrections = {int(i): (float(np.linalg.norm(t)), float(np.linalg.norm(r)))
+                       for i, t, r in zip(k.indices, k.translation_mm, k.rotation_deg)
+                       if any(int(i) in kept[n] for n in kept)}
+        bad = tuple(sorted(k.bad_poses))
     rms = {n: _rms_px(rig[n].model, target, kept[n], robot_poses, T, mount) for n, T in ee_from_camera.items()}
     return HandEyeResult(ee_from_camera, mount, seeds, best.method, dual, rms, corrections, bad)
-
-
-def _with_robot_errors(rig, target, poses: RobotPoses, kept, ee_from_camera, mount, robot_sigma, options):
-    from rigs.transforms import matrix_to_rotvec
-
-    from .hand_eye_robot import refine_with_robot_errors
-
-    names = list(ee_from_camera)
-    row_of = {int(i): k for k, i in enumerate(poses.indices)}
-    cam, pose, X, uv, sig = [], [], [], [], []
-    for c, n in enumerate(names):
-        for i, det in kept[n].items():
-            x, u = _view_arrays(target, det)
-            s = getattr(det, "sigma_px", None)
-            s = np.full(len(u), options.default_sigma_px) if s is None else np.asarray(s, float).ravel()
-            cam += [c] * len(u)
-            pose += [row_of[int(i)]] * len(u)
-            X.append(x)
-            uv.append(u)
-            sig.append(np.where(np.isfinite(s) & (s > 0), s, options.default_sigma_px))
-    ref = refine_with_robot_errors([rig[n].model for n in names], cam, pose, np.concatenate(X), np.concatenate(uv),
-                                   np.concatenate(sig), poses.base_from_ee, np.array([ee_from_camera[n] for n in names]),
-                                   mount, *robot_sigma, loss_scale=options.loss_scale)
-    seen = sorted(set(pose))
-    corrections = {int(poses.indices[k]): (float(np.linalg.norm(ref.corrections[k][:3, 3])),
-                                           float(np.degrees(np.linalg.norm(matrix_to_rotvec(ref.corrections[k][:3, :3])))))
-                   for k in seen}
-    bad = tuple(int(poses.indices[k]) for k in seen if ref.correction_sigma[k] > 3.0)
-    return dict(zip(names, ref.ee_from_camera)), ref.base_from_target, corrections, bad
 
 
 @dataclass(frozen=True)

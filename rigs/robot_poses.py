@@ -4,7 +4,7 @@ JSON (format ``raxel.robot-poses`` version 1), all lengths in mm::
 
     {"format": "raxel.robot-poses", "version": 1,
      "ee_from_target": [[4x4]],                       # the target screwed into the gripper
-     "poses": [{"index": 0, "base_from_ee": [[4x4]]}, ...]}
+     "poses": [{"index": 0, "base_from_ee": [[4x4]]}, ...]}   # optional "joints_deg": [J] per pose
 
 CSV with named columns (``base_from_ee`` per row; the header names decide the meaning and the
 units, docs/FORMATS.md lists them): ``index`` (optional: row order 0, 1, ... without it), a
@@ -310,29 +310,45 @@ def read_robot_poses(path, ee_from_target=None, *, require_mount: bool = True) -
     entries = data.get("poses")
     if not isinstance(entries, list) or not entries:
         raise ValueError(f"{path}: 'poses' must be a non-empty list of {{\"index\": N, \"base_from_ee\": 4x4}}")
-    indices, poses = [], []
+    indices, poses, joints = [], [], []
     for k, entry in enumerate(entries):
         if not isinstance(entry, dict) or "index" not in entry or "base_from_ee" not in entry:
             raise ValueError(f"{path}: poses[{k}] needs 'index' and 'base_from_ee'")
+        if ("joints_deg" in entry) != ("joints_deg" in entries[0]):
+            raise ValueError(f"{path}: poses[{k}]: 'joints_deg' must be given for every pose or for none")
+        if "joints_deg" in entry:
+            try:
+                joints.append(np.radians(np.asarray(entry["joints_deg"], dtype=float).reshape(-1)))
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}: poses[{k}]: 'joints_deg' must be a list of numbers") from None
+            if len(joints[-1]) != len(joints[0]):
+                raise ValueError(f"{path}: poses[{k}]: {len(joints[-1])} joint angles, poses[0] has {len(joints[0])}")
         index = entry["index"]
         if isinstance(index, bool) or not isinstance(index, int) or index < 0:
             raise ValueError(f"{path}: poses[{k}]: index must be a non-negative integer, got {index!r}")
         indices.append(index)
         poses.append(_matrix(entry["base_from_ee"], f"{path}: pose {index} base_from_ee"))
-    return RobotPoses(np.array(indices), np.array(poses), mount, path, mount_given=given)
+    return RobotPoses(np.array(indices), np.array(poses), mount, path, mount_given=given,
+                      joints_rad=np.array(joints) if joints else None)
 
 
 def write_robot_poses(path, poses: RobotPoses) -> None:
-    """Write ``poses`` atomically: JSON (``raxel.robot-poses`` v1), or CSV when ``path`` ends in
-    ``.csv`` (the mount is then not stored)."""
+    """Write ``poses`` atomically: JSON (``raxel.robot-poses`` v1, with the joint angles when
+    ``poses`` has them), or CSV when ``path`` ends in ``.csv`` (the mount is then not stored, the
+    joints as ``j1_rad..jN_rad``)."""
     path = Path(path)
     if path.suffix.lower() == ".csv":
-        lines = [",".join(CSV_COLUMNS)]
-        for i, T in zip(poses.indices, poses.base_from_ee):
+        J = 0 if poses.joints_rad is None else poses.joints_rad.shape[1]
+        lines = [",".join(CSV_COLUMNS + tuple(f"j{k + 1}_rad" for k in range(J)))]
+        for k, (i, T) in enumerate(zip(poses.indices, poses.base_from_ee)):
             q = matrix_to_quaternion(T[:3, :3])
-            lines.append(",".join([str(int(i))] + [f"{v:.12g}" for v in (*T[:3, 3], *q)]))
+            joints = () if J == 0 else tuple(poses.joints_rad[k])
+            lines.append(",".join([str(int(i))] + [f"{v:.12g}" for v in (*T[:3, 3], *q, *joints)]))
         with atomic_path(path) as tmp:
             tmp.write_text("\n".join(lines) + "\n")
         return
-    write_json(path, {"format": FORMAT, "version": 1, "ee_from_target": poses.ee_from_target.tolist(),
-                      "poses": [{"index": int(i), "base_from_ee": T.tolist()} for i, T in zip(poses.indices, poses.base_from_ee)]})
+    entries = [{"index": int(i), "base_from_ee": T.tolist()} for i, T in zip(poses.indices, poses.base_from_ee)]
+    if poses.joints_rad is not None:
+        for e, q in zip(entries, poses.joints_rad):
+            e["joints_deg"] = np.degrees(q).tolist()
+    write_json(path, {"format": FORMAT, "version": 1, "ee_from_target": poses.ee_from_target.tolist(), "poses": entries})

@@ -39,6 +39,15 @@ def register(cli) -> None:
     s.add_argument("--correct-robot-poses", action="store_true",
                    help="estimate a 6-DoF correction of every robot pose jointly, with the prior --robot-sigma-mm/-deg; "
                         "prints Table 1 before and after and the bad poses (beyond 3 sigma)")
+    s.add_argument("--correct-joint-offsets", action="store_true",
+                   help="instead, estimate a zero offset of every joint (prior --joint-sigma-deg), the poses computed "
+                        "from --kinematics and the poses file's joint columns (each reported pose is checked against "
+                        "its joints' pose); Table 1 before and after, the offsets with their sigmas")
+    s.add_argument("--kinematics", default="ur5e", metavar="ROBOT",
+                   help="the robot's DH table for --correct-joint-offsets: ur3e, ur5e (default), ur10e or a "
+                        "raxel.robot-kinematics TOML file")
+    s.add_argument("--joint-sigma-deg", type=float, default=0.1, metavar="DEG",
+                   help="prior of the joint offsets, deg per joint (default 0.1)")
     s.add_argument("--accept-inconsistent", action="store_true",
                    help="write the rig even when the residuals are beyond what the corner noise and the robot accuracy "
                         "predict (they are refused otherwise, with the likely cause)")
@@ -108,6 +117,13 @@ def _kinematic_table(result) -> list[str]:
         lines.append(f"{n:10s} {b['rmse_mm']:8.4f} {b['max_mm']:8.4f} -> {c.rmse_mm:8.4f} {c.max_mm:8.4f}  {moved:.4f}")
     t = np.linalg.norm(k.translation_mm, axis=1)
     r = np.linalg.norm(k.rotation_deg, axis=1)
+    if k.joint_offsets_deg is not None:
+        lines[0] = (f"robot joint offsets ({k.kinematics}, prior {', '.join(f'{v:g}' for v in k.joint_prior_deg)} deg): "
+                    "Table 1 before -> after")
+        lines.insert(1, "  joint offsets deg: " + ", ".join(f"j{j + 1} {q:+.4f} +- {s:.4f}" for j, (q, s) in
+                                                       enumerate(zip(k.joint_offsets_deg, k.joint_offsets_sigma_deg))))
+        lines.append(f"  the poses move: RMS {np.sqrt(np.mean(t ** 2)):.4f} mm, {np.sqrt(np.mean(r ** 2)):.5f} deg")
+        return lines
     lines.append(f"  corrections: RMS {np.sqrt(np.mean(t ** 2)):.4f} mm, {np.sqrt(np.mean(r ** 2)):.5f} deg; "
                  f"largest pose {int(k.indices[np.argmax(k.sigma_units)])} ({k.sigma_units.max():.2f} sigma units)")
     for i, why in k.bad_poses.items():
@@ -136,16 +152,17 @@ def _cmd_calib_extrinsic(args, cli) -> int:
 
     from .calibrate import ExtrinsicOptions, calibrate_extrinsics
     from .detect import detect_captures
-    from .report import checked_outputs, write_outputs
+    from .report import checked_outputs, correction_options, write_outputs
     from .verdict import diagnose_beyond, extrinsic_verdict
 
     out, report = checked_outputs(args)
+    correction = correction_options(args)
     rig = load_rig(args.rig)
     target = load_target(args.target)
     poses = read_robot_poses(args.robot_poses, _mount(args), require_mount=not args.estimate_mount)
     options = ExtrinsicOptions(estimate_mount=args.estimate_mount, loss=args.loss, refine=not args.icp_only,
                                robot_sigma_mm=args.robot_sigma_mm, robot_sigma_deg=args.robot_sigma_deg,
-                               correct_robot_poses=args.correct_robot_poses)
+                               **correction)
     observations = detect_captures(args.capdir, rig, target, cli.progress, indices=poses.indices,
                                    min_views=options.min_views)
     try:

@@ -309,7 +309,8 @@ def leave_one_out(rig: Rig, target: Target, robot_poses: RobotPoses, observation
 
     A method is scored only on the folds where it found a solution for every camera (the table
     lists it only when it found one in all folds). ``progress(total=..., desc=...)`` is an optional bar;
-    ``robot_sigma`` as for :func:`calibrate_eye_in_hand` (the held-out pose is predicted as reported).
+    ``robot_sigma`` as for :func:`calibrate_eye_in_hand` (the held-out pose is predicted as reported;
+    with ``options.correct_joint_offsets`` raxel predicts it through its joints plus the fold's offsets).
     """
     check_observations(observations, rig, target, robot_poses)
     observations = {n: observations[n] for n in rig.names if n in observations}
@@ -329,11 +330,16 @@ def leave_one_out(rig: Rig, target: Target, robot_poses: RobotPoses, observation
                                     for n in observations}
                 else:
                     failed.add(m)
+            seen = {s: robot_poses.pose(i) for s in solutions}
+            k = res.extrinsics.kinematic
+            if k is not None and k.joint_offsets_deg is not None:  # a new pose is its joints' through the offsets
+                row = int(np.flatnonzero(robot_poses.indices == i)[0])
+                seen["raxel"] = options.kinematics(robot_poses.joints_rad[row] + np.radians(k.joint_offsets_deg))
             for s, sol in solutions.items():
                 for n, views in observations.items():
                     if i not in views:
                         continue
-                    px, mm = predict_view(rig[n].model, *sol[n], robot_poses.pose(i), *_view_arrays(target, views[i]))
+                    px, mm = predict_view(rig[n].model, *sol[n], seen[s], *_view_arrays(target, views[i]))
                     err_px.setdefault(s, {}).setdefault(n, []).append(px)
                     err_mm.setdefault(s, {}).setdefault(n, []).append(mm)
             if bar is not None:

@@ -19,7 +19,7 @@ def run_eye_in_hand(args, cli) -> int:
     from rigs.robot_poses import read_robot_poses
 
     from .calibrate import ExtrinsicOptions
-    from .report import checked_outputs, write_outputs
+    from .report import checked_outputs, correction_options, write_outputs
     from .detect import detect_captures
     from .hand_eye import calibrate_eye_in_hand, leave_one_out
 
@@ -28,6 +28,7 @@ def run_eye_in_hand(args, cli) -> int:
             raise ValueError(f"{flag} is for a robot-held target; with --eye-in-hand the target is static and "
                              "base_from_target is estimated")
     out, report = checked_outputs(args)
+    correction = {k: v for k, v in correction_options(args).items() if k != "correct_robot_poses"}
     robot_sigma = (args.robot_sigma_mm, args.robot_sigma_deg) if args.correct_robot_poses else None
     rig = load_rig(args.rig)
     target = parse_target(args.target)
@@ -35,7 +36,8 @@ def run_eye_in_hand(args, cli) -> int:
     observations = detect_captures(args.capdir, rig, target, cli.progress, indices=poses.indices,
                                    skip_empty=args.skip_empty)
     options = ExtrinsicOptions(loss=args.loss, refine=not args.icp_only, robot_sigma_mm=args.robot_sigma_mm,
-                               robot_sigma_deg=args.robot_sigma_deg)  # the accuracy enters the verdict's test
+                               robot_sigma_deg=args.robot_sigma_deg,  # the accuracy enters the verdict's test
+                               **correction)
     try:
         result = calibrate_eye_in_hand(rig, target, poses, observations, options, robot_sigma=robot_sigma)
         loo = None if args.no_leave_one_out else leave_one_out(rig, target, poses, observations, options,
@@ -57,6 +59,14 @@ def run_eye_in_hand(args, cli) -> int:
         print(f"robot pose corrections (prior {robot_sigma[0]:g} mm / {robot_sigma[1]:g} deg per axis): largest "
               + ", ".join(f"pose {i} {mm:.3f} mm / {deg:.4f} deg" for i, (mm, deg) in worst)
               + (f"; beyond 3 sigma (bad poses): {', '.join(map(str, result.bad_poses))}" if result.bad_poses else ""))
+    k = result.extrinsics.kinematic
+    if k is not None and k.joint_offsets_deg is not None:
+        print(f"robot joint offsets ({k.kinematics}, prior {', '.join(f'{v:g}' for v in k.joint_prior_deg)} deg): "
+              + ", ".join(f"j{j + 1} {q:+.4f} +- {s:.4f} deg" for j, (q, s) in
+                          enumerate(zip(k.joint_offsets_deg, k.joint_offsets_sigma_deg))))
+    if k is not None:
+        print("Table 1 (dual fit, point-to-ray) before -> after the robot correction: " + "; ".join(
+            f"{n} {k.before[n]['rmse_mm']:.4f} -> {c.rmse_mm:.4f} mm" for n, c in result.extrinsics.cameras.items()))
     b = result.base_from_target[:3, 3]
     print(f"base_from_target: t = [{', '.join(f'{v:.3f}' for v in b)}] mm")
     if loo is not None:
@@ -71,7 +81,8 @@ def run_eye_in_hand(args, cli) -> int:
             cal = {"method": "eye-in-hand", "robot_poses": Path(args.robot_poses).name, "views": c.n_views,
                    "corners": c.n_corners, "rmse_mm": c.rmse_mm, "max_mm": c.max_mm, "rms_px": result.rms_px[name],
                    "outlier_views": len(c.outliers), "seed": result.seed_method,
-                   "robot_pose_corrections": robot_sigma is not None}
+                   "robot_pose_corrections": robot_sigma is not None,
+                   "joint_offsets_corrected": bool(options.correct_joint_offsets)}
             cam = type(cam)(cam.name, cam.model, cam.rig_from_camera, cam.model_path, cam.description, cal)
         cams[name] = cam
     calibrated = type(calibrated)(cams, calibrated.description or "cameras on the robot flange (rig frame = flange)", None)
@@ -80,7 +91,7 @@ def run_eye_in_hand(args, cli) -> int:
     from .verdict import extrinsic_verdict
 
     verdict = extrinsic_verdict(result.extrinsics.cameras, args.robot_sigma_mm, args.robot_sigma_deg,
-                                bad_poses=result.bad_poses if robot_sigma is not None else None)
+                                bad_poses=result.bad_poses if result.extrinsics.kinematic is not None else None)
     summary = dict(result.summary(), rig=str(args.rig), target=str(args.target), robot_poses=str(args.robot_poses),
                    capdir=str(args.capdir), output=str(out), loss=args.loss, robot_sigma_mm=args.robot_sigma_mm,
                    robot_sigma_deg=args.robot_sigma_deg, verdict=verdict)

@@ -341,8 +341,11 @@ def leave_out_refits(rows: RayRows, camera_from_base, ee_from_target, groups, *,
     args, y0 = _setup(rows, camera_from_base, ee_from_target, estimate_mount, robot, n_poses, joints_rad, joint_offsets0)
     lin, apply = _linearisation(bool(estimate_mount), loss, float(loss_scale), float(scale_mm), float(mount_scale_mm),
                                 robot)
+    from jax.flatten_util import ravel_pytree
+
     r, J = lin(y0, args)
     r, J = np.asarray(r), np.asarray(J)
+    v0 = np.asarray(ravel_pytree(y0)[0])  # the start: zero corrections, the joint offsets of the solution
     H = J.T @ J
     g = J.T @ r
     groups = np.asarray(groups, dtype=int)
@@ -355,7 +358,7 @@ def leave_out_refits(rows: RayRows, camera_from_base, ee_from_target, groups, *,
             v = -np.linalg.solve(H - Jg.T @ Jg, g - Jg.T @ rg)
         except np.linalg.LinAlgError:
             continue
-        out[int(grp)] = _result(*apply(v, y0, args), robot)
+        out[int(grp)] = _result(*apply(v0 + v, y0, args), robot)
     return out
 
 

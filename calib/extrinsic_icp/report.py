@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["write_outputs"]
+__all__ = ["write_outputs", "checked_outputs", "correction_options"]
 
 
 def checked_outputs(args) -> tuple[Path, Path]:
@@ -22,6 +22,21 @@ def checked_outputs(args) -> tuple[Path, Path]:
         raise ValueError(f"--robot-sigma-mm and --robot-sigma-deg must be > 0, got {args.robot_sigma_mm:g} and "
                          f"{args.robot_sigma_deg:g}")
     return out, report
+
+
+def correction_options(args) -> dict:
+    """The robot-correction fields of ``ExtrinsicOptions`` from ``calib extrinsic``'s options (both
+    modes): per-pose corrections, or joint offsets with the kinematics loaded (``--kinematics``)."""
+    if not args.correct_joint_offsets:
+        return {"correct_robot_poses": args.correct_robot_poses}
+    from rigs.kinematics import load_kinematics
+
+    if args.correct_robot_poses:
+        raise ValueError("--correct-robot-poses and --correct-joint-offsets are alternatives: give one")
+    if not args.joint_sigma_deg > 0:
+        raise ValueError(f"--joint-sigma-deg must be > 0, got {args.joint_sigma_deg:g}")
+    return {"correct_joint_offsets": True, "kinematics": load_kinematics(args.kinematics),
+            "joint_sigma_deg": args.joint_sigma_deg}
 
 
 def write_outputs(out: Path, report: Path, summary: dict, calibrated, result) -> None:

@@ -86,6 +86,7 @@ def test_a_mismatched_joint_column_is_refused_naming_the_pose(ur5e_cell):
         calibrate_extrinsics(truth.rig, truth.target, replace(reported, joints_rad=None), obs, opts)
 
 
+@pytest.mark.slow
 def test_eye_in_hand_joint_offsets_bring_the_camera_2x_closer():
     # joints 2-5 identifiable; joint 1 turns the static target, joint 6 the camera on the flange
     sim = with_joint_offsets(hand_eye_cell(12, seed=0), UR5E, OFFSETS_DEG)

@@ -9,7 +9,10 @@ with 0.1 px noise. Each mode is calibrated trusting the robot, with per-pose cor
 the cameras' distance to the truth in the data's gauge (joint 1, and in eye-in-hand joint 6, are
 not identifiable: tests/test_calib_extrinsic_joint_offsets.py) and Table 1.
 
-Run: ``.venv/bin/python bench/bench_joint_offsets.py``
+With ``--loo``: also eye-in-hand leave-one-pose-out at 10 poses against OpenCV's solvers (raxel with
+joint offsets predicts a held-out pose through its joints plus the fold's offsets; ~5 min more).
+
+Run: ``.venv/bin/python bench/bench_joint_offsets.py [--loo]``
 """
 
 from __future__ import annotations
@@ -77,6 +80,20 @@ def eye_in_hand():
             _offsets(res.extrinsics.kinematic)
 
 
+def eye_in_hand_loo():
+    from calib.extrinsic_icp.hand_eye import leave_one_out
+
+    sim = with_joint_offsets(hand_eye_cell(10, seed=0), UR5E, OFFSETS_DEG)
+    obs = observe(sim.cell, 0.1, rng=1)
+    for label in ("trusting the robot", "joint offsets"):
+        loo = leave_one_out(sim.cell.rig, sim.cell.target, sim.reported, obs,
+                            replace(OPTS, cross_validate=True, **VARIANTS[label]))
+        print(f"\neye-in-hand leave-one-pose-out, 10 poses, raxel {label}:")
+        print("\n".join(loo.table()))
+
+
 if __name__ == "__main__":
     eye_to_hand()
     eye_in_hand()
+    if "--loo" in sys.argv[1:]:
+        eye_in_hand_loo()

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .camera_response import Response, estimate_response, linearise
+from .camera_response import linearise
 from .images import to_uint8
 from .marker_edges import band_half_width, edge_growth, fit_edge
 from .saddle import refine_saddles, saddle_window
@@ -62,10 +62,11 @@ class DetectionOptions:
     edge_growth_mm : ArUco grids: the growth of the print's black (dot gain) the corners are
         corrected for, mm; None (default) measures it in every image from the markers' own black
         and white bit cells (:func:`rigs.marker_edges.edge_growth`), 0 turns the correction off
-    response_gamma : ArUco grids: the camera's response ``encoded = linear^(1 / gamma)`` the image is
-        brought back to linear light with before the edges are fitted; None (default) estimates it
-        in every image from the marker sides (:func:`rigs.camera_response.estimate_response`), 1
-        takes the image as linear
+    response_gamma : ArUco grids: the camera's response ``encoded = linear^(1 / gamma)``; the image
+        is brought back to linear light with it before the marker sides are fitted
+        (:func:`rigs.camera_response.linearise`). 1 (default): the image is taken as linear (a raw
+        or linear camera); 2.2 for an sRGB-like JPEG. With the right value a gamma costs nothing
+        (docs/EXTRINSICS.md); left at 1, the edge-growth correction takes most of the gamma's pull
     """
 
     refine: str = "edges"
@@ -77,7 +78,7 @@ class DetectionOptions:
     min_aspect: float = 0.65
     min_border_px: float = 2.0
     edge_growth_mm: float | None = None
-    response_gamma: float | None = None
+    response_gamma: float = 1.0
 
     def parameters(self):
         """``cv2.aruco.DetectorParameters`` for these options."""
@@ -114,9 +115,6 @@ class TargetDetection:
     foreign_marker_ids : (F,) int markers of the target's dictionary found in the image whose id
         is not on the target (ignored; a layout or ``first_id`` that does not fit the board,
         :mod:`rigs.target_layout`)
-    response_gamma : ArUco grids: the camera response's gamma the edges were fitted with (estimated
-        from the marker sides, or ``DetectionOptions.response_gamma``); NaN for chessboards and
-        ChArUco boards (saddle corners do not move with the response)
 
     It also reads as a mapping ``{feature_id: uv (2,)}`` (``det[i]``, ``i in det``, ``det.items()``).
     """
@@ -130,7 +128,6 @@ class TargetDetection:
     edge_growth_mm: float = float("nan")
     edge_growth_sigma_mm: float = float("nan")
     foreign_marker_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
-    response_gamma: float = float("nan")
 
     def __post_init__(self):
         ids = np.asarray(self.ids, dtype=int).reshape(-1)
@@ -352,8 +349,7 @@ def _detect_grid(grey: np.ndarray, target: Target, model, options: DetectionOpti
                                foreign_marker_ids=foreign)
     dictionary = target.cv_dictionary()
     bits = dictionary.markerSize + 2
-    response = _response(grey, marker_corners, bits, options)
-    img = linearise(grey, response.gamma)
+    img = linearise(grey, options.response_gamma)
     refined = {}
     rejected = {}
     for mid, quad in zip(marker_ids, marker_corners):
@@ -382,22 +378,7 @@ def _detect_grid(grey: np.ndarray, target: Target, model, options: DetectionOpti
     for f, sig in zip(ids[bad], sigma[bad]):
         rejected[int(f)] = f"predicted sigma too large: {sig:.3f} px > {limit:.3f} px"
     ids, uv, sigma = ids[~bad], uv[~bad], sigma[~bad]
-    return TargetDetection(ids, uv, sigma, rejected, marker_ids, marker_corners, *growth, foreign_marker_ids=foreign,
-                           response_gamma=response.gamma)
-
-
-def _response(grey: np.ndarray, marker_corners: np.ndarray, bits: int, options: DetectionOptions) -> Response:
-    """The camera response the edges are fitted in: ``options.response_gamma``, or estimated from
-    one pass of side fits on the recorded image (:func:`rigs.camera_response.estimate_response`)."""
-    if options.response_gamma is not None:
-        return Response(float(options.response_gamma))
-    img = np.asarray(grey, dtype=np.float32)
-    fits = []
-    # the response is common to the image: the sides of a few markers spread over it fix it
-    for k in np.unique(np.linspace(0, len(marker_corners) - 1, min(len(marker_corners), 10)).round().astype(int)):
-        _refine_quad(img, marker_corners[k], iterations=1, bits=bits, min_border_px=options.min_border_px,
-                     min_aspect=options.min_aspect, fits_out=fits)
-    return estimate_response(fits)
+    return TargetDetection(ids, uv, sigma, rejected, marker_ids, marker_corners, *growth, foreign_marker_ids=foreign)
 
 
 def _marker_map(quad: np.ndarray, model, bits: int):
@@ -493,9 +474,8 @@ def refine_quad_edges(image: np.ndarray, quad: np.ndarray, iterations: int = 3) 
 
 
 def _refine_quad(image: np.ndarray, quad: np.ndarray, iterations: int = 3, model=None, bits: int = 8,
-                 min_border_px: float = 1.6, min_aspect: float = 0.0, fits_out: list | None = None):
+                 min_border_px: float = 1.6, min_aspect: float = 0.0):
     """(quad (4, 2), sigma_px (4,)) or ``(None, reason)``; see :func:`refine_quad_edges`.
-    ``fits_out``: a list the last iteration's four side fits (:class:`rigs.marker_edges.EdgeFit`) are appended to.
 
     Each side's band reaches into the marker no further than 42 % of its black border
     (:func:`rigs.marker_edges.band_half_width`; the border's width in the image is the distance to
@@ -551,8 +531,6 @@ def _refine_quad(image: np.ndarray, quad: np.ndarray, iterations: int = 3, model
         if np.max(np.linalg.norm(new - quad, axis=1)) > 3.0:
             return None, "refinement moved a corner by more than 3 px"
         quad = new
-    if fits_out is not None:
-        fits_out.extend(line[2] for line in lines)
     return quad, _corner_sigma(quad, lines)
 
 

@@ -21,7 +21,7 @@ bias of the fit itself is measured too, and removed with it).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -41,10 +41,7 @@ class EdgeFit:
     ``c0 + c1 (tau - 0.5) + c2 ((tau - 0.5)^2 - m2)`` px along ``normal`` (dark -> bright).
 
     coef : (3,) c0, c1, c2 px; cov : (3, 3) their covariance px^2; dark, bright : levels (image
-    units); sigma : blur px (of the erf model); n : pixels fitted; m2 : mean (tau - 0.5)^2 of them;
-    samples : (s, tau - 0.5, value) (n,) each: the fitted pixels (s px across the edge, from the
-    segment's line towards the bright side), for a joint fit of many edges
-    (:func:`rigs.camera_response.estimate_response`)
+    units); sigma : blur px (of the erf model); n : pixels fitted; m2 : mean (tau - 0.5)^2 of them
     """
 
     origin: np.ndarray
@@ -57,7 +54,6 @@ class EdgeFit:
     sigma: float
     n: int
     m2: float
-    samples: tuple | None = field(default=None, repr=False, compare=False)
 
     def offset(self, tau) -> np.ndarray:
         tc = np.asarray(tau, float) - 0.5
@@ -184,8 +180,7 @@ def fit_edge(image: np.ndarray, a: np.ndarray, b: np.ndarray, bright_side: np.nd
     cov = np.zeros((3, 3))
     k = 3 if curvature else 2
     cov[:k, :k] = C[:k, :k]
-    return EdgeFit(a, along, normal, p[:3].copy(), cov, float(p[3]), float(p[4]), float(p[5]), int(len(v)), m2,
-                   (s, tc, v))
+    return EdgeFit(a, along, normal, p[:3].copy(), cov, float(p[3]), float(p[4]), float(p[5]), int(len(v)), m2)
 
 
 def _transitions(bits: np.ndarray):

@@ -20,16 +20,22 @@ import numpy as np
 __all__ = ["linearise"]
 
 
-def linearise(image: np.ndarray, gamma: float) -> np.ndarray:
+def linearise(image: np.ndarray, gamma: float, black: float = 0.0) -> np.ndarray:
     """The (H, W) grey image (0..255, any dtype) in the linear light of a camera whose response
-    is ``encoded = linear^(1 / gamma)``: ``255 (max(I, 0) / 255)^gamma``, float32 (1 returns the
-    image as float32). ``gamma`` must be positive and finite."""
+    is ``encoded = black + (255 - black) linear^(1 / gamma)``: ``255 (max(I - black, 0) / (255 -
+    black))^gamma``, float32 (``gamma`` 1 and ``black`` 0 return the image as float32). ``gamma``
+    must be positive and finite, ``black`` (DN, a pedestal added after the response) in [0, 255)."""
     if not (np.isfinite(gamma) and gamma > 0):
         raise ValueError(f"the camera response's gamma must be a positive number, got {gamma!r}")
+    if not (np.isfinite(black) and 0 <= black < 255):
+        raise ValueError(f"the camera's black level must be in [0, 255) DN, got {black!r}")
     image = np.asarray(image)
-    if gamma == 1.0:
+    if gamma == 1.0 and black == 0.0:
         return image.astype(np.float32)
+
+    def curve(v):
+        return 255.0 * (np.clip(v - black, 0, None) / (255.0 - black)) ** gamma
+
     if image.dtype == np.uint8:
-        lut = (255.0 * (np.arange(256) / 255.0) ** gamma).astype(np.float32)
-        return lut[image]
-    return (255.0 * (np.clip(image.astype(np.float64), 0, None) / 255.0) ** gamma).astype(np.float32)
+        return curve(np.arange(256.0)).astype(np.float32)[image]
+    return curve(image.astype(np.float64)).astype(np.float32)

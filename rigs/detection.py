@@ -67,6 +67,8 @@ class DetectionOptions:
         (:func:`rigs.camera_response.linearise`). 1 (default): the image is taken as linear (a raw
         or linear camera); 2.2 for an sRGB-like JPEG. With the right value a gamma costs nothing
         (docs/EXTRINSICS.md); left at 1, the edge-growth correction takes most of the gamma's pull
+    response_black : ArUco grids: a black level (DN) the camera adds *after* its response (a
+        pedestal), subtracted before the image is linearised; 0 (default)
     """
 
     refine: str = "edges"
@@ -79,6 +81,7 @@ class DetectionOptions:
     min_border_px: float = 2.0
     edge_growth_mm: float | None = None
     response_gamma: float = 1.0
+    response_black: float = 0.0
 
     def parameters(self):
         """``cv2.aruco.DetectorParameters`` for these options."""
@@ -349,7 +352,7 @@ def _detect_grid(grey: np.ndarray, target: Target, model, options: DetectionOpti
                                foreign_marker_ids=foreign)
     dictionary = target.cv_dictionary()
     bits = dictionary.markerSize + 2
-    img = linearise(grey, options.response_gamma)
+    img = linearise(grey, options.response_gamma, options.response_black)
     refined = {}
     rejected = {}
     for mid, quad in zip(marker_ids, marker_corners):

@@ -44,14 +44,18 @@ def test_linearised_edge_is_where_the_linear_light_put_it(angle, offset, sigma, 
         assert raw - offset < -0.05, raw - offset
 
 
-def test_linearise_lut_matches_the_formula_and_refuses_a_bad_gamma():
+def test_linearise_lut_matches_the_formula_and_refuses_a_bad_gamma_or_black():
     img = np.arange(256, dtype=np.uint8).reshape(16, 16)
     assert np.allclose(linearise(img, 2.2), 255 * (img / 255.0) ** 2.2, atol=1e-3)
     assert np.allclose(linearise(img.astype(float), 2.2), linearise(img, 2.2), atol=1e-3)
     assert linearise(img, 1.0).dtype == np.float32 and np.array_equal(linearise(img, 1.0), img)
+    assert np.allclose(linearise(img, 2.2, 6.0), 255 * (np.clip(img - 6.0, 0, None) / 249.0) ** 2.2, atol=1e-3)
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="gamma"):
             linearise(img, bad)
+    for bad in (-1.0, 255.0, float("nan")):
+        with pytest.raises(ValueError, match="black level"):
+            linearise(img, 2.2, bad)
 
 
 def test_dot_gain_under_a_gamma_is_measured_when_the_response_is_given():

@@ -4,9 +4,9 @@ the corner RMS error and the measured edge growth, with the image taken as linea
 on both independent renderers of tests/render_targets.py (area coverage + Gaussian PSF; rotated
 jittered samples + defocus disk, pedestal), one camera of the robot cell, its first POSES poses,
 for each of SEEDS noise / jitter seeds. Also the detection CPU time with and without the
-linearisation (their ratio).
+linearisation (their ratio). ``--black``: the look's pedestal is given too (``response_black``).
 
-    .venv/bin/python bench/bench_camera_response.py [--seeds 1,2] [--poses 4]
+    .venv/bin/python bench/bench_camera_response.py [--seeds 1,2] [--poses 4] [--black]
 """
 
 from __future__ import annotations
@@ -58,6 +58,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="1,2", help="noise seeds (comma-separated)")
     ap.add_argument("--poses", type=int, default=4)
+    ap.add_argument("--black", action="store_true",
+                    help="also give the look's pedestal as response_black when the gamma is given")
     args = ap.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",")]
     cell = robot_cell(n_poses=14, seed=0)
@@ -81,7 +83,8 @@ def main(argv=None) -> int:
                 o, e, growth = [], [], []
                 for img, truth in shots:
                     t0 = time.process_time()
-                    det = detect_target(img, cell.target, model, DetectionOptions(response_gamma=g))
+                    black = look.pedestal if (args.black and g != 1.0) else 0.0
+                    det = detect_target(img, cell.target, model, DetectionOptions(response_gamma=g, response_black=black))
                     if look.gamma != 1.0:
                         secs[1.0 if g == 1.0 else "given"] += time.process_time() - t0
                     a, b = outward(det, truth)

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .camera_response import linearise
 from .images import to_uint8
 from .marker_edges import band_half_width, edge_growth, fit_edge
 from .saddle import refine_saddles, saddle_window
@@ -61,6 +62,13 @@ class DetectionOptions:
     edge_growth_mm : ArUco grids: the growth of the print's black (dot gain) the corners are
         corrected for, mm; None (default) measures it in every image from the markers' own black
         and white bit cells (:func:`rigs.marker_edges.edge_growth`), 0 turns the correction off
+    response_gamma : ArUco grids: the camera's response ``encoded = linear^(1 / gamma)``; the image
+        is brought back to linear light with it before the marker sides are fitted
+        (:func:`rigs.camera_response.linearise`). 1 (default): the image is taken as linear (a raw
+        or linear camera); 2.2 for an sRGB-like JPEG. With the right value a gamma costs nothing
+        (docs/EXTRINSICS.md); left at 1, the edge-growth correction takes most of the gamma's pull
+    response_black : ArUco grids: a black level (DN) the camera adds *after* its response (a
+        pedestal), subtracted before the image is linearised; 0 (default)
     """
 
     refine: str = "edges"
@@ -72,6 +80,8 @@ class DetectionOptions:
     min_aspect: float = 0.65
     min_border_px: float = 2.0
     edge_growth_mm: float | None = None
+    response_gamma: float = 1.0
+    response_black: float = 0.0
 
     def parameters(self):
         """``cv2.aruco.DetectorParameters`` for these options."""
@@ -340,9 +350,9 @@ def _detect_grid(grey: np.ndarray, target: Target, model, options: DetectionOpti
         uv = marker_corners.reshape(-1, 2)
         return TargetDetection(ids, uv, _saddle_sigma(grey, uv, int(options.win_size)), {}, marker_ids, marker_corners,
                                foreign_marker_ids=foreign)
-    img = np.asarray(grey, dtype=np.float32)
     dictionary = target.cv_dictionary()
     bits = dictionary.markerSize + 2
+    img = linearise(grey, options.response_gamma, options.response_black)
     refined = {}
     rejected = {}
     for mid, quad in zip(marker_ids, marker_corners):

@@ -106,13 +106,21 @@ def residual_noise_rows(design: ShiftDesign, frames, rows: np.ndarray):
     frames = tuple(frames)
     r, blocks = len(rows), frames[0].shape[1] // WINDOW
     out = [np.empty((r, blocks), np.float32) for _ in range(5)]
-    _noise_rows_kernel(frames, np.asarray(rows, np.int64), m.proj, m.n_fitted, m.alpha, m.beta, m.harmonics, WINDOW, *out)
+    # the kernel is compiled per length of the frame tuple: it is padded to a multiple of 4 with
+    # the first frame, never read (n_real), so that few variants exist (4, 8, 12, as fit_frames);
+    # alpha and beta C-contiguous, so that their layout does not make another variant
+    n = len(frames)
+    padded = frames + (frames[0],) * (-(-n // 4) * 4 - n)
+    _noise_rows_kernel(padded, n, np.asarray(rows, np.int64), m.proj, m.n_fitted, np.ascontiguousarray(m.alpha),
+                       np.ascontiguousarray(m.beta), m.harmonics, WINDOW, *out)
     return tuple(out)
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy", nogil=True)
-def _noise_rows_kernel(frames, rows, proj, n_fitted, alpha, beta, harmonics, window, level, energy, dof_out, orth, modulation):
-    n = len(frames)
+def _noise_rows_kernel(frames, n_real, rows, proj, n_fitted, alpha, beta, harmonics, window, level, energy, dof_out, orth,
+                       modulation):
+    """See :func:`residual_noise_rows`; ``frames[:n_real]`` are the group's frames (the rest: padding)."""
+    n = n_real
     n_proj = proj.shape[0]
     dof = n_proj - 3 - n_fitted
     nh = harmonics.shape[0]

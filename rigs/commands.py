@@ -159,6 +159,29 @@ def scaled_rig(rig, scale: float, names=None):
     return out
 
 
+def add_response_options(p) -> None:
+    """``--response-gamma`` / ``--response-black`` of the commands that detect ArUco grids
+    (``calib extrinsic``, ``validate aruco``): the camera's response, undone before the marker
+    sides are fitted (:func:`rigs.camera_response.linearise`)."""
+    p.add_argument("--response-gamma", type=float, default=1.0, metavar="G",
+                   help="the camera's response, encoded = linear^(1/G): ArUco marker sides are fitted in linear light "
+                        "(1: raw or linear captures; 2.2: sRGB-encoded images, e.g. most webcams' JPEGs); "
+                        "a wrong value biases the corners (docs/EXTRINSICS.md)")
+    p.add_argument("--response-black", type=float, default=0.0, metavar="DN",
+                   help="a black level (0-255 scale) the camera adds after its response, removed before linearising")
+
+
+def response_options(args) -> dict:
+    """``DetectionOptions`` keywords of :func:`add_response_options`' options, checked."""
+    import math
+
+    if not (math.isfinite(args.response_gamma) and 0.2 <= args.response_gamma <= 5):
+        raise ValueError(f"--response-gamma must be a response exponent in [0.2, 5], got {args.response_gamma:g}")
+    if not (math.isfinite(args.response_black) and 0 <= args.response_black < 255):
+        raise ValueError(f"--response-black must be a black level in [0, 255) DN, got {args.response_black:g}")
+    return {"response_gamma": float(args.response_gamma), "response_black": float(args.response_black)}
+
+
 def add_printed_target_options(p, *, blur: float = 0.5) -> None:
     """The options every simulated scene of a printed target shares (``raxel simulate target`` and
     ``raxel simulate validation``)."""

@@ -399,3 +399,26 @@ def test_a_large_run_warns_before_it_starts(frames, tmp_path, monkeypatch, capsy
     text = capsys.readouterr().out
     assert "24 images of 127x95 px: about" in text and "warning: a large run" in text
     assert not out.exists()
+
+
+def test_validate_undoes_a_given_camera_gamma(tmp_path, capsys):
+    """Shots encoded with gamma 2.2 after rendering: fitted as they are, the marker sides move
+    towards the dark, which the edge growth reports (about -0.15 mm apparent here); with
+    ``--response-gamma 2.2`` the sides are fitted in linear light and the growth is the print's (0)."""
+    import cv2
+
+    out = tmp_path / "shots"
+    assert cli.main(["simulate", "validation", "--scale", "0.125", "--shots", "2", "--seed", "3", "-o", str(out)]) == 0
+    for png in out.glob("*/*.png"):
+        img = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)
+        full = 65535.0 if img.dtype == np.uint16 else 255.0
+        cv2.imwrite(str(png), np.round(full * (img / full) ** (1 / 2.2)).astype(img.dtype))
+    growth = {}
+    for gamma in ("1", "2.2"):
+        report = tmp_path / f"report_{gamma}"
+        assert cli.main(["validate", "aruco", "--rig", str(out / "rig.toml"), "--target", str(out / "target.toml"),
+                         str(out), "-o", str(report), "--response-gamma", gamma]) == 0
+        growth[gamma] = json.loads((report / "validation.json").read_text())["edge_growth"]["median_mm"]
+    capsys.readouterr()
+    assert growth["1"] < -0.05, growth  # the response's pull, read as a print that shrank
+    assert abs(growth["2.2"]) < 0.01, growth  # linear light: no growth (the simulated print has none)

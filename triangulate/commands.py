@@ -36,6 +36,9 @@ def register(cli) -> None:
     v.add_argument("capdir", help="captures: CAPDIR/<camera>/<shot>.png (same shot names across cameras)")
     v.add_argument("-o", "--output", required=True, help="report folder")
     v.add_argument("--refine", default="edges", choices=["edges", "subpix", "contour", "none"], help="corner refinement")
+    from rigs.commands import add_response_options
+
+    add_response_options(v)
     v.add_argument("--max-rmse", type=float, help="robust: drop the worst ray while a point's RMSE exceeds this, mm")
     v.set_defaults(func=_cmd_validate_aruco)
     from .simulate_command import register as register_simulate
@@ -161,16 +164,19 @@ def _report_empty_cameras(target, detections, paths, capdir) -> None:
 
 def _cmd_validate_aruco(args, cli) -> int:
     from rigs import load_rig
+    from rigs.commands import response_options
     from rigs.target import load_target
 
     from .shots import read_truth_poses, shot_paths
     from .validation import DetectionOptions, detect_shots, validate_target, write_validation_report
 
+    response = response_options(args)
+
     rig = load_rig(args.rig)
     target = load_target(args.target)
     paths = shot_paths(args.capdir, rig.names)
     with cli.progress(total=sum(len(v) for v in paths.values()), desc="detect", unit="image") as bar:
-        detections = detect_shots(args.capdir, rig.names, target, DetectionOptions(refine=args.refine), bar.update, rig=rig)
+        detections = detect_shots(args.capdir, rig.names, target, DetectionOptions(refine=args.refine, **response), bar.update, rig=rig)
     from rigs.target_layout import check_layout
 
     _report_empty_cameras(target, detections, paths, args.capdir)

@@ -16,7 +16,10 @@ __all__ = ["register"]
 
 def register(cli) -> None:
     """Add ``calib extrinsic``."""
+    from rigs.commands import add_response_options
+
     s = cli.calib.add_parser("extrinsic", help="rig poses in the robot base frame from a robot-held ArUco target (ICP)")
+    add_response_options(s)
     s.add_argument("capdir", metavar="CAPDIR", help="captures: CAPDIR/<camera>/NNNN.png at robot pose index NNNN")
     s.add_argument("--rig", required=True, help="rig TOML with every camera's model (poses are not used)")
     s.add_argument("--target", required=True, help="target TOML (raxel.target) of the robot-held board (with "
@@ -148,6 +151,8 @@ def _cmd_calib_extrinsic(args, cli) -> int:
     import numpy as np
 
     from rigs import load_rig, load_target
+    from rigs.commands import response_options
+    from rigs.detection import DetectionOptions
     from rigs.robot_poses import read_robot_poses
 
     from .calibrate import ExtrinsicOptions, calibrate_extrinsics
@@ -156,6 +161,7 @@ def _cmd_calib_extrinsic(args, cli) -> int:
     from .verdict import diagnose_beyond, extrinsic_verdict
 
     out, report = checked_outputs(args)
+    response_options(args)  # checked before any work
     correction = correction_options(args)
     rig = load_rig(args.rig)
     target = load_target(args.target)
@@ -164,7 +170,7 @@ def _cmd_calib_extrinsic(args, cli) -> int:
                                robot_sigma_mm=args.robot_sigma_mm, robot_sigma_deg=args.robot_sigma_deg,
                                **correction)
     observations = detect_captures(args.capdir, rig, target, cli.progress, indices=poses.indices,
-                                   min_views=options.min_views)
+                                   min_views=options.min_views, options=DetectionOptions(**response_options(args)))
     try:
         result = calibrate_extrinsics(rig, target, poses, observations, options)
     except ValueError as err:

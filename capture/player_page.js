@@ -98,9 +98,11 @@
     }
   }
 
+  let reported = "";
   async function report() {
     if (!session) return;
     layout();
+    reported = JSON.stringify(measure());
     try {
       const r = await post("page/status", { session, ...measure() });
       if (r.status === 200) verdict(r.json);
@@ -213,6 +215,8 @@
   document.addEventListener("fullscreenchange", report);
   document.addEventListener("visibilitychange", report);
   if (window.visualViewport) window.visualViewport.addEventListener("resize", report);
+  // a change whose event never came (or came while a report was lost) is still reported within a second
+  setInterval(() => { if (session && JSON.stringify(measure()) !== reported) report(); }, 1000);
   document.addEventListener("click", fullScreen);
   document.addEventListener("keydown", fullScreen);
   window.addEventListener("pagehide", () => {

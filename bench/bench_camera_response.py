@@ -33,25 +33,10 @@ VARIANTS = {
 }
 
 
-def outward(det, truth):
-    """(outward errors (n,), corner errors (n,)) px of the markers with all four corners."""
-    ids, uv = truth
-    index = {int(f): k for k, f in enumerate(ids)}
-    out, err = [], []
-    for m in np.unique(det.ids // 4):
-        sel = det.ids // 4 == m
-        if sel.sum() == 4:
-            t = uv[[index[int(f)] for f in det.ids[sel]]]
-            d = (t - t.mean(axis=0)) / np.linalg.norm(t - t.mean(axis=0), axis=1)[:, None]
-            out += list(np.sum((det.uv[sel] - t) * d, axis=1))
-            err += list(np.linalg.norm(det.uv[sel] - t, axis=1))
-    return out, err
-
-
 def main(argv=None) -> int:
     from calib.extrinsic_icp.synthetic import robot_cell
     from corner_cell import LOOKS
-    from render_targets import RENDERERS
+    from render_targets import RENDERERS, outward_errors
     from rigs import invert
     from rigs.detection import DetectionOptions, detect_target
 
@@ -87,9 +72,9 @@ def main(argv=None) -> int:
                     det = detect_target(img, cell.target, model, DetectionOptions(response_gamma=g, response_black=black))
                     if look.gamma != 1.0:
                         secs[1.0 if g == 1.0 else "given"] += time.process_time() - t0
-                    a, b = outward(det, truth)
-                    o += a
-                    e += b
+                    a, b = outward_errors(det, truth)
+                    o.extend(a)
+                    e.extend(b)
                     growth.append(1000 * det.edge_growth_mm)
                 o, e = np.array(o), np.array(e)
                 print(f"| {rn}, {name} | {g:.3g} | {o.mean():+.4f} +- {o.std() / np.sqrt(len(o)):.4f} ({len(o)}) | "

@@ -17,7 +17,7 @@ from calib.extrinsic_icp.observations import CornerObservation
 from calib.extrinsic_icp.synthetic import pose_errors, robot_cell
 from rigs import invert
 from rigs.detection import DetectionOptions, detect_target
-from render_targets import RENDERERS, Look
+from render_targets import RENDERERS, Look, outward_errors
 
 #: the looks of the two renderers in the tests and the bench: blur, levels, noise, response
 LOOKS = {
@@ -38,20 +38,8 @@ class CellRun:
     def outward_bias(self) -> tuple[float, float, int]:
         """(mean outward corner error px, its standard error, corners): the error along the
         direction from the marker's centre to the corner (markers seen larger: > 0)."""
-        out = []
-        for cam, views in self.detections.items():
-            for i, det in views.items():
-                ids, uv = self.truth[cam][i]
-                index = {int(f): k for k, f in enumerate(ids)}
-                for m in np.unique(det.ids // 4):
-                    sel = det.ids // 4 == m
-                    if sel.sum() < 4:
-                        continue
-                    t = uv[[index[int(f)] for f in det.ids[sel]]]
-                    d = t - t.mean(axis=0)
-                    d /= np.linalg.norm(d, axis=1)[:, None]
-                    out += list(np.sum((det.uv[sel] - t) * d, axis=1))
-        out = np.array(out)
+        out = np.concatenate([outward_errors(det, self.truth[cam][i])[0]
+                              for cam, views in self.detections.items() for i, det in views.items()])
         return float(out.mean()), float(out.std() / np.sqrt(len(out))), len(out)
 
     def corner_rms(self, cam: str) -> float:

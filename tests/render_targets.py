@@ -32,7 +32,7 @@ import numpy as np
 from rigs import invert
 from rigs.target import black_rectangles
 
-__all__ = ["Look", "AreaRenderer", "JitterRenderer", "RENDERERS"]
+__all__ = ["Look", "AreaRenderer", "JitterRenderer", "RENDERERS", "outward_errors"]
 
 
 @dataclass(frozen=True)
@@ -270,3 +270,20 @@ def _quad_rect_area(q: np.ndarray, rect: np.ndarray) -> np.ndarray:
 
 
 RENDERERS = {"area": AreaRenderer, "jitter": JitterRenderer}
+
+
+def outward_errors(det, truth) -> tuple[np.ndarray, np.ndarray]:
+    """Errors px of a detection's marker corners against the renderer's ``truth`` (ids, uv), for the
+    markers with all four corners detected: (outward (n,): along the direction from the marker's
+    centre to the corner, > 0 markers seen larger; distance (n,))."""
+    ids, uv = truth
+    index = {int(f): k for k, f in enumerate(ids)}
+    out, dist = [], []
+    for m in np.unique(det.ids // 4):
+        sel = det.ids // 4 == m
+        if sel.sum() == 4:
+            t = uv[[index[int(f)] for f in det.ids[sel]]]
+            d = (t - t.mean(axis=0)) / np.linalg.norm(t - t.mean(axis=0), axis=1)[:, None]
+            out.append(np.sum((det.uv[sel] - t) * d, axis=1))
+            dist.append(np.linalg.norm(det.uv[sel] - t, axis=1))
+    return (np.concatenate(out), np.concatenate(dist)) if out else (np.zeros(0), np.zeros(0))

@@ -64,7 +64,7 @@ def test_dot_gain_under_a_gamma_is_measured_when_the_response_is_given():
     print's dot gain (within 5 um of 30) and the corners' mean outward bias is below 0.003 px;
     taken as linear, the growth reads the response's pull instead (below -100 um).
     Measured: 29.6 um, bias +0.0011 px; as linear -150 um."""
-    from render_targets import AreaRenderer, Look
+    from render_targets import AreaRenderer, Look, outward_errors
 
     from calib.extrinsic_icp.synthetic import robot_cell
     from rigs import invert
@@ -76,16 +76,8 @@ def test_dot_gain_under_a_gamma_is_measured_when_the_response_is_given():
     r = AreaRenderer(model, cell.target)
     T = invert(cell.rig.rig_from_camera(cam)) @ cell.base_from_target(int(cell.poses.indices[1]))
     img = r.render(T, np.random.default_rng(7), Look(blur=0.7, white=0.78, black=0.07, noise_dn=1.5, ink_mm=0.03, gamma=2.2))
-    ids, uv = r.truth(T)
-    index = {int(f): k for k, f in enumerate(ids)}
     det = detect_target(img, cell.target, model, DetectionOptions(response_gamma=2.2))
-    out = []
-    for m in np.unique(det.ids // 4):
-        sel = det.ids // 4 == m
-        if sel.sum() == 4:
-            t = uv[[index[int(f)] for f in det.ids[sel]]]
-            d = (t - t.mean(axis=0)) / np.linalg.norm(t - t.mean(axis=0), axis=1)[:, None]
-            out += list(np.sum((det.uv[sel] - t) * d, axis=1))
+    out = outward_errors(det, r.truth(T))[0]
     assert len(out) >= 40
     assert abs(det.edge_growth_mm - 0.030) < 0.005, det.edge_growth_mm
     assert abs(np.mean(out)) < 0.003, np.mean(out)

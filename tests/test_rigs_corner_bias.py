@@ -38,26 +38,13 @@ def cell():
     return robot_cell(n_poses=14, seed=0)
 
 
-def _outward(det, truth):
-    ids, uv = truth
-    index = {int(f): k for k, f in enumerate(ids)}
-    out = []
-    for m in np.unique(det.ids // 4):
-        sel = det.ids // 4 == m
-        if sel.sum() == 4:
-            t = uv[[index[int(f)] for f in det.ids[sel]]]
-            d = (t - t.mean(axis=0)) / np.linalg.norm(t - t.mean(axis=0), axis=1)[:, None]
-            out += list(np.sum((det.uv[sel] - t) * d, axis=1))
-    return out
-
-
 @pytest.mark.slow
 def test_printed_dot_gain_is_measured_and_corrected(cell):
     """A print whose ink spreads by 30 um (area-coverage renderer, Gaussian blur, two views of one
     camera): the growth is measured within 5 um in each image and the corners' outward bias is
     below 0.003 px after the correction; without it the markers are seen 0.07 px larger.
     Measured: 29.3-30.1 um; bias +0.0003 px corrected, +0.069 px not."""
-    from render_targets import AreaRenderer, Look
+    from render_targets import AreaRenderer, Look, outward_errors
     from rigs import invert
     from rigs.detection import detect_target
 
@@ -71,8 +58,8 @@ def test_printed_dot_gain_is_measured_and_corrected(cell):
         img = r.render(T, np.random.default_rng(int(i)), look)
         det = detect_target(img, cell.target, model)
         growth.append(det.edge_growth_mm)
-        fixed += _outward(det, r.truth(T))
-        raw += _outward(detect_target(img, cell.target, model, DetectionOptions(edge_growth_mm=0.0)), r.truth(T))
+        fixed += list(outward_errors(det, r.truth(T))[0])
+        raw += list(outward_errors(detect_target(img, cell.target, model, DetectionOptions(edge_growth_mm=0.0)), r.truth(T))[0])
     assert np.all(np.abs(np.array(growth) - 0.030) < 0.005), growth
     assert abs(np.mean(fixed)) < 0.003, np.mean(fixed)
     assert np.mean(raw) > 0.04, np.mean(raw)

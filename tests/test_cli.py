@@ -7,6 +7,7 @@ import types
 import pytest
 
 import cli
+from process_wait import wait_for
 
 
 def test_help_lists_commands(capsys):
@@ -54,19 +55,6 @@ def test_a_package_adds_a_calib_method(monkeypatch, capsys):
     assert all(m in out for m in ("datasheet", "pinhole", "rig", "generic", "example"))
 
 
-def _wait_for(predicate, proc, timeout=120.0):
-    import time
-
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if predicate():
-            return True
-        if proc.poll() is not None:
-            return False
-        time.sleep(0.05)
-    return False
-
-
 def test_sigterm_cleans_up_like_ctrl_c_and_exits_143(tmp_path):
     """SIGTERM in the middle of 'raxel simulate' (which renders into OUT/.CAMERA.part/) unwinds like
     Ctrl-C: the temporary folder is removed, nothing is left under the output name, exit 143."""
@@ -88,7 +76,7 @@ def test_sigterm_cleans_up_like_ctrl_c_and_exits_143(tmp_path):
                              "--scale", "0.25", "--poses", "40", "-o", str(out)],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        started = _wait_for(lambda: any(p.name.endswith(".part") for p in out.glob(".*")) if out.is_dir() else False, proc)
+        started = wait_for(lambda: any(p.name.endswith(".part") for p in out.glob(".*")) if out.is_dir() else False, proc)
         assert started, f"simulate ended before its .part folder appeared: {proc.communicate()}"
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=120)

@@ -319,9 +319,9 @@ def test_sigint_to_a_running_simulation_leaves_nothing(tmp_path):
     try:
         import time
 
-        t0 = time.monotonic()
-        while not (tmp_path / ".cell.part").is_dir() and proc.poll() is None and time.monotonic() - t0 < 120:
-            time.sleep(0.05)
+        from process_wait import wait_for
+
+        wait_for(lambda: (tmp_path / ".cell.part").is_dir(), proc)
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.5)
         proc.send_signal(signal.SIGINT)

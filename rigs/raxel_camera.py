@@ -30,11 +30,19 @@ import numpy as np
 from .camera import CameraModel, as_pixels, as_points, register_format
 from .fileio import atomic_path, json_default
 
-__all__ = ["RaxelCamera", "lines_from_rays", "FORMAT", "VERSION"]
+__all__ = ["RaxelCamera", "lines_from_rays", "packed_lateral_variances", "FORMAT", "VERSION"]
 
 FORMAT = "raxel.camera.raxel"
 VERSION = 1
 _TRIU = np.triu_indices(4)
+
+
+def packed_lateral_variances(packed: np.ndarray, z) -> tuple[np.ndarray, np.ndarray]:
+    """Lateral variances (x, y) mm^2 at depth ``z`` mm of lines with packed covariances (..., 10)
+    (the upper triangle of the 4 x 4 covariance of ``(ox, oy, a, b)``): ``J C J^T`` with
+    ``J = [[1, 0, z, 0], [0, 1, 0, z]]``, its diagonal; in the array's dtype."""
+    return (packed[..., 0] + 2 * z * packed[..., 2] + z * z * packed[..., 7],
+            packed[..., 4] + 2 * z * packed[..., 6] + z * z * packed[..., 9])
 
 
 def lines_from_rays(origins, directions) -> np.ndarray:

@@ -81,3 +81,17 @@ def test_stride_one_computes_everything():
     exact = _field(h, w, np.ones((4, 4, 5)))
     values, interpolated = _fill(exact, np.ones(h * w, bool), np.ones((1, h * w), bool), h, w, 1, 1e-3)
     assert not interpolated.any() and np.array_equal(values, exact)
+
+
+def test_packed_lateral_variances_are_j_c_jt():
+    from rigs.raxel_camera import packed_lateral_variances
+
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(7, 4, 4))
+    C = A @ A.transpose(0, 2, 1)
+    iu = np.triu_indices(4)
+    z = 530.0
+    J = np.array([[1, 0, z, 0], [0, 1, 0, z]], float)
+    full = np.einsum("ij,njk,lk->nil", J, C, J)
+    vx, vy = packed_lateral_variances(C[:, iu[0], iu[1]], z)
+    assert np.allclose(vx, full[:, 0, 0], rtol=1e-12) and np.allclose(vy, full[:, 1, 1], rtol=1e-12)

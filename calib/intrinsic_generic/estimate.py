@@ -30,7 +30,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from rigs.raxel_camera import RaxelCamera
+from rigs.raxel_camera import RaxelCamera, packed_lateral_variances
 
 from .gauge import canonical_from_working, transform_field
 from .field import Field, _workers, fit_and_score, fit_field
@@ -515,7 +515,7 @@ def _add_pose_covariance(fld: Field, obs, R, t, screen, modes: Modes, chunk: int
     n_exact = exact(grid_pixels(h, w, stride))
     n_exact += exact(fill_from_grid(fld.cov_pose, finite, fld.used, h, w, stride))
     C = fld.cov_pose[ok]
-    x_sigma = np.sqrt(np.maximum(C[:, 0] + 2 * 600 * C[:, 2] + 600**2 * C[:, 7], 0))
+    x_sigma = np.sqrt(np.maximum(packed_lateral_variances(C, 600)[0], 0))
     return {"modes": modes.count, "x_sigma_um_at_600mm_median": float(np.median(x_sigma) * 1e3),
             "exact_fraction": n_exact / max(len(ok), 1), "grid_stride_px": stride}
 
@@ -539,7 +539,8 @@ def _smooth_weights(per_pixel: Field, t) -> tuple[np.ndarray, np.ndarray]:
     unit-weight covariance, before :func:`_variant` scales it), and the pixels weighted (good)."""
     z = float(np.median(t[:, 2]))
     C = per_pixel.cov  # packed float32; only 6 of its columns are needed
-    var = (C[:, 0] + 2 * z * C[:, 2] + z * z * C[:, 7]).astype(float) + (C[:, 4] + 2 * z * C[:, 6] + z * z * C[:, 9])
+    var_x, var_y = packed_lateral_variances(C, z)
+    var = var_x.astype(float) + var_y
     good = np.isfinite(per_pixel.lines).all(axis=1) & (var > 0)
     return np.where(good, 1.0 / np.where(good, var, 1.0), 0.0), good
 

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from rigs.raxel_camera import packed_lateral_variances
+
 __all__ = ["grid_pixels", "fill_from_grid"]
 
 _DEPTHS_MM = (450.0, 650.0)
@@ -35,11 +37,7 @@ def grid_pixels(h: int, w: int, stride: int) -> np.ndarray:
 
 def _lateral(packed: np.ndarray) -> np.ndarray:
     """(..., 4) lateral variances in x and y at the two depths, of packed line covariances (..., 10)."""
-    out = []
-    for d in _DEPTHS_MM:
-        out.append(packed[..., 0] + 2 * d * packed[..., 2] + d * d * packed[..., 7])
-        out.append(packed[..., 4] + 2 * d * packed[..., 6] + d * d * packed[..., 9])
-    return np.stack(out, axis=-1)
+    return np.stack([v for d in _DEPTHS_MM for v in packed_lateral_variances(packed, d)], axis=-1)
 
 
 def _nearly_linear(lat: np.ndarray, have: np.ndarray, rtol: float) -> np.ndarray:

@@ -161,7 +161,7 @@ def _cmd_calib_extrinsic(args, cli) -> int:
     from .verdict import diagnose_beyond, extrinsic_verdict
 
     out, report = checked_outputs(args)
-    response_options(args)  # checked before any work
+    detection = DetectionOptions(**response_options(args))  # checked before any work
     correction = correction_options(args)
     rig = load_rig(args.rig)
     target = load_target(args.target)
@@ -170,7 +170,7 @@ def _cmd_calib_extrinsic(args, cli) -> int:
                                robot_sigma_mm=args.robot_sigma_mm, robot_sigma_deg=args.robot_sigma_deg,
                                **correction)
     observations = detect_captures(args.capdir, rig, target, cli.progress, indices=poses.indices,
-                                   min_views=options.min_views, options=DetectionOptions(**response_options(args)))
+                                   min_views=options.min_views, options=detection)
     try:
         result = calibrate_extrinsics(rig, target, poses, observations, options)
     except ValueError as err:

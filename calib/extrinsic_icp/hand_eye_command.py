@@ -30,14 +30,14 @@ def run_eye_in_hand(args, cli) -> int:
             raise ValueError(f"{flag} is for a robot-held target; with --eye-in-hand the target is static and "
                              "base_from_target is estimated")
     out, report = checked_outputs(args)
-    response_options(args)  # checked before any work
+    detection = DetectionOptions(**response_options(args))  # checked before any work
     correction = {k: v for k, v in correction_options(args).items() if k != "correct_robot_poses"}
     robot_sigma = (args.robot_sigma_mm, args.robot_sigma_deg) if args.correct_robot_poses else None
     rig = load_rig(args.rig)
     target = parse_target(args.target)
     poses = read_robot_poses(args.robot_poses)
     observations = detect_captures(args.capdir, rig, target, cli.progress, indices=poses.indices,
-                                   skip_empty=args.skip_empty, options=DetectionOptions(**response_options(args)))
+                                   skip_empty=args.skip_empty, options=detection)
     options = ExtrinsicOptions(loss=args.loss, refine=not args.icp_only, robot_sigma_mm=args.robot_sigma_mm,
                                robot_sigma_deg=args.robot_sigma_deg,  # the accuracy enters the verdict's test
                                **correction)
